@@ -1,0 +1,42 @@
+# DTCCL — every target creates .venv on a fresh machine first.
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+TORCH_WHEEL_VERSION := 2.13.0
+
+.PHONY: all setup demo test lint format bench clean
+
+all: setup
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	# torch first: the CPU wheel that lies on this disk (later issues use it)
+	$(BIN)/pip install --quiet torch==$(TORCH_WHEEL_VERSION) numpy
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: setup
+	$(BIN)/dtccl demo --out out/demo
+
+test: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/python -m pytest -q
+
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: setup
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+bench: setup
+	$(BIN)/dtccl bench sim --json
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

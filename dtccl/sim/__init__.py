@@ -1,0 +1,1 @@
+"""Closed-loop simulation: bus dynamics, tracker, traffic agents, the batched simulator."""

@@ -1,0 +1,1 @@
+"""The bus world: road networks, routes, scenarios."""
