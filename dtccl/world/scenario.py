@@ -28,6 +28,9 @@ EGO_STATE_DIM = 6
 
 HISTORY_STEPS = 20
 HORIZON_STEPS = 150
+# Agent paths are resampled at this uniform arc-length step (m) so that the batched simulator
+# can interpolate them by index arithmetic instead of a search.
+PATH_STEP = 0.5
 
 
 @dataclass(frozen=True)
@@ -80,8 +83,9 @@ class AgentTracks:
 class AgentBehavior:
     """What the reactive (IDM) mode needs to re-simulate each agent.
 
-    - ``path_xy (A, P, 2)``: the path each agent follows (lane centerlines joined), padded by
-      repeating the last point; ``path_len (A,)`` valid points per path
+    - ``path_xy (A, P, 2)``: the path each agent's box centre follows (lane centerlines
+      joined), resampled every ``PATH_STEP`` m and padded by repeating the last point;
+      ``path_len (A,)`` valid points per path (0 for agents without a path)
     - ``desired_speed (A,)`` (m/s); ``reactive (A,)``: True for IDM vehicles; pedestrians,
       static objects and scripted agents replay their log in both modes
     - ``stop_s (A, K)``: arc lengths along the path of signalled stop lines (NaN = none);

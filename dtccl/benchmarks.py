@@ -1,0 +1,65 @@
+"""Benchmarks behind ``dtccl bench``: figures, not pass/fail tests (see docs/BENCHMARKS.md)."""
+
+from __future__ import annotations
+
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+
+def machine() -> dict:
+    return {
+        "python": platform.python_version(),
+        "cpus": os.cpu_count(),
+        "processor": platform.processor() or platform.machine(),
+        "numpy": np.__version__,
+    }
+
+
+def bench_sim(*, scenarios: int = 256, single: int = 8, seed: int = 0) -> dict:
+    """Closed-loop scenario-steps per second of the expert: one batch of ``scenarios`` vs
+    ``single`` scenarios run one at a time, and the expert's per-call latency."""
+    from dtccl.planners.expert import ExpertPlanner
+    from dtccl.sim.simulator import Simulator
+    from dtccl.world.generator import generate_scenarios, split_specs
+
+    half = scenarios // 2
+    specs = split_specs("nominal", scenarios - half, seed) + split_specs("hotspot", half, seed)
+    print(f"generating {len(specs)} scenarios ...", file=sys.stderr)
+    pool = generate_scenarios(specs, progress=True)
+    sim = Simulator()
+    steps = pool[0].horizon_steps
+
+    planner = ExpertPlanner()
+    t0 = time.perf_counter()
+    sim.rollout(planner, pool, progress=True, desc="batched")
+    batched_s = time.perf_counter() - t0
+    batched_calls = np.array(planner.call_seconds)
+
+    planner1 = ExpertPlanner()
+    t0 = time.perf_counter()
+    for sc in pool[:single]:
+        sim.rollout(planner1, [sc])
+    single_s = time.perf_counter() - t0
+    calls1 = np.array(planner1.call_seconds)
+
+    batched_rate = len(pool) * steps / batched_s
+    single_rate = single * steps / single_s
+    return {
+        "benchmark": "sim",
+        "scenarios_batched": len(pool),
+        "scenarios_single": single,
+        "steps_per_scenario": steps,
+        "batched_scenario_steps_per_s": round(batched_rate, 1),
+        "single_scenario_steps_per_s": round(single_rate, 1),
+        "speedup_batched_over_single": round(batched_rate / single_rate, 2),
+        "expert_latency_ms_batch1_p50": round(1e3 * float(np.percentile(calls1, 50)), 2),
+        "expert_latency_ms_batch1_p95": round(1e3 * float(np.percentile(calls1, 95)), 2),
+        f"expert_latency_ms_batch{len(pool)}_p50": round(
+            1e3 * float(np.percentile(batched_calls, 50)), 2
+        ),
+        "machine": machine(),
+    }

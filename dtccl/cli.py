@@ -1,0 +1,382 @@
+"""The ``dtccl`` command line: one entry point, one subcommand per job.
+
+Every subcommand that computes figures takes ``--json`` and then prints exactly one JSON
+document on stdout; progress bars and logs go to stderr. User errors (bad files, unknown
+names) print one line ``error: ...`` on stderr and exit with status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+EXIT_USER_ERROR = 2
+
+
+class UserError(Exception):
+    """A mistake in what the user asked for; reported without a traceback."""
+
+
+def _emit(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
+    if getattr(args, "json", False):
+        json.dump(doc, sys.stdout, indent=2, sort_keys=False, default=_json_default)
+        sys.stdout.write("\n")
+    else:
+        print(text)
+
+
+def _json_default(obj: Any) -> Any:
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _fmt_table(rows: list[list[str]]) -> str:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = [
+        "  ".join(
+            c.rjust(w) if j else c.ljust(w) for j, (c, w) in enumerate(zip(r, widths, strict=True))
+        )
+        for r in rows
+    ]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# routes
+
+
+def cmd_routes(args: argparse.Namespace) -> int:
+    from dtccl.world.networks import load_network
+    from dtccl.world.routes import list_routes, route_length
+
+    docs = []
+    for route in list_routes():
+        road_map = load_network(route.network)
+        docs.append(
+            {
+                "name": route.name,
+                "network": route.network,
+                "length_m": round(route_length(road_map, route), 1),
+                "lanes": len(route.lane_ids),
+                "stops": list(route.stop_ids),
+                "places": [
+                    {"kind": p.kind, "name": p.name, "s": round(p.s, 1)} for p in route.places
+                ],
+                "description": route.description,
+                "attribution": road_map.attribution,
+            }
+        )
+    rows = [["route", "network", "length (m)", "stops", "places"]]
+    for d in docs:
+        kinds = ", ".join(sorted({p["kind"] for p in d["places"]}))
+        rows.append([d["name"], d["network"], f"{d['length_m']:.0f}", str(len(d["stops"])), kinds])
+    _emit(args, {"routes": docs}, _fmt_table(rows))
+    return 0
+
+
+def cmd_render_route(args: argparse.Namespace) -> int:
+    from dtccl.world.networks import load_network
+    from dtccl.world.render_map import render_route
+    from dtccl.world.routes import get_route
+
+    route = get_route(args.name)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    render_route(load_network(route.network), route, out)
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# scenarios and closed loop
+
+
+def _make_planner(name: str):
+    if name == "expert":
+        from dtccl.planners.expert import ExpertPlanner
+
+        return ExpertPlanner()
+    raise UserError(f"unknown planner {name!r}; available: expert")
+
+
+def _scenarios(args: argparse.Namespace):
+    from dtccl.world.generator import generate_scenarios, split_specs
+    from dtccl.world.route_types import HOTSPOT_KINDS, NOMINAL
+    from dtccl.world.routes import get_route
+
+    splits = (NOMINAL, "hotspot", *HOTSPOT_KINDS)
+    if args.split not in splits:
+        raise UserError(f"unknown split {args.split!r}; use one of {', '.join(splits)}")
+    if args.scenarios < 1:
+        raise UserError(f"--scenarios must be >= 1, got {args.scenarios}")
+    routes = None
+    if args.route:
+        routes = [get_route(args.route).name]
+    specs = split_specs(args.split, args.scenarios, args.seed, routes)
+    return generate_scenarios(specs, progress=True)
+
+
+def _report_doc(report, args: argparse.Namespace, extra: dict | None = None) -> dict:
+    summary = report.summary()
+    doc = {
+        "planner": getattr(args, "planner", "expert"),
+        "split": args.split,
+        "scenarios": len(report.scenarios),
+        "reactive": report.reactive,
+        "seed": args.seed,
+        **summary,
+        "per_scenario": [
+            {
+                "id": sc.id,
+                "kind": sc.kind,
+                "place": sc.place,
+                "route": sc.route,
+                "score": s.score,
+                "metrics": {name: r.value for name, r in s.results.items()},
+            }
+            for sc, s in zip(report.scenarios, report.scores, strict=True)
+        ],
+    }
+    if extra:
+        doc.update(extra)
+    return doc
+
+
+def metric_table_text(summary: dict) -> str:
+    """Per-metric table (×100): overall and per scenario kind (``aggregate``'s output)."""
+    from dtccl.metrics.config import METRIC_NAMES, SCORE
+
+    groups = summary.get("groups", {})
+    rows = [["metric", "all", *groups]]
+    for name in (*METRIC_NAMES, SCORE):
+        row = [name, f"{100 * summary['mean'][name]:.2f}"]
+        row += [f"{100 * groups[g]['mean'][name]:.2f}" for g in groups]
+        rows.append(row)
+    counts = ["scenarios", str(summary["num_scenarios"])]
+    counts += [str(groups[g]["num_scenarios"]) for g in groups]
+    rows.append(counts)
+    return _fmt_table(rows)
+
+
+def _render(report, out_dir: Path, gifs: int = 3) -> list[str]:
+    from dtccl.evaluation import rollout_index
+    from dtccl.render import render_gif, render_scenario
+    from dtccl.world.networks import load_network
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for i, (sc, score) in enumerate(zip(report.scenarios, report.scores, strict=True)):
+        result, b = rollout_index(report, i)
+        ego = result.ego[b]
+        road_map = load_network(sc.network)
+        name = sc.id.replace("/", "_")
+        png = out_dir / f"{i:03d}_{name}.png"
+        render_scenario(
+            road_map,
+            sc,
+            png,
+            ego_states=ego,
+            title=f"{sc.kind} @ {sc.place or sc.route}  score {100 * score.score:.1f}",
+        )
+        written.append(str(png))
+        if i < gifs:
+            gif = out_dir / f"{i:03d}_{name}.gif"
+            render_gif(road_map, sc, ego, gif)
+            written.append(str(gif))
+    return written
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from dtccl.evaluation import evaluate_planner
+
+    planner = _make_planner(args.planner)
+    scenarios = _scenarios(args)
+    t0 = time.perf_counter()
+    report = evaluate_planner(
+        planner,
+        scenarios,
+        reactive=args.reactive,
+        keep_rollouts=bool(args.render),
+        progress=True,
+    )
+    extra = {"seconds": round(time.perf_counter() - t0, 2)}
+    if args.render:
+        extra["renders"] = _render(report, Path(args.render))
+    doc = _report_doc(report, args, extra)
+    _emit(args, doc, metric_table_text(doc))
+    return 0
+
+
+def cmd_scenarios_generate(args: argparse.Namespace) -> int:
+    from dtccl.world.serialization import save_scenario, save_trajectory
+
+    scenarios = _scenarios(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for sc in scenarios:
+        name = sc.id.replace("/", "_")
+        path = out / f"{name}.scenario.json"
+        save_scenario(sc, path)
+        files.append(str(path))
+        if args.with_expert:
+            tpath = out / f"{name}.expert.trajectory.json"
+            save_trajectory(sc.id, sc.ego_log[sc.history_steps :], tpath, dt=sc.dt)
+            files.append(str(tpath))
+    _emit(args, {"files": files}, "\n".join(files))
+    return 0
+
+
+def cmd_metrics(args: argparse.Namespace) -> int:
+    from dtccl.metrics.inputs import MetricInput
+    from dtccl.metrics.score import evaluate_run
+    from dtccl.world.networks import load_network
+    from dtccl.world.serialization import load_scenario, load_trajectory
+
+    scenario = load_scenario(args.scenario)
+    # With the scenario given, the loader checks id, dt and frame count against it.
+    _, _, states = load_trajectory(args.trajectory, scenario=scenario)
+    inp = MetricInput.from_scenario(scenario, load_network(scenario.network), states)
+    score = evaluate_run(inp)
+    doc = {"scenario_id": scenario.id, **score.as_dict()}
+    rows = [["metric", "value"]] + [[n, f"{r.value:.4f}"] for n, r in score.results.items()]
+    rows.append(["score", f"{score.score:.4f}"])
+    _emit(args, doc, _fmt_table(rows))
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    if args.target == "sim":
+        from dtccl.benchmarks import bench_sim
+
+        doc = bench_sim(scenarios=args.scenarios, single=args.single, seed=args.seed)
+    else:
+        raise UserError(f"unknown benchmark {args.target!r}; available: sim")
+    text = "\n".join(f"{k}: {v}" for k, v in doc.items() if not isinstance(v, dict | list))
+    _emit(args, doc, text)
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from dtccl.demo import run_demo
+
+    doc = run_demo(Path(args.out), scenarios=args.scenarios, seed=args.seed)
+    _emit(args, doc, doc["text"])
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# parser
+
+
+def _add_scenario_args(p: argparse.ArgumentParser, default_n: int = 16) -> None:
+    p.add_argument(
+        "--split",
+        default="nominal",
+        help="nominal, hotspot, or one hotspot kind (e.g. red_light)",
+    )
+    p.add_argument("--scenarios", type=int, default=default_n, help="how many scenarios")
+    p.add_argument("--route", default=None, help="only this route (default: all routes)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the scenario split")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dtccl", description="Disengagement-triggered continual learning for bus planners"
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("routes", help="list the bus routes")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_routes)
+
+    p = sub.add_parser("render-route", help="draw a route to a PNG")
+    p.add_argument("name")
+    p.add_argument("out")
+    p.set_defaults(func=cmd_render_route)
+
+    p = sub.add_parser("sim", help="closed-loop simulation with the nuPlan-style metric table")
+    p.add_argument("--planner", default="expert")
+    _add_scenario_args(p)
+    p.add_argument("--reactive", action="store_true", help="IDM agents instead of log replay")
+    p.add_argument("--render", default=None, metavar="DIR", help="PNG per scenario + GIFs")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("scenarios", help="scenario files")
+    ssub = p.add_subparsers(dest="scenarios_command", required=True)
+    g = ssub.add_parser("generate", help="generate scenarios and write them as JSON")
+    _add_scenario_args(g, default_n=4)
+    g.add_argument("--out", required=True)
+    g.add_argument("--with-expert", action="store_true", help="also write the expert's drive")
+    g.add_argument("--json", action="store_true")
+    g.set_defaults(func=cmd_scenarios_generate)
+
+    p = sub.add_parser("metrics", help="score an ego trajectory for a serialised scenario")
+    p.add_argument("scenario", help="SCENARIO.json (docs/FORMATS.md)")
+    p.add_argument("trajectory", help="TRAJECTORY.json (docs/FORMATS.md)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_metrics)
+
+    p = sub.add_parser("bench", help="benchmarks that print figures")
+    p.add_argument("target", choices=["sim"])
+    p.add_argument("--scenarios", type=int, default=256)
+    p.add_argument("--single", type=int, default=8, help="scenarios run one at a time")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("demo", help="the demo: the expert on real routes, table and pictures")
+    p.add_argument("--out", default="out/demo")
+    p.add_argument("--scenarios", type=int, default=6, help="scenarios per split")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def _user_error_types() -> tuple[type[BaseException], ...]:
+    types: list[type[BaseException]] = [UserError, FileNotFoundError, IsADirectoryError]
+    loaders: Sequence[tuple[str, str]] = (
+        ("dtccl.world.serialization", "FormatError"),
+        ("dtccl.world.routes", "UnknownRouteError"),
+        ("dtccl.world.networks", "UnknownNetworkError"),
+        ("dtccl.world.sumo_import", "NetworkImportError"),
+    )
+    import importlib
+
+    for module, name in loaders:
+        try:
+            types.append(getattr(importlib.import_module(module), name))
+        except (ImportError, AttributeError):
+            continue
+    return tuple(types)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except _user_error_types() as exc:
+        msg = str(exc)
+        if isinstance(exc, FileNotFoundError) and exc.filename:
+            msg = f"{exc.filename}: no such file"
+        print(f"error: {msg}", file=sys.stderr)
+        return EXIT_USER_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,992 @@
+"""The expert planner: a PDM-Closed style "human driver" for a 12 m bus.
+
+Everything is batched over ``B`` scenarios with numpy; the only Python loops run over the
+IDM simulation steps, the agents' prediction bins and a handful of proposal paths.
+
+Per call (stateless: nothing carries over between calls but the ego state itself):
+
+1. Route frame: the ego's rear axle is projected onto the route reference -> ``s0``, ``d0``.
+2. Paths: for each lateral offset ``o`` (default -1, 0, +1 m) a path in the route's Frenet
+   frame blends from the current ``(d0, heading error)`` to ``d = o`` over 30-40 m (cubic
+   Hermite). Each path carries its curvature, a speed-limit profile capped so that
+   ``v^2 kappa <= lat_accel_max`` and a look-ahead envelope (slows before lower limits).
+3. Obstacles per path, as IDM leaders (time-dependent, 0.5 s bins over 8 s):
+   a) agents that move with the route (heading within 45 deg, or standing) in the bus
+      corridor (path +- half width + margin), predicted at constant velocity in the Frenet
+      frame, seen up to ``anticipation`` s before they enter it;
+   b) red lights, and yellow lights with room to stop at <= 3 m/s^2: a stop at the line;
+   c) crosswalks with a pedestrian (or cyclist) on them near the bus corridor, or walking
+      toward it: a stop before the crosswalk;
+   d) agents crossing or oncoming (heading > 45 deg off the route: unprotected lefts,
+      jaywalkers), predicted at constant velocity along their heading: where their swept
+      box enters a corridor within 5 s, a stop before the conflict zone unless the bus clears
+      it with a safe gap first, or arrives after they left; released once they are through.
+4. Proposals: IDM profiles at ``speed_fractions`` x the envelope, for every path
+   (15 by default), simulated for 8 s at 0.1 s, jerk-limited from the ego's current
+   acceleration.
+5. Scoring over the first 4 s, nuPlan style: multipliers (at-fault collision with oriented
+   boxes, drivable area from the route clearances, offset feasibility) x weighted average
+   (progress, TTC, speed limit, comfort, clearance margin). The centre path wins unless an
+   offset path scores ``offset_hysteresis`` better; when every proposal scores 0, the one
+   that collides latest is taken.
+6. Output: the chosen proposal's rear-axle poses ``(B, 80, 3)``.
+
+Units: m, s, rad, m/s; arc lengths ``s`` are route-absolute, ``sigma = s - s0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.ndimage import uniform_filter1d
+
+from dtccl import DT, TRAJECTORY_STEPS
+from dtccl.geometry import FloatArray, wrap_angle
+from dtccl.planners.idm import IDMParams, plan_idm_profile, speed_envelope, time_to_cover
+from dtccl.planners.interface import Planner, PlannerInput
+from dtccl.planners.route_frame import RouteFrame, uniform_interp
+from dtccl.vehicle import VehicleParams, footprint_corners
+from dtccl.world.map_types import LIGHT_RED, LIGHT_YELLOW
+from dtccl.world.scenario import (
+    AGENT_BICYCLE,
+    AGENT_PEDESTRIAN,
+    EGO_A,
+    EGO_V,
+    EGO_YAW,
+)
+
+_FAR = 1e5  # m, where invalid agents are parked
+
+
+@dataclass(frozen=True)
+class ScoreWeights:
+    """Weights of the averaged (non-multiplier) terms, nuPlan's where nuPlan has one."""
+
+    progress: float = 5.0
+    ttc: float = 5.0
+    speed_limit: float = 4.0
+    comfort: float = 2.0
+    clearance: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("progress", "ttc", "speed_limit", "comfort", "clearance"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"ScoreWeights.{name} must be >= 0, got {getattr(self, name)}")
+
+    @property
+    def total(self) -> float:
+        return self.progress + self.ttc + self.speed_limit + self.comfort + self.clearance
+
+
+@dataclass(frozen=True)
+class ComfortLimits:
+    """nuPlan's ``ego_is_comfortable`` bounds, checked on the planned profile."""
+
+    min_lon_accel: float = -4.05
+    max_lon_accel: float = 2.40
+    max_abs_lat_accel: float = 4.89
+    max_abs_lon_jerk: float = 4.13
+    max_abs_yaw_rate: float = 0.95
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """Every tunable of the expert in one place (lengths m, times s, speeds m/s)."""
+
+    speed_fractions: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0)
+    lateral_offsets: tuple[float, ...] = (-1.0, 0.0, 1.0)
+    idm: IDMParams = field(default_factory=IDMParams)
+    # Paths and speed profile.
+    path_ds: float = 1.0
+    path_samples: int = 240
+    blend_time: float = 3.0  # blend length = clip(v * blend_time * sqrt(|shift|), min, max)
+    blend_min: float = 12.0  # ~0.7 m/s^2 peak lateral accel for a 1 m shift at any speed
+    blend_max: float = 40.0
+    max_heading_error: float = 0.6  # rad, clip of the initial blend slope
+    lat_accel_max: float = 1.5
+    envelope_decel: float = 1.0  # look-ahead braking toward lower limits and curves
+    curvature_window: int = 5  # samples of the moving average over the path curvature
+    # Corridor and clearances.
+    corridor_margin: float = 0.5  # lateral margin of the bus corridor for IDM leaders
+    clearance_margin: float = 0.4  # room an offset path needs to the hard limits
+    guardrail_margin: float = 0.8  # idem next to a guardrail (if the inputs flag them)
+    drivable_slack: float = 0.1  # a path may not get worse than the current pose by more
+    # Agents.
+    agent_dt: float = 0.5  # prediction bins
+    agent_horizon: float = 8.0
+    anticipation: float = 1.0  # a leader counts this long before it enters the corridor
+    follow_heading: float = np.pi / 4  # agents within this of the route heading follow it
+    static_speed: float = 0.3  # slower agents count as standing
+    max_leaders: int = 8  # obstacles per path handed to the IDM loop
+    # Crossing / oncoming agents (yield).
+    yield_horizon: float = 5.0
+    yield_gap_before: float = 1.5  # s the bus must have cleared before they arrive
+    yield_gap_after: float = 1.0  # s after they left before the bus may be there
+    yield_stop_buffer: float = 1.5  # m, front bumper to the conflict zone when waiting
+    # Stop lines and crosswalks.
+    stop_line_buffer: float = 0.5  # m, front bumper to the stop line when waiting
+    yellow_decel: float = 3.0
+    red_decel: float = 4.5
+    crosswalk_buffer: float = 1.0
+    crosswalk_s_pad: float = 2.0  # m beyond [enter, exit] where a pedestrian still counts
+    crosswalk_lateral: float = 1.5  # m beyond the corridor where a pedestrian still counts
+    crosswalk_time: float = 4.0  # s a walking pedestrian may take to reach the corridor
+    crosswalk_decel: float = 4.0
+    # Scoring.
+    score_horizon: float = 4.0
+    score_dt: float = 0.2
+    ttc_every: int = 2  # TTC at every 2nd scoring step
+    ttc_taus: tuple[float, ...] = (0.5, 0.9)  # s of constant-velocity projection
+    max_collision_agents: int = 8
+    collision_broadphase: float = 3.0  # m, agents farther from every corridor are skipped
+    passing_margin: float = 0.5  # m, agents' boxes are this much wider in the collision check
+    weights: ScoreWeights = field(default_factory=ScoreWeights)
+    comfort: ComfortLimits = field(default_factory=ComfortLimits)
+    offset_hysteresis: float = 0.05
+    progress_min: float = 2.0  # m, below this best progress every proposal scores 1
+
+    def __post_init__(self) -> None:
+        if not self.speed_fractions or min(self.speed_fractions) <= 0:
+            raise ValueError(f"ExpertConfig.speed_fractions must be > 0: {self.speed_fractions}")
+        if not self.lateral_offsets:
+            raise ValueError("ExpertConfig.lateral_offsets must not be empty")
+        for name in ("path_ds", "agent_dt", "score_dt", "score_horizon", "lat_accel_max"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"ExpertConfig.{name} must be > 0, got {getattr(self, name)}")
+        if self.path_samples < 8:
+            raise ValueError(f"ExpertConfig.path_samples must be >= 8, got {self.path_samples}")
+        if not self.blend_min <= self.blend_max:
+            raise ValueError("ExpertConfig.blend_min must be <= blend_max")
+        if self.score_horizon > TRAJECTORY_STEPS * DT:
+            raise ValueError("ExpertConfig.score_horizon exceeds the 8 s trajectory")
+
+    @property
+    def num_proposals(self) -> int:
+        return len(self.speed_fractions) * len(self.lateral_offsets)
+
+
+@dataclass(frozen=True)
+class ExpertPlan:
+    """What ``plan_expert`` decided, batched over ``B`` (``Q`` = proposals, path-major).
+
+    - ``poses (B, 80, 3)``: rear-axle ``[x, y, yaw]`` at ``t + 0.1 k``, ``k = 1..80``
+    - ``speed (B, 81)``, ``accel (B, 81)``: the chosen profile, index 0 = now
+    - ``chosen (B,)`` proposal index; ``offset (B,)`` its lateral offset (m) and
+      ``fraction (B,)`` its speed fraction
+    - ``scores (B, Q)``; ``multiplier (B, Q)``; ``progress (B, Q)`` (m in the scoring horizon)
+    - ``s0, d0 (B,)``: the ego's route arc length and lateral offset
+    - ``stop_light``, ``stop_crosswalk (B,)``: a light / crosswalk stop was active
+    - ``yielding (B, P)``: some crossing agent made that path yield
+    """
+
+    poses: FloatArray
+    speed: FloatArray
+    accel: FloatArray
+    chosen: np.ndarray
+    offset: FloatArray
+    fraction: FloatArray
+    scores: FloatArray
+    multiplier: FloatArray
+    progress: FloatArray
+    s0: FloatArray
+    d0: FloatArray
+    stop_light: np.ndarray
+    stop_crosswalk: np.ndarray
+    yielding: np.ndarray
+
+
+# ----------------------------------------------------------------------------------------
+# Pure helpers (reusable by the safety driver)
+# ----------------------------------------------------------------------------------------
+
+
+def lateral_blend(
+    d0: FloatArray, slope0: FloatArray, d_target: FloatArray, sigma: FloatArray, length: FloatArray
+) -> FloatArray:
+    """Cubic Hermite lateral profile ``d(sigma)`` from ``(d0, d'(0) = slope0)`` to
+    ``(d_target, d' = 0)`` at ``sigma = length``, constant beyond; all arguments broadcast."""
+    u = np.clip(sigma / length, 0.0, 1.0)
+    u2, u3 = u * u, u * u * u
+    h00 = 2 * u3 - 3 * u2 + 1
+    h10 = u3 - 2 * u2 + u
+    h01 = -2 * u3 + 3 * u2
+    return d0 * h00 + length * slope0 * h10 + d_target * h01
+
+
+def obb_overlap(
+    ca: FloatArray,
+    yaw_a: FloatArray,
+    half_a: FloatArray,
+    cb: FloatArray,
+    yaw_b: FloatArray,
+    half_b: FloatArray,
+) -> np.ndarray:
+    """Separating-axis test of oriented boxes given by centre ``(..., 2)``, yaw ``(...)`` and
+    half extents ``(..., 2)`` [half length, half width]; all broadcast. Touching = no overlap.
+
+    Same answer as ``dtccl.geometry.boxes_overlap`` on the corners, at a fraction of the cost.
+    """
+    d = cb - ca
+    ua = np.stack([np.cos(yaw_a), np.sin(yaw_a)], -1)
+    va = np.stack([-ua[..., 1], ua[..., 0]], -1)
+    ub = np.stack([np.cos(yaw_b), np.sin(yaw_b)], -1)
+    vb = np.stack([-ub[..., 1], ub[..., 0]], -1)
+    cuu = np.abs(np.sum(ua * ub, -1))
+    cuv = np.abs(np.sum(ua * vb, -1))
+    cvu = np.abs(np.sum(va * ub, -1))
+    cvv = np.abs(np.sum(va * vb, -1))
+    la, wa = half_a[..., 0], half_a[..., 1]
+    lb, wb = half_b[..., 0], half_b[..., 1]
+    sep = np.abs(np.sum(d * ua, -1)) >= la + lb * cuu + wb * cuv
+    sep |= np.abs(np.sum(d * va, -1)) >= wa + lb * cvu + wb * cvv
+    sep |= np.abs(np.sum(d * ub, -1)) >= lb + la * cuu + wa * cvu
+    sep |= np.abs(np.sum(d * vb, -1)) >= wb + la * cuv + wa * cvv
+    return ~sep
+
+
+def box_extents_frenet(
+    length: FloatArray, width: FloatArray, rel_yaw: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Half extents of a box along / across a reference whose heading differs by ``rel_yaw``."""
+    c, s = np.abs(np.cos(rel_yaw)), np.abs(np.sin(rel_yaw))
+    return 0.5 * (length * c + width * s), 0.5 * (length * s + width * c)
+
+
+def stop_decision(
+    distance: FloatArray, v0: FloatArray, state: np.ndarray, yellow_decel: float, red_decel: float
+) -> np.ndarray:
+    """Whether to stop for a light: ``distance`` (m) from the front bumper to the stop point,
+    ``state`` ``LIGHT_*``. Red: stop if the bus can stop within 1.5 m past the point braking
+    at ``red_decel``; yellow: if it can within 1 m at ``yellow_decel``; otherwise go."""
+    v2 = np.maximum(v0, 0.0) ** 2
+    red = (state == LIGHT_RED) & (distance > -1.5)
+    red &= v2 <= 2.0 * red_decel * np.maximum(distance + 1.5, 1e-3)
+    yellow = (state == LIGHT_YELLOW) & (distance > -1.0)
+    yellow &= v2 <= 2.0 * yellow_decel * np.maximum(distance + 1.0, 1e-3)
+    return red | yellow
+
+
+# ----------------------------------------------------------------------------------------
+# Stages of plan_expert
+# ----------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Paths:
+    """Proposal paths: ``(B, P, M)`` per sample on the uniform grid ``sigma = i ds``."""
+
+    d: FloatArray  # lateral offset from the route
+    xy: FloatArray  # (B, P, M, 2) rear-axle positions
+    yaw: FloatArray
+    kappa: FloatArray
+    stretch: FloatArray  # d(path length) / d(sigma)
+    v_limit: FloatArray  # route speed limit (B, 1, M)
+    envelope: FloatArray  # look-ahead speed envelope incl. curvature cap
+    excess: FloatArray  # (B, P, M) worst corner beyond the hard limit (m, > 0 = outside)
+    shortfall: FloatArray  # (B, P, M) worst corner inside the required margin (m, > 0)
+
+
+def _build_paths(
+    frame: RouteFrame,
+    ego: FloatArray,
+    s0: FloatArray,
+    d0: FloatArray,
+    vehicle: VehicleParams,
+    cfg: ExpertConfig,
+    guardrails: bool,
+) -> _Paths:
+    m = cfg.path_samples
+    ds = cfg.path_ds
+    sigma = ds * np.arange(m, dtype=np.float64)
+    offsets = np.asarray(cfg.lateral_offsets, dtype=np.float64)
+    v0 = np.maximum(ego[:, EGO_V], 0.0)
+    _, ref_yaw0 = frame.pose(s0[:, None])
+    heading_err = wrap_angle(ego[:, EGO_YAW] - ref_yaw0[:, 0])
+    slope0 = np.tan(np.clip(heading_err, -cfg.max_heading_error, cfg.max_heading_error))
+    # Blend length ~ v sqrt(|shift|): the same peak lateral acceleration (about
+    # 6 / blend_time^2) for any shift, and a replanned blend that keeps converging instead of
+    # receding ahead of the bus.
+    shift = np.abs(offsets[None, :] - d0[:, None])  # (B, P)
+    length = np.clip(v0[:, None] * cfg.blend_time * np.sqrt(shift), cfg.blend_min, cfg.blend_max)
+    d = lateral_blend(
+        d0[:, None, None],
+        slope0[:, None, None],
+        offsets[None, :, None],
+        sigma[None, None, :],
+        length[:, :, None],
+    )  # (B, P, M)
+    s_path = s0[:, None] + sigma[None, :]  # (B, M)
+    c_xy, c_yaw = frame.pose(s_path)
+    normal = np.stack([-np.sin(c_yaw), np.cos(c_yaw)], -1)  # (B, M, 2)
+    xy = c_xy[:, None] + d[..., None] * normal[:, None]
+    # Remove the tiny start error of the Frenet round trip so the path starts at the ego.
+    fade = 1.0 - _smoothstep(sigma / 8.0)
+    xy = xy + (ego[:, None, None, :2] - xy[:, :, :1]) * fade[None, None, :, None]
+    dxy = np.gradient(xy, axis=2)
+    yaw = np.unwrap(np.arctan2(dxy[..., 1], dxy[..., 0]), axis=-1)
+    step = np.linalg.norm(np.diff(xy, axis=2), axis=-1)
+    stretch = np.concatenate([step, step[..., -1:]], -1) / ds
+    stretch = np.maximum(stretch, 0.05)
+    kappa = np.gradient(yaw, axis=-1) / (ds * stretch)
+    kappa = uniform_filter1d(kappa, size=max(cfg.curvature_window, 1), axis=-1, mode="nearest")
+    v_limit = frame.sample(s_path, "speed_limit")[:, None, :]
+    v_curve = np.sqrt(cfg.lat_accel_max / np.maximum(np.abs(kappa), 1e-4))
+    v_cap = np.minimum(np.minimum(v_limit, v_curve), vehicle.max_speed)
+    envelope = speed_envelope(v_cap, ds, cfg.envelope_decel)
+
+    # Footprint corners against the route clearances, on every 2nd sample as far as the
+    # fastest proposal can get within the scoring horizon (values beyond are held).
+    h = cfg.score_horizon
+    reach = float(v0.max(initial=0.0)) * h + 0.5 * cfg.idm.a_max * h * h + 20.0
+    n_check = min(m, int(np.ceil(reach / ds)) + 2)
+    sub = slice(0, n_check, 2)
+    states = np.stack([xy[:, :, sub, 0], xy[:, :, sub, 1], yaw[:, :, sub]], -1)
+    corners = footprint_corners(states, vehicle)  # (B, P, Mc, 4, 2)
+    lon = np.array([vehicle.front_offset, -vehicle.rear_overhang] * 2)[[0, 1, 1, 0]]
+    s_guess = s_path[:, None, sub, None] + lon + 0.0 * corners[..., 0]
+    s_c, d_c = frame.project(corners, s_guess, iterations=2)
+    if guardrails:
+        left, right, gl, gr = frame.sample_fields(
+            s_c, ("left_clearance", "right_clearance", "extra0", "extra1")
+        )
+        need_l = np.where(gl > 0.5, cfg.guardrail_margin, cfg.clearance_margin)
+        need_r = np.where(gr > 0.5, cfg.guardrail_margin, cfg.clearance_margin)
+    else:
+        left, right = frame.sample_fields(s_c, ("left_clearance", "right_clearance"))
+        need_l = need_r = cfg.clearance_margin
+    excess = np.maximum(d_c - left, -d_c - right).max(-1)  # (B, P, Mc)
+    shortfall = np.maximum(d_c + need_l - left, -d_c + need_r - right).max(-1)
+
+    def _expand(x: FloatArray) -> FloatArray:
+        x = np.repeat(x, 2, axis=-1)[..., :m]
+        if x.shape[-1] < m:
+            x = np.concatenate([x, np.repeat(x[..., -1:], m - x.shape[-1], -1)], -1)
+        return x
+
+    excess, shortfall = _expand(excess), _expand(shortfall)
+    return _Paths(
+        d=d,
+        xy=xy,
+        yaw=yaw,
+        kappa=kappa,
+        stretch=stretch,
+        v_limit=v_limit,
+        envelope=envelope,
+        excess=excess,
+        shortfall=shortfall,
+    )
+
+
+def _smoothstep(u: FloatArray) -> FloatArray:
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+@dataclass(frozen=True)
+class _Agents:
+    """Agents in the route frame; ``(B, A)`` now, ``(B, A, Mt)`` per prediction bin."""
+
+    valid: np.ndarray
+    kind: np.ndarray
+    follower: np.ndarray  # moves with the route (or stands): Frenet constant velocity
+    size: FloatArray  # (B, A, 2)
+    xy: FloatArray  # (B, A, 2) now
+    yaw: FloatArray
+    speed: FloatArray
+    s: FloatArray  # (B, A, Mt) centre arc length
+    d: FloatArray
+    e_s: FloatArray  # half extent along the route
+    e_d: FloatArray  # half extent across
+    v_s: FloatArray  # speed along the route
+    v_d0: FloatArray  # (B, A) lateral speed now
+    rel_yaw0: FloatArray  # (B, A) heading relative to the route now
+
+
+def _agents_in_frame(
+    inputs: PlannerInput, frame: RouteFrame, s0: FloatArray, cfg: ExpertConfig
+) -> _Agents:
+    valid = np.asarray(inputs.agent_valid, dtype=bool)
+    xy_raw = np.asarray(inputs.agent_xy, dtype=np.float64)
+    yaw_raw = np.asarray(inputs.agent_yaw, dtype=np.float64)
+    spd_raw = np.asarray(inputs.agent_speed, dtype=np.float64)
+    size_raw = np.asarray(inputs.agent_size, dtype=np.float64)
+    valid = (
+        valid
+        & np.all(np.isfinite(xy_raw), -1)
+        & np.isfinite(yaw_raw)
+        & np.isfinite(spd_raw)
+        & np.all(np.isfinite(size_raw), -1)
+    )
+    xy = np.where(valid[..., None], xy_raw, _FAR)
+    yaw = np.where(valid, yaw_raw, 0.0)
+    speed = np.where(valid, np.maximum(spd_raw, 0.0), 0.0)
+    size = np.where(valid[..., None], np.maximum(size_raw, 0.1), 0.1)
+    kind = np.asarray(inputs.agent_kind)
+    b, a = valid.shape
+    mt = round(cfg.agent_horizon / cfg.agent_dt) + 1
+    taus = cfg.agent_dt * np.arange(mt)
+    heading = np.stack([np.cos(yaw), np.sin(yaw)], -1)
+    if a == 0:
+        z = np.zeros((b, 0, mt))
+        z2 = np.zeros((b, 0))
+        return _Agents(valid, kind, valid.copy(), size, xy, yaw, speed, z, z, z, z, z, z2, z2)
+
+    guess0 = frame.nearest_s(xy, s0 - 40.0, s0 + cfg.path_samples * cfg.path_ds + 20.0, stride=2)
+    s_now, d_now = frame.project(xy, guess0, iterations=3)
+    _, ry = frame.pose(s_now)
+    rel0 = wrap_angle(yaw - ry)
+    standing = speed < cfg.static_speed
+    follower = (np.abs(rel0) < cfg.follow_heading) | standing
+    v_s0 = speed * np.cos(rel0)
+    v_d0 = speed * np.sin(rel0)
+
+    # Crossing / oncoming agents: constant velocity along their heading, tracked bin by bin
+    # (only those agents: gathered into a flat list with their scenario row).
+    n_cross = round(min(cfg.yield_horizon + 1.0, cfg.agent_horizon) / cfg.agent_dt) + 1
+    n_cross = min(n_cross, mt)
+    s_cart = np.repeat(s_now[..., None], mt, -1)
+    d_cart = np.repeat(d_now[..., None], mt, -1)
+    r_cart = np.repeat(rel0[..., None], mt, -1)
+    rows, cols = np.nonzero(valid & ~follower & (np.abs(d_now) < 40.0))
+    if rows.size:
+        c_xy, c_head, c_yaw = xy[rows, cols], heading[rows, cols], yaw[rows, cols]
+        c_v = speed[rows, cols]
+        s_prev = s_now[rows, cols]
+        for k in range(1, n_cross):
+            pos = c_xy + c_head * (c_v * taus[k])[:, None]
+            _, ryp = frame.pose(s_prev, rows)
+            step = c_v * cfg.agent_dt * np.cos(wrap_angle(c_yaw - ryp))
+            s_k, d_k = frame.project(pos, s_prev + step, iterations=2, rows=rows)
+            _, ryk = frame.pose(s_k, rows)
+            s_cart[rows, cols, k:] = s_k[:, None]  # held beyond the yield horizon
+            d_cart[rows, cols, k:] = d_k[:, None]
+            r_cart[rows, cols, k:] = wrap_angle(c_yaw - ryk)[:, None]
+            s_prev = s_k
+    # Followers: constant velocity in the Frenet frame (they follow the road's curvature).
+    s_fr = s_now[..., None] + v_s0[..., None] * taus
+    d_fr = d_now[..., None] + v_d0[..., None] * taus
+    f3 = follower[..., None]
+    s = np.where(f3, s_fr, s_cart)
+    d = np.where(f3, d_fr, d_cart)
+    rel = np.where(f3, rel0[..., None], r_cart)
+    e_s, e_d = box_extents_frenet(size[..., None, 0], size[..., None, 1], rel)
+    v_s = speed[..., None] * np.cos(rel)
+    far = ~valid | (np.abs(d_now) > 40.0)
+    valid = valid & ~far
+    return _Agents(valid, kind, follower, size, xy, yaw, speed, s, d, e_s, e_d, v_s, v_d0, rel0)
+
+
+@dataclass(frozen=True)
+class _Obstacles:
+    """IDM obstacles ``(B, P, J, Mt)`` in ``sigma`` (see ``plan_idm_profile``)."""
+
+    s: FloatArray
+    ahead: FloatArray
+    v: FloatArray
+    on: np.ndarray
+    stop_light: np.ndarray  # (B,)
+    stop_crosswalk: np.ndarray  # (B,)
+    yielding: np.ndarray  # (B, P)
+
+
+def _build_obstacles(
+    inputs: PlannerInput,
+    frame: RouteFrame,
+    s0: FloatArray,
+    paths: _Paths,
+    ag: _Agents,
+    vehicle: VehicleParams,
+    cfg: ExpertConfig,
+) -> _Obstacles:
+    b = s0.shape[0]
+    p_count = paths.d.shape[1]
+    mt = round(cfg.agent_horizon / cfg.agent_dt) + 1
+    taus = cfg.agent_dt * np.arange(mt)
+    idm = cfg.idm
+    v0 = np.maximum(inputs.ego[:, EGO_V], 0.0)
+    half_w = 0.5 * vehicle.width
+    front = vehicle.front_offset
+    sigma_max = cfg.path_ds * (cfg.path_samples - 1)
+    v_cap0 = np.maximum(frame.sample(s0, "speed_limit"), 1.0)
+
+    obs_s, obs_ahead, obs_v, obs_on = [], [], [], []
+    yielding = np.zeros((b, p_count), dtype=bool)
+    a = ag.valid.shape[1]
+    if a:
+        sig = np.clip(ag.s - s0[:, None, None], 0.0, sigma_max)  # (B, A, Mt)
+        d_p = uniform_interp(paths.d, cfg.path_ds, sig.reshape(b, 1, -1).repeat(p_count, 1))
+        rel_d = ag.d[:, None] - d_p.reshape(b, p_count, a, mt)  # (B, P, A, Mt)
+        e_d = ag.e_d[:, None]
+        half = half_w + cfg.corridor_margin
+        inside = (np.abs(rel_d) < e_d + half) & ag.valid[:, None, :, None]
+        # (a) followers: leaders while in the corridor, seen `anticipation` s early.
+        n_ant = round(cfg.anticipation / cfg.agent_dt)
+        seen = inside.copy()
+        for j in range(1, n_ant + 1):
+            seen[..., :-j] |= inside[..., j:]
+        fol = ag.follower[:, None, :, None]
+        f_on = seen & fol
+        f_s = (ag.s - ag.e_s - s0[:, None, None])[:, None]
+        f_ahead = (ag.s - s0[:, None, None] - vehicle.center_offset)[:, None]
+        f_v = ag.v_s[:, None]
+        # (d) crossing / oncoming agents: swept box between bins against the corridor.
+        lo = np.minimum(rel_d[..., :-1], rel_d[..., 1:]) - e_d[..., :-1]
+        hi = np.maximum(rel_d[..., :-1], rel_d[..., 1:]) + e_d[..., :-1]
+        swept = (lo < half) & (hi > -half) & ag.valid[:, None, :, None]
+        swept &= (taus[:-1] < cfg.yield_horizon) & ~fol
+        s_lo_bin = np.minimum(ag.s[..., :-1] - ag.e_s[..., :-1], ag.s[..., 1:] - ag.e_s[..., 1:])
+        s_hi_bin = np.maximum(ag.s[..., :-1] + ag.e_s[..., :-1], ag.s[..., 1:] + ag.e_s[..., 1:])
+        has = swept.any(-1)  # (B, P, A)
+        m_in = np.argmax(swept, -1)
+        m_out = swept.shape[-1] - 1 - np.argmax(swept[..., ::-1], -1)
+        t_in = taus[m_in]
+        t_out = taus[m_out] + cfg.agent_dt
+        s_lo = np.where(swept, s_lo_bin[:, None], np.inf).min(-1)
+        s_hi = np.where(swept, s_hi_bin[:, None], -np.inf).max(-1)
+        s_lo = np.where(has, s_lo, 0.0)
+        s_hi = np.where(has, s_hi, 0.0)
+        d_arrive = s_lo - s0[:, None, None] - front
+        d_clear = s_hi - s0[:, None, None] + vehicle.rear_overhang
+        vv, vc = v0[:, None, None], v_cap0[:, None, None]
+        t_clear = time_to_cover(d_clear, vv, idm.a_max, vc)
+        t_arrive = time_to_cover(d_arrive, vv, idm.a_max, vc)
+        go_first = t_clear + cfg.yield_gap_before <= t_in
+        gone = t_arrive >= t_out + cfg.yield_gap_after
+        yld = has & ~go_first & ~gone & (d_arrive > 0.0)  # (B, P, A)
+        yielding = yld.any(-1)
+        stop_pt = s_lo - s0[:, None, None] - cfg.yield_stop_buffer - front  # rear-axle sigma
+        y_s = (stop_pt + front + idm.min_gap)[..., None] + 0.0 * taus
+        y_ahead = (stop_pt + 1.0)[..., None] + 0.0 * taus
+        y_on = yld[..., None] & (taus < (t_out + cfg.yield_gap_after)[..., None])
+        shape = (b, p_count, a, mt)
+        obs_s.append(np.broadcast_to(np.where(fol, f_s, y_s), shape))
+        obs_ahead.append(np.broadcast_to(np.where(fol, f_ahead, y_ahead), shape))
+        obs_v.append(np.broadcast_to(np.where(fol, f_v, 0.0), shape))
+        obs_on.append(np.broadcast_to(np.where(fol, f_on, y_on), shape))
+
+    # (b) lights.
+    stop_s = np.asarray(inputs.stop_s, dtype=np.float64).reshape(b, -1)
+    stop_state = np.asarray(inputs.stop_state).reshape(b, -1)
+    k = stop_s.shape[1]
+    stop_light = np.zeros(b, dtype=bool)
+    if k:
+        ok = np.isfinite(stop_s)
+        line = np.where(ok, stop_s - s0[:, None], 1e6)
+        dist = line - front - cfg.stop_line_buffer
+        stop = ok & stop_decision(dist, v0[:, None], stop_state, cfg.yellow_decel, cfg.red_decel)
+        stop_light = stop.any(-1)
+        shape = (b, p_count, k, mt)
+        obs_s.append(
+            np.broadcast_to((line - cfg.stop_line_buffer + idm.min_gap)[:, None, :, None], shape)
+        )
+        obs_ahead.append(np.broadcast_to((line + 1.0 - front)[:, None, :, None], shape))
+        obs_v.append(np.zeros(shape))
+        obs_on.append(np.broadcast_to(stop[:, None, :, None], shape))
+
+    # (c) crosswalks with a pedestrian on them or walking toward the corridor.
+    cw = np.asarray(inputs.crosswalk_s, dtype=np.float64).reshape(b, -1, 2)
+    c = cw.shape[1]
+    stop_cw = np.zeros(b, dtype=bool)
+    if c:
+        ok = np.all(np.isfinite(cw), -1)
+        enter = np.where(ok, np.minimum(cw[..., 0], cw[..., 1]), 1e6)
+        exit_ = np.where(ok, np.maximum(cw[..., 0], cw[..., 1]), 1e6)
+        dist = enter - s0[:, None] - front - cfg.crosswalk_buffer
+        can_stop = (dist > -0.5) & (
+            v0[:, None] ** 2 <= 2.0 * cfg.crosswalk_decel * np.maximum(dist + 1.0, 1e-3)
+        )
+        if a:
+            vru = ag.valid & np.isin(ag.kind, (AGENT_PEDESTRIAN, AGENT_BICYCLE))
+            s_a, d_a = ag.s[..., 0], ag.d[..., 0]
+            corr = half_w + max(abs(o) for o in cfg.lateral_offsets) + cfg.corridor_margin
+            left = frame.sample(s_a, "left_clearance")
+            right = frame.sample(s_a, "right_clearance")
+            on_road = (d_a < left + 0.3) & (d_a > -right - 0.3)
+            in_band = np.abs(d_a) < corr + cfg.crosswalk_lateral
+            moving = ag.speed >= cfg.static_speed
+            toward = moving & (d_a * ag.v_d0 < 0.0)
+            leaving = moving & (d_a * ag.v_d0 > 0.0) & (np.abs(d_a) > corr)
+            t_reach = (np.abs(d_a) - corr) / np.maximum(np.abs(ag.v_d0), 1e-3)
+            approaching = toward & (t_reach <= cfg.crosswalk_time)
+            relevant = vru & ((on_road & in_band & ~leaving) | approaching)  # (B, A)
+            in_s = (s_a[:, None, :] >= (enter - cfg.crosswalk_s_pad)[..., None]) & (
+                s_a[:, None, :] <= (exit_ + cfg.crosswalk_s_pad)[..., None]
+            )  # (B, C, A)
+            occupied = (in_s & relevant[:, None, :]).any(-1)
+        else:
+            occupied = np.zeros((b, c), dtype=bool)
+        stop = ok & occupied & can_stop
+        stop_cw = stop.any(-1)
+        line = enter - s0[:, None]
+        shape = (b, p_count, c, mt)
+        obs_s.append(
+            np.broadcast_to((line - cfg.crosswalk_buffer + idm.min_gap)[:, None, :, None], shape)
+        )
+        obs_ahead.append(np.broadcast_to((line + 0.5 - front)[:, None, :, None], shape))
+        obs_v.append(np.zeros(shape))
+        obs_on.append(np.broadcast_to(stop[:, None, :, None], shape))
+
+    if not obs_s:
+        shape = (b, p_count, 1, mt)
+        return _Obstacles(
+            np.zeros(shape),
+            np.zeros(shape),
+            np.zeros(shape),
+            np.zeros(shape, dtype=bool),
+            stop_light,
+            stop_cw,
+            yielding,
+        )
+    o_s = np.concatenate(obs_s, 2)
+    o_ahead = np.concatenate(obs_ahead, 2)
+    o_v = np.concatenate(obs_v, 2)
+    o_on = np.concatenate(obs_on, 2)
+    o_on = o_on & np.isfinite(o_s) & np.isfinite(o_ahead)
+    o_s = np.where(o_on, o_s, 0.0)
+    o_ahead = np.where(o_on, o_ahead, 0.0)
+    o_v = np.where(o_on, o_v, 0.0)
+    if o_s.shape[2] > cfg.max_leaders:  # keep the nearest ones (they decide the IDM leader)
+        key = np.where(o_on, o_s, np.inf).min(-1)
+        keep = np.argsort(key, axis=-1, kind="stable")[..., : cfg.max_leaders, None]
+        o_s, o_ahead, o_v, o_on = (
+            np.take_along_axis(x, keep, 2) for x in (o_s, o_ahead, o_v, o_on)
+        )
+    return _Obstacles(o_s, o_ahead, o_v, o_on, stop_light, stop_cw, yielding)
+
+
+def _agent_boxes_at(
+    frame: RouteFrame, ag: _Agents, idx: np.ndarray, times: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Centres ``(B, K, T, 2)`` and yaws ``(B, K, T)`` of agents ``idx (B, K)`` at ``times``."""
+
+    def take(x: np.ndarray) -> np.ndarray:
+        return np.take_along_axis(x, idx, 1)
+
+    xy = np.take_along_axis(ag.xy, idx[..., None], 1)  # (B, K, 2)
+    yaw, speed = take(ag.yaw), take(ag.speed)
+    s_now, d_now = take(ag.s[..., 0]), take(ag.d[..., 0])
+    v_s = take(ag.v_s[..., 0])
+    v_d = take(ag.v_d0)
+    rel = take(ag.rel_yaw0)
+    fol = take(ag.follower)
+    t = times  # (T,)
+    cart = (
+        xy[:, :, None, :]
+        + (speed[..., None] * t)[..., None]
+        * np.stack([np.cos(yaw), np.sin(yaw)], -1)[:, :, None, :]
+    )
+    s_f = s_now[..., None] + v_s[..., None] * t
+    d_f = d_now[..., None] + v_d[..., None] * t
+    fxy, fyaw = frame.to_xy(s_f, d_f)
+    out_xy = np.where(fol[..., None, None], fxy, cart)
+    out_yaw = np.where(fol[..., None], fyaw + rel[..., None], yaw[..., None] + 0.0 * t)
+    return out_xy, out_yaw
+
+
+def _score(
+    inputs: PlannerInput,
+    frame: RouteFrame,
+    s0: FloatArray,
+    paths: _Paths,
+    ag: _Agents,
+    prof_sigma: FloatArray,
+    prof_v: FloatArray,
+    prof_a: FloatArray,
+    vehicle: VehicleParams,
+    cfg: ExpertConfig,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Scores ``(B, P, F)``: final score, multiplier, progress (m), fallback key."""
+    b, p_count, f_count, _ = prof_sigma.shape
+    ds = cfg.path_ds
+    n_h = round(cfg.score_horizon / DT)
+    every = max(round(cfg.score_dt / DT), 1)
+    ks = np.arange(every, n_h + 1, every)  # scoring steps
+    sig_h = prof_sigma[..., : n_h + 1]  # (B, P, F, n_h + 1)
+    v_h = prof_v[..., : n_h + 1]
+    a_h = prof_a[..., : n_h + 1]
+
+    # Progress along the route.
+    progress = sig_h[..., -1]
+    best = progress.max(axis=(1, 2), keepdims=True)
+    prog_score = np.where(
+        best > cfg.progress_min, np.maximum(progress, 0.0) / np.maximum(best, 1e-6), 1.0
+    )
+
+    # Drivable area and offset feasibility along the traversed part of each path.
+    flat = sig_h.reshape(b, p_count, -1)
+    i_end = np.clip(np.ceil(sig_h[..., -1] / ds).astype(np.int64) + 1, 0, cfg.path_samples - 1)
+    cum_excess = np.maximum.accumulate(paths.excess, -1)
+    cum_short = np.maximum.accumulate(paths.shortfall, -1)
+    ex = np.take_along_axis(cum_excess, i_end, -1)  # (B, P, F)
+    sh = np.take_along_axis(cum_short, i_end, -1)
+    ex0 = paths.excess[..., :1]
+    sh0 = paths.shortfall[..., :1]
+    drivable = ex <= np.maximum(ex0, 0.0) + cfg.drivable_slack
+    offsets = np.asarray(cfg.lateral_offsets)[None, :, None]
+    feasible = (offsets == 0.0) | (sh <= np.maximum(sh0, 0.0) + cfg.drivable_slack)
+    margin_score = np.clip(-sh / max(cfg.clearance_margin, 1e-6) + 1.0, 0.0, 1.0)
+
+    # Speed limit (route limit at the rear axle).
+    lim = uniform_interp(np.broadcast_to(paths.v_limit, paths.d.shape), ds, flat).reshape(
+        sig_h.shape
+    )
+    over = np.maximum(v_h[..., 1:] - lim[..., 1:], 0.0).sum(-1) * DT
+    speed_score = np.maximum(0.0, 1.0 - over / (2.23 * cfg.score_horizon))
+
+    # Comfort on the planned profile.
+    cl = cfg.comfort
+    kap = uniform_interp(paths.kappa, ds, flat).reshape(sig_h.shape)
+    jerk = np.diff(a_h, axis=-1) / DT
+    comfortable = (
+        (a_h.min(-1) > cl.min_lon_accel)
+        & (a_h.max(-1) < cl.max_lon_accel)
+        & (np.abs(jerk).max(-1) < cl.max_abs_lon_jerk)
+        & (np.abs(v_h**2 * kap).max(-1) < cl.max_abs_lat_accel)
+        & (np.abs(v_h * kap).max(-1) < cl.max_abs_yaw_rate)
+    )
+
+    # Collisions and TTC against the nearest agents: a bounding-circle test on every pair,
+    # the exact oriented-box test and the at-fault rules only on the few that pass it.
+    collision_mult = np.ones((b, p_count, f_count))
+    first_hit = np.full((b, p_count, f_count), np.inf)
+    ttc_ok = np.ones((b, p_count, f_count), dtype=bool)
+    a = ag.valid.shape[1]
+    if a:
+        sel, sel_ok = _collision_candidates(s0, paths, ag, inputs, vehicle, cfg)
+        kc = sel.shape[1]
+        nk = len(ks)
+        t_s = ks * DT  # (Ks,)
+        taus = np.asarray((0.0, *cfg.ttc_taus))
+        nt = len(taus)
+        times = (t_s[:, None] + taus[None, :]).ravel()  # (Ks * Nt,)
+        axy, ayaw = _agent_boxes_at(frame, ag, sel, times)
+        axy = axy.reshape(b, kc, nk, nt, 2)
+        ayaw = ayaw.reshape(b, kc, nk, nt)
+        asize = np.take_along_axis(ag.size, sel[..., None], 1)  # (B, Kc, 2)
+        ahalf = 0.5 * asize + np.array([0.0, cfg.passing_margin])  # (B, Kc, 2)
+        # Ego poses at the scoring steps, projected at constant velocity for TTC.
+        sig_k = sig_h[..., ks].reshape(b, p_count, -1)
+        exy = uniform_interp(paths.xy, ds, sig_k).reshape(b, p_count, f_count, nk, 2)
+        eyaw = uniform_interp(paths.yaw, ds, sig_k).reshape(b, p_count, f_count, nk)
+        ev = v_h[..., ks]  # (B, P, F, Ks)
+        hx, hy = np.cos(eyaw), np.sin(eyaw)
+        cx = exy[..., 0] + vehicle.center_offset * hx
+        cy = exy[..., 1] + vehicle.center_offset * hy
+        ex_t = cx[..., None] + (ev[..., None] * taus) * hx[..., None]  # (B, P, F, Ks, Nt)
+        ey_t = cy[..., None] + (ev[..., None] * taus) * hy[..., None]
+        ehalf = np.array([0.5 * vehicle.length, 0.5 * vehicle.width])
+        # (B, P, F, Kc, Ks, Nt)
+        dx = axy[:, None, None, ..., 0] - ex_t[:, :, :, None]
+        dy = axy[:, None, None, ..., 1] - ey_t[:, :, :, None]
+        # Broadphase: the agent's bounding circle against the ego's box (in its axes).
+        r_a = np.where(sel_ok, np.hypot(ahalf[..., 0], ahalf[..., 1]), -1e3)
+        r_a = r_a[:, None, None, :, None, None]
+        hx_t, hy_t = hx[:, :, :, None, :, None], hy[:, :, :, None, :, None]
+        near = np.abs(dx * hx_t + dy * hy_t) < ehalf[0] + r_a
+        near &= np.abs(dy * hx_t - dx * hy_t) < ehalf[1] + r_a
+        bi, pi, fi, ki, ti, ni = np.nonzero(near)
+        if bi.size:
+            hit = obb_overlap(
+                np.stack([ex_t[bi, pi, fi, ti, ni], ey_t[bi, pi, fi, ti, ni]], -1),
+                eyaw[bi, pi, fi, ti],
+                ehalf,
+                axy[bi, ki, ti, ni],
+                ayaw[bi, ki, ti, ni],
+                ahalf[bi, ki],
+            )
+            bi, pi, fi, ki, ti, ni = (x[hit] for x in (bi, pi, fi, ki, ti, ni))
+            # nuPlan's rules: no fault while stopped, none for a hit from behind (the agent
+            # more than 150 deg off the ego's heading, seen from the ego's centre).
+            rx = axy[bi, ki, ti, 0, 0] - cx[bi, pi, fi, ti]
+            ry = axy[bi, ki, ti, 0, 1] - cy[bi, pi, fi, ti]
+            along = rx * hx[bi, pi, fi, ti] + ry * hy[bi, pi, fi, ti]
+            behind = along < -np.cos(np.deg2rad(30.0)) * np.hypot(rx, ry)
+            fault = (ev[bi, pi, fi, ti] > 0.05) & ~behind
+            col = fault & (ni == 0)
+            every = max(cfg.ttc_every, 1)
+            ttc = fault & (ni > 0) & (ti % every == every - 1)
+            collided = np.zeros((b, p_count, f_count), dtype=bool)
+            collided[bi[col], pi[col], fi[col]] = True
+            # nuPlan tolerates one hit static object (x 0.5); the expert tolerates none.
+            collision_mult = np.where(collided, 0.0, 1.0)
+            np.minimum.at(first_hit, (bi[col], pi[col], fi[col]), t_s[ti[col]])
+            ttc_ok[bi[ttc], pi[ttc], fi[ttc]] = False
+        ttc_ok &= collision_mult > 0
+
+    multiplier = collision_mult * drivable * feasible
+    w = cfg.weights
+    weighted = (
+        w.progress * prog_score
+        + w.ttc * ttc_ok
+        + w.speed_limit * speed_score
+        + w.comfort * comfortable
+        + w.clearance * margin_score
+    ) / w.total
+    score = multiplier * weighted
+    horizon = cfg.score_horizon
+    fallback = np.minimum(first_hit, horizon) / horizon + 0.5 * drivable + 0.1 * weighted
+    return score, multiplier, progress, fallback
+
+
+def _collision_candidates(
+    s0: FloatArray,
+    paths: _Paths,
+    ag: _Agents,
+    inputs: PlannerInput,
+    vehicle: VehicleParams,
+    cfg: ExpertConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ``K`` agents nearest to any path's corridor within the scoring horizon.
+
+    Returns indices ``(B, K)`` and a validity mask ``(B, K)``.
+    """
+    b, a, mt = ag.s.shape
+    p_count = paths.d.shape[1]
+    n_bins = int(np.ceil((cfg.score_horizon + 1.0) / cfg.agent_dt)) + 1
+    n_bins = min(n_bins, mt)
+    taus = cfg.agent_dt * np.arange(n_bins)
+    s = ag.s[..., :n_bins]
+    sigma_max = cfg.path_ds * (cfg.path_samples - 1)
+    sig = np.clip(s - s0[:, None, None], 0.0, sigma_max)
+    d_p = uniform_interp(paths.d, cfg.path_ds, sig.reshape(b, 1, -1).repeat(p_count, 1))
+    rel_d = np.abs(ag.d[:, None, :, :n_bins] - d_p.reshape(b, p_count, a, n_bins)).min(1)
+    lat_gap = rel_d - ag.e_d[..., :n_bins] - 0.5 * vehicle.width
+    v0 = np.maximum(inputs.ego[:, EGO_V], 0.0)[:, None, None]
+    reach = v0 * taus + 0.5 * cfg.idm.a_max * taus**2 + 5.0
+    lo = s0[:, None, None] - vehicle.rear_overhang - 2.0
+    hi = s0[:, None, None] + vehicle.front_offset + reach
+    e_s = ag.e_s[..., :n_bins]
+    lon_gap = np.maximum(lo - (s + e_s), (s - e_s) - hi)
+    cost = (np.maximum(lat_gap, 0.0) + np.maximum(lon_gap, 0.0)).min(-1)
+    cost = np.where(ag.valid, cost, np.inf)
+    k = min(cfg.max_collision_agents, a)
+    order = np.argsort(cost, axis=1, kind="stable")[:, :k]
+    ok = np.take_along_axis(cost, order, 1) <= cfg.collision_broadphase
+    return order, ok
+
+
+# ----------------------------------------------------------------------------------------
+# The planner
+# ----------------------------------------------------------------------------------------
+
+
+def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> ExpertPlan:
+    """Plan all ``B`` scenarios of ``inputs``; see the module docstring for the method."""
+    cfg = config or ExpertConfig()
+    vehicle = inputs.vehicle
+    ego = np.asarray(inputs.ego, dtype=np.float64)
+    ego = np.where(np.isfinite(ego), ego, 0.0)
+    b = ego.shape[0]
+    guard = _guardrail_flags(inputs)
+    frame = RouteFrame.from_arrays(
+        np.asarray(inputs.ref_xy, dtype=np.float64),
+        np.asarray(inputs.ref_yaw, dtype=np.float64),
+        np.asarray(inputs.ref_s, dtype=np.float64),
+        np.asarray(inputs.ref_speed_limit, dtype=np.float64),
+        np.asarray(inputs.ref_left_clearance, dtype=np.float64),
+        np.asarray(inputs.ref_right_clearance, dtype=np.float64),
+        np.asarray(inputs.ref_valid, dtype=bool),
+        ego,
+        extra=guard,
+    )
+    s0, d0 = frame.project_ego(ego)
+    paths = _build_paths(frame, ego, s0, d0, vehicle, cfg, guard is not None)
+    ag = _agents_in_frame(inputs, frame, s0, cfg)
+    obs = _build_obstacles(inputs, frame, s0, paths, ag, vehicle, cfg)
+
+    p_count = len(cfg.lateral_offsets)
+    fr = np.asarray(cfg.speed_fractions, dtype=np.float64)
+    f_count = len(fr)
+    v0 = np.maximum(ego[:, EGO_V], 0.0)
+    a0 = np.clip(ego[:, EGO_A], -vehicle.max_decel, vehicle.max_accel)
+    shape = (b, p_count, f_count)
+    v_des = fr[None, None, :, None] * paths.envelope[:, :, None, :]  # (B, P, F, M)
+    prof = plan_idm_profile(
+        v0=np.broadcast_to(v0[:, None, None], shape),
+        a0=np.broadcast_to(a0[:, None, None], shape),
+        v_desired=v_des,
+        ds=cfg.path_ds,
+        obstacle_s=obs.s[:, :, None],
+        obstacle_ahead_s=obs.ahead[:, :, None],
+        obstacle_v=obs.v[:, :, None],
+        obstacle_on=obs.on[:, :, None],
+        obstacle_dt=cfg.agent_dt,
+        params=cfg.idm,
+        steps=TRAJECTORY_STEPS,
+        dt=DT,
+        front_offset=vehicle.front_offset,
+        stretch=paths.stretch[:, :, None, :],
+    )
+    score, mult, progress, fallback = _score(
+        inputs, frame, s0, paths, ag, prof.sigma, prof.v, prof.a, vehicle, cfg
+    )
+    flat_score = score.reshape(b, -1)
+    q = p_count * f_count
+    best = np.argmax(flat_score, axis=1)
+    offsets = np.repeat(np.asarray(cfg.lateral_offsets, dtype=np.float64), f_count)
+    centre = np.abs(offsets) < 1e-9
+    if centre.any():
+        centre_scores = np.where(centre[None, :], flat_score, -np.inf)
+        best_centre = np.argmax(centre_scores, axis=1)
+        rows = np.arange(b)
+        keep_centre = flat_score[rows, best] < flat_score[rows, best_centre] + cfg.offset_hysteresis
+        best = np.where(keep_centre, best_centre, best)
+    none_ok = flat_score.max(axis=1) <= 0.0
+    best = np.where(none_ok, np.argmax(fallback.reshape(b, -1), axis=1), best)
+
+    rows = np.arange(b)
+    p_idx = best // f_count
+    f_idx = best % f_count
+    sig = prof.sigma.reshape(b, q, -1)[rows, best]  # (B, 81)
+    spd = prof.v.reshape(b, q, -1)[rows, best]
+    acc = prof.a.reshape(b, q, -1)[rows, best]
+    pxy = paths.xy[rows, p_idx]  # (B, M, 2)
+    pyaw = paths.yaw[rows, p_idx]
+    xy = uniform_interp(pxy, cfg.path_ds, sig[:, 1:])
+    yaw = uniform_interp(pyaw, cfg.path_ds, sig[:, 1:])
+    poses = np.concatenate([xy, wrap_angle(yaw)[..., None]], -1)
+    return ExpertPlan(
+        poses=poses,
+        speed=spd,
+        accel=acc,
+        chosen=best,
+        offset=np.asarray(cfg.lateral_offsets, dtype=np.float64)[p_idx],
+        fraction=fr[f_idx],
+        scores=flat_score,
+        multiplier=mult.reshape(b, -1),
+        progress=progress.reshape(b, -1),
+        s0=s0,
+        d0=d0,
+        stop_light=obs.stop_light,
+        stop_crosswalk=obs.stop_crosswalk,
+        yielding=obs.yielding,
+    )
+
+
+def _guardrail_flags(inputs: PlannerInput) -> tuple[FloatArray, FloatArray] | None:
+    """``ref_guardrail_left/right (B, N)`` if the inputs carry them (``PlannerInput`` does not
+    yet; ``RouteReference`` has ``guardrail_left/right``)."""
+    gl = getattr(inputs, "ref_guardrail_left", None)
+    gr = getattr(inputs, "ref_guardrail_right", None)
+    if gl is None or gr is None:
+        return None
+    return np.asarray(gl, dtype=np.float64), np.asarray(gr, dtype=np.float64)
+
+
+class ExpertPlanner(Planner):
+    """The "human driver": PDM-Closed style proposals and scoring, adapted to a 12 m bus."""
+
+    name = "expert"
+    may_see_future = False
+
+    def __init__(self, config: ExpertConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or ExpertConfig()
+
+    def plan(self, inputs: PlannerInput) -> ExpertPlan:
+        """The full decision (poses, chosen proposal, scores) for ``inputs``."""
+        return plan_expert(inputs, self.config)
+
+    def compute_planner_trajectories(self, inputs: PlannerInput) -> FloatArray:
+        return plan_expert(inputs, self.config).poses

@@ -1,0 +1,247 @@
+"""Intelligent Driver Model profiles along a path, vectorised over any leading axes.
+
+Pure functions shared by the expert planner and the safety driver:
+
+- ``idm_acceleration``: the IDM law (Treiber et al. 2000) with the free-road braking capped
+  at the comfortable deceleration, so a lower desired speed is approached gently.
+- ``speed_envelope``: a speed-limit profile along a path turned into the highest speed from
+  which every later limit can still be met at a comfortable deceleration (look-ahead).
+- ``plan_idm_profile``: forward simulation of an IDM follower along a path with
+  time-dependent obstacles (agents, virtual stop points), jerk-limited, never reversing.
+- ``time_to_cover``: time to drive a distance from ``v0`` at full acceleration (gap checks).
+
+Units: m, s, m/s, m/s^2, m/s^3. Positions are arc lengths ``sigma`` (m) along the path,
+sampled on a uniform grid ``0, ds, 2 ds, ...`` where a profile is given per sample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dtccl.geometry import FloatArray
+
+
+@dataclass(frozen=True)
+class IDMParams:
+    """IDM and actuation parameters sized for a 12 m city bus.
+
+    ``a_max`` and ``b_comf`` are IDM's a and b; ``headway`` is T; ``min_gap`` the standstill
+    distance from the front bumper to the obstacle; ``decel_limit`` the hardest braking used
+    in normal driving, ``emergency_decel`` when IDM asks for more; ``jerk_up`` /
+    ``jerk_down`` limit how fast the acceleration command may rise / fall, ``jerk_emergency``
+    replaces ``jerk_down`` when IDM asks for more than ``decel_limit``; ``stop_tau`` makes the
+    last metres of a stop an exponential approach (decel <= v / stop_tau + 0.05) so the bus
+    comes to rest without a jerk spike. ``kinematic_margin`` caps IDM's over-reaction when it
+    brakes harder than ``b_comf``: the braking is limited to ``kinematic_margin`` times the
+    constant deceleration that reaches the leader's speed at its target gap
+    (``min_gap + headway * v_lead``); 0 disables it.
+    """
+
+    a_max: float = 1.1
+    b_comf: float = 2.0
+    headway: float = 1.5
+    min_gap: float = 2.5
+    delta: float = 4.0
+    decel_limit: float = 3.5
+    emergency_decel: float = 6.0
+    jerk_up: float = 1.5
+    jerk_down: float = 2.5
+    jerk_emergency: float = 12.0
+    stop_tau: float = 0.8
+    kinematic_margin: float = 1.25
+
+    def __post_init__(self) -> None:
+        for name in ("a_max", "b_comf", "headway", "decel_limit", "emergency_decel"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"IDMParams.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("min_gap", "jerk_up", "jerk_down", "jerk_emergency", "stop_tau"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"IDMParams.{name} must be >= 0, got {getattr(self, name)}")
+        if self.emergency_decel < self.decel_limit:
+            raise ValueError(
+                f"IDMParams.emergency_decel ({self.emergency_decel}) must be >= decel_limit "
+                f"({self.decel_limit})"
+            )
+
+
+def idm_acceleration(
+    v: FloatArray,
+    v_desired: FloatArray,
+    gap: FloatArray,
+    v_lead: FloatArray,
+    has_lead: np.ndarray,
+    params: IDMParams,
+) -> FloatArray:
+    """IDM acceleration (m/s^2), all arguments broadcast together.
+
+    ``gap`` (m) is front bumper to the leader's rear (virtual stop: to the stop point plus
+    ``min_gap``); where ``has_lead`` is False only the free-road term acts. The free-road
+    term ``a (1 - (v / v0)^delta)`` is capped below at ``-b_comf``; the result is clipped to
+    ``[-emergency_decel, a_max]``.
+
+    IDM brakes harder than needed when a leader appears at a short but sufficient distance
+    (a light seen late, a cut-in): where it asks for more than ``b_comf`` and the
+    constant-deceleration stop ``a_kin = -(v - v_lead)^2 / (2 (gap - target gap))`` is mild,
+    the braking is capped at ``kinematic_margin * a_kin`` (in the spirit of Treiber and
+    Kesting's ACC model, which blends IDM with a constant-acceleration heuristic).
+    """
+    p = params
+    v0 = np.maximum(v_desired, 0.1)
+    free = np.maximum(p.a_max * (1.0 - (np.maximum(v, 0.0) / v0) ** p.delta), -p.b_comf)
+    dv = v - v_lead
+    s_star = p.min_gap + np.maximum(
+        0.0, v * p.headway + v * dv / (2.0 * np.sqrt(p.a_max * p.b_comf))
+    )
+    inter = -p.a_max * (s_star / np.maximum(gap, 0.1)) ** 2
+    acc = free + np.where(has_lead, inter, 0.0)
+    if p.kinematic_margin > 0:
+        avail = gap - p.min_gap - np.maximum(v_lead, 0.0) * p.headway
+        closing = np.maximum(dv, 0.0)
+        a_kin = -p.kinematic_margin * closing**2 / (2.0 * np.maximum(avail, 1e-3))
+        relief = has_lead & (avail > 0.5) & (acc < -p.b_comf) & (a_kin > -p.decel_limit)
+        acc = np.where(relief, np.maximum(acc, a_kin), acc)
+    return np.clip(acc, -p.emergency_decel, p.a_max)
+
+
+def speed_envelope(v_limit: FloatArray, ds: float, decel: float) -> FloatArray:
+    """Look-ahead speed profile ``(..., M)`` from limits ``(..., M)`` on a uniform grid.
+
+    ``env[i] = min_{j >= i} sqrt(v_limit[j]^2 + 2 decel (j - i) ds)``: the fastest speed at
+    sample ``i`` from which all later limits are met braking at ``decel`` (m/s^2).
+    """
+    pos = ds * np.arange(v_limit.shape[-1], dtype=np.float64)
+    energy = v_limit**2 + 2.0 * decel * pos
+    future_min = np.flip(np.minimum.accumulate(np.flip(energy, -1), axis=-1), -1)
+    return np.sqrt(np.maximum(future_min - 2.0 * decel * pos, 0.0))
+
+
+def time_to_cover(distance: FloatArray, v0: FloatArray, a: float, v_cap: FloatArray) -> FloatArray:
+    """Time (s) to drive ``distance`` (m) from ``v0`` accelerating at ``a`` up to ``v_cap``."""
+    distance = np.maximum(distance, 0.0)
+    v0 = np.maximum(v0, 0.0)
+    v_cap = np.maximum(np.maximum(v_cap, v0), 0.1)
+    t_acc = (v_cap - v0) / a
+    d_acc = v0 * t_acc + 0.5 * a * t_acc**2
+    t_in_acc = (np.sqrt(v0**2 + 2.0 * a * distance) - v0) / a
+    return np.where(distance <= d_acc, t_in_acc, t_acc + (distance - d_acc) / v_cap)
+
+
+@dataclass(frozen=True)
+class IDMProfile:
+    """A simulated profile: ``sigma``, ``v``, ``a`` are ``(..., T + 1)`` at ``t = k dt``,
+    ``k = 0..T`` (``k = 0`` is the current state); ``gap`` and ``closing`` ``(..., T)`` are the
+    gap to the IDM leader (inf if none) and the closing speed at each step's start."""
+
+    sigma: FloatArray
+    v: FloatArray
+    a: FloatArray
+    gap: FloatArray
+    closing: FloatArray
+
+
+def plan_idm_profile(
+    v0: FloatArray,
+    a0: FloatArray,
+    v_desired: FloatArray,
+    ds: float,
+    obstacle_s: FloatArray,
+    obstacle_ahead_s: FloatArray,
+    obstacle_v: FloatArray,
+    obstacle_on: np.ndarray,
+    obstacle_dt: float,
+    params: IDMParams,
+    steps: int,
+    dt: float,
+    front_offset: float,
+    stretch: FloatArray | None = None,
+) -> IDMProfile:
+    """Simulate an IDM follower along a path for ``steps`` steps of ``dt`` seconds.
+
+    Shapes (``...`` = any leading axes, e.g. ``(B, P)`` scenarios x proposals):
+    - ``v0, a0 (...)``: current speed and acceleration of the rear axle
+    - ``v_desired (..., M)``: desired speed per path sample (grid ``ds``); indexed at the
+      current rear-axle position
+    - obstacles ``(..., J, Mt)`` at times ``m * obstacle_dt``: ``obstacle_s`` the arc length
+      of the leader's rear (a virtual stop point ``p`` enters as ``p + min_gap`` so the front
+      bumper comes to rest at ``p``), ``obstacle_ahead_s`` the rear-axle
+      arc length beyond which the obstacle no longer counts (it is behind the bus),
+      ``obstacle_v`` its speed along the path, ``obstacle_on`` whether it is present
+    - ``stretch (..., M)``: optional d(path length)/d(sigma) per sample (lateral offsets on
+      curves); positions are ``sigma`` and speeds are along the path
+
+    Each step: nearest present obstacle ahead -> IDM -> clip -> stop smoothing -> jerk limit
+    relative to the previous command (starting from ``a0``) -> integrate, never reversing.
+    """
+    p = params
+    v0 = np.asarray(v0, dtype=np.float64)
+    lead = np.broadcast_shapes(v0.shape, np.shape(a0))
+    r = int(np.prod(lead, dtype=np.int64))
+    rr = np.arange(r)
+    v = np.maximum(np.broadcast_to(v0, lead).reshape(r), 0.0)
+    a_prev = np.broadcast_to(np.asarray(a0, dtype=np.float64), lead).reshape(r).copy()
+    sigma = np.zeros(r)
+    j_count, mt = obstacle_s.shape[-2:]
+
+    def _bins(x: np.ndarray) -> np.ndarray:  # (..., J, Mt) -> (Mt, R, J)
+        x = np.broadcast_to(x, (*lead, j_count, mt)).reshape(r, j_count, mt)
+        return np.ascontiguousarray(np.moveaxis(x, -1, 0))
+
+    o_s_b, o_ahead_b = _bins(obstacle_s), _bins(obstacle_ahead_s)
+    o_v_b, o_on_b = _bins(obstacle_v), _bins(obstacle_on)
+    m_samples = v_desired.shape[-1]
+    v_des_f = np.broadcast_to(v_desired, (*lead, m_samples)).reshape(r, m_samples)
+    jac_f = None
+    if stretch is not None:
+        jac_f = np.broadcast_to(stretch, (*lead, m_samples)).reshape(r, m_samples)
+    inv_ds = 1.0 / ds
+    out_s = np.empty((steps + 1, r))
+    out_v = np.empty((steps + 1, r))
+    out_a = np.empty((steps + 1, r))
+    gaps = np.empty((steps, r))
+    closes = np.empty((steps, r))
+    out_s[0], out_v[0], out_a[0] = sigma, v, a_prev
+    up = p.jerk_up * dt
+    for k in range(steps):
+        u = k * dt / obstacle_dt
+        m = min(int(np.floor(u + 1e-9)), mt - 1)
+        m1 = min(m + 1, mt - 1)
+        w = min(max(u - m, 0.0), 1.0) if m1 > m else 0.0
+        o_s = o_s_b[m] + w * (o_s_b[m1] - o_s_b[m]) if w else o_s_b[m]
+        o_ahead = o_ahead_b[m] + w * (o_ahead_b[m1] - o_ahead_b[m]) if w else o_ahead_b[m]
+        # Per-sample lookups at the current position (uniform grid).
+        x = sigma * inv_ds
+        i = np.minimum(x.astype(np.int64), m_samples - 2)
+        f = x - i
+        v_des = v_des_f[rr, i] + f * (v_des_f[rr, i + 1] - v_des_f[rr, i])
+        jac = 1.0 if jac_f is None else jac_f[rr, i] + f * (jac_f[rr, i + 1] - jac_f[rr, i])
+        sig_c = sigma[:, None]
+        on = o_on_b[m] & (o_ahead > sig_c)
+        gap_all = np.where(on, (o_s - sig_c) * np.reshape(jac, (-1, 1)), np.inf)
+        j = np.argmin(gap_all, axis=-1)
+        gap = gap_all[rr, j] - front_offset
+        has = np.isfinite(gap)
+        v_lead = np.where(has, o_v_b[m][rr, j], 0.0)
+        a_idm = idm_acceleration(v, v_des, np.where(has, gap, 1e6), v_lead, has, p)
+        emergency = a_idm < -p.decel_limit
+        # Normal braking: no harder than decel_limit, exponential in the last metres of a
+        # stop (no jerk spike at standstill); emergencies keep IDM's value.
+        soft = np.maximum(a_idm, np.maximum(-p.decel_limit, -(v / p.stop_tau) - 0.05))
+        a_cmd = np.where(emergency, a_idm, soft)
+        down = np.where(emergency, p.jerk_emergency, p.jerk_down) * dt
+        a_cmd = np.minimum(np.maximum(a_cmd, a_prev - down), a_prev + up)
+        v_new = np.maximum(v + a_cmd * dt, 0.0)
+        a_prev = (v_new - v) / dt
+        sigma = sigma + 0.5 * (v + v_new) * dt / jac
+        gaps[k] = gap
+        closes[k] = np.where(has, v - v_lead, 0.0)
+        v = v_new
+        out_s[k + 1], out_v[k + 1], out_a[k + 1] = sigma, v, a_prev
+
+    def _out(x: np.ndarray) -> np.ndarray:
+        return np.moveaxis(x, 0, -1).reshape(*lead, x.shape[0])
+
+    return IDMProfile(
+        sigma=_out(out_s), v=_out(out_v), a=_out(out_a), gap=_out(gaps), closing=_out(closes)
+    )

@@ -1,0 +1,339 @@
+"""The stateless, batched closed-loop simulator.
+
+``reset(scenarios) -> SimState``, ``step(state, trajectories) -> SimState`` and
+``rollout(planner, scenarios)`` run many scenarios in lockstep with numpy. The simulator
+object holds configuration only (vehicle, dynamics, tracker, IDM parameters); every bit of
+changing state lives in the frozen ``SimState`` that ``step`` returns anew.
+
+Per step (10 Hz), as in nuPlan: the planner returns an 80 x 0.1 s trajectory, the LQR
+tracker turns it into (accel, steer rate), the kinematic bicycle moves the bus; agents either
+replay their log (non-reactive) or drive with IDM along their paths (reactive); pedestrians
+and static objects are always open loop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from dtccl.geometry import FloatArray
+from dtccl.planners.interface import Planner, PlannerInput
+from dtccl.sim.agents import IDMParams, Obstacles, idm_step, path_pose
+from dtccl.sim.batch import ScenarioBatch, batch_scenarios
+from dtccl.sim.dynamics import KinematicBicycle
+from dtccl.sim.tracker import LQRTracker
+from dtccl.vehicle import BUS, VehicleParams, footprint_center
+from dtccl.world.map_types import LIGHT_UNKNOWN
+from dtccl.world.scenario import AGENT_BICYCLE, AGENT_VEHICLE, PATH_STEP, Scenario
+
+
+@dataclass(frozen=True)
+class SimState:
+    """Everything that changes during a run, batched over ``B`` (``H`` = history frames).
+
+    - ``frame``: index into the scenarios' time axis of "now"
+    - ``ego (B, 6)``, ``ego_history (B, H + 1, 6)`` (last = now)
+    - ``agent_xy (B, A, 2)``, ``agent_yaw``, ``agent_speed``, ``agent_valid (B, A)``,
+      ``agent_s (B, A)`` arc length along the agent's path (reactive mode)
+    - ``agent_history_xy (B, A, H + 1, 2)``, ``agent_history_yaw``, ``agent_history_valid``
+    """
+
+    batch: ScenarioBatch
+    frame: int
+    reactive: bool
+    ego: FloatArray
+    ego_history: FloatArray
+    agent_xy: FloatArray
+    agent_yaw: FloatArray
+    agent_speed: FloatArray
+    agent_valid: np.ndarray
+    agent_s: FloatArray
+    agent_history_xy: FloatArray
+    agent_history_yaw: FloatArray
+    agent_history_valid: np.ndarray
+
+    @property
+    def time_s(self) -> float:
+        return self.frame * self.batch.dt
+
+    @property
+    def done(self) -> bool:
+        return self.frame >= self.batch.num_frames - 1
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    """A closed-loop run from frame ``start_frame`` to the end (``F`` = frames incl. start).
+
+    ``ego (B, F, 6)``; ``agent_xy (B, A, F, 2)``, ``agent_yaw``, ``agent_speed``,
+    ``agent_valid (B, A, F)``; ``plans (B, F - 1, 80, 3)`` when kept, else ``None``.
+    """
+
+    batch: ScenarioBatch
+    start_frame: int
+    ego: FloatArray
+    agent_xy: FloatArray
+    agent_yaw: FloatArray
+    agent_speed: FloatArray
+    agent_valid: np.ndarray
+    plans: FloatArray | None = None
+
+
+def _project_on_paths(batch: ScenarioBatch, xy: FloatArray) -> FloatArray:
+    """Arc length ``(B, A)`` of each agent position ``(B, A, 2)`` projected on its path.
+
+    Nearest path point, then refined along the local path direction, so a run restarted from
+    a logged frame continues from the exact arc length rather than a 0.5 m grid point.
+    """
+    d = np.linalg.norm(batch.path_xy - xy[:, :, None, :], axis=-1)  # (B, A, P)
+    p = batch.path_xy.shape[2]
+    d = np.where(np.arange(p)[None, None] < batch.path_len[..., None], d, np.inf)
+    i = np.argmin(d, axis=-1)
+    last = np.maximum(batch.path_len - 1, 1)
+    i0 = np.minimum(i, last - 1)
+    idx0 = np.repeat(i0[..., None, None], 2, -1)
+    p0 = np.take_along_axis(batch.path_xy, idx0, 2)[..., 0, :]
+    p1 = np.take_along_axis(batch.path_xy, idx0 + 1, 2)[..., 0, :]
+    seg = p1 - p0
+    t = np.sum((xy - p0) * seg, -1) / np.maximum(np.sum(seg * seg, -1), 1e-12)
+    s = (i0 + np.clip(t, -1.0, 1.0)) * PATH_STEP
+    return np.maximum(s, 0.0)
+
+
+@dataclass(frozen=True)
+class Simulator:
+    """Configuration of the closed loop; methods are pure functions of their arguments."""
+
+    vehicle: VehicleParams = BUS
+    idm: IDMParams = field(default_factory=IDMParams)
+    dynamics: KinematicBicycle = field(init=False, repr=False, compare=False)
+    tracker: LQRTracker = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        # Built once from ``vehicle``; both are configuration, not state.
+        object.__setattr__(self, "dynamics", KinematicBicycle(self.vehicle))
+        object.__setattr__(self, "tracker", LQRTracker(self.vehicle))
+
+    def reset(
+        self,
+        scenarios: Sequence[Scenario] | ScenarioBatch,
+        *,
+        reactive: bool = False,
+        start_frame: int | None = None,
+    ) -> SimState:
+        """Initial state at ``start_frame`` (default: the scenarios' ``history_steps``)."""
+        batch = scenarios if isinstance(scenarios, ScenarioBatch) else batch_scenarios(scenarios)
+        f = batch.history_steps if start_frame is None else start_frame
+        if not 0 <= f < batch.num_frames - 1:
+            raise ValueError(f"start_frame {f} outside [0, {batch.num_frames - 1})")
+        h = batch.history_steps
+        lo = max(0, f - h)
+        pad = h - (f - lo)  # frames before the log starts: repeat the first one, invalid
+
+        def window(x: np.ndarray, axis: int) -> np.ndarray:
+            w = np.take(x, np.arange(lo, f + 1), axis=axis)
+            if pad:
+                first = np.take(w, [0], axis=axis)
+                w = np.concatenate([np.repeat(first, pad, axis=axis), w], axis=axis)
+            return w
+
+        hist_valid = window(batch.log_valid, 2)
+        if pad:
+            hist_valid[:, :, :pad] = False
+        xy = batch.log_xy[:, :, f]
+        return SimState(
+            batch=batch,
+            frame=f,
+            reactive=reactive,
+            ego=batch.ego_log[:, f].copy(),
+            ego_history=window(batch.ego_log, 1),
+            agent_xy=xy.copy(),
+            agent_yaw=batch.log_yaw[:, :, f].copy(),
+            agent_speed=batch.log_speed[:, :, f].copy(),
+            agent_valid=batch.log_valid[:, :, f].copy(),
+            agent_s=_project_on_paths(batch, xy),
+            agent_history_xy=window(batch.log_xy, 2),
+            agent_history_yaw=window(batch.log_yaw, 2),
+            agent_history_valid=hist_valid,
+        )
+
+    def planner_input(self, state: SimState, *, with_future: bool = False) -> PlannerInput:
+        """What a planner may see now (the future only when ``with_future``)."""
+        b = state.batch
+        rows = b.stop_light_route
+        lights_now = b.light_states[:, :, state.frame]
+        stop_state = np.where(
+            rows >= 0,
+            np.take_along_axis(lights_now, np.maximum(rows, 0), axis=1),
+            LIGHT_UNKNOWN,
+        )
+        return PlannerInput(
+            ego=state.ego,
+            ego_history=state.ego_history,
+            agent_xy=state.agent_xy,
+            agent_yaw=state.agent_yaw,
+            agent_speed=state.agent_speed,
+            agent_valid=state.agent_valid,
+            agent_size=b.agent_size,
+            agent_kind=b.agent_kind,
+            agent_history_xy=state.agent_history_xy,
+            agent_history_yaw=state.agent_history_yaw,
+            agent_history_valid=state.agent_history_valid,
+            ref_xy=b.ref_xy,
+            ref_yaw=b.ref_yaw,
+            ref_s=b.ref_s,
+            ref_speed_limit=b.ref_speed_limit,
+            ref_left_clearance=b.ref_left_clearance,
+            ref_right_clearance=b.ref_right_clearance,
+            ref_valid=b.ref_valid,
+            stop_s=b.stop_s_route,
+            stop_state=stop_state,
+            crosswalk_s=b.crosswalk_s,
+            bus_stop_s=b.bus_stop_s,
+            time_s=state.time_s,
+            vehicle=self.vehicle,
+            scenario_ids=b.scenario_ids,
+            future=b if with_future else None,
+        )
+
+    def step(self, state: SimState, trajectories: FloatArray) -> SimState:
+        """Advance every scenario by one frame, the ego tracking ``trajectories (B, 80, 3)``."""
+        if state.done:
+            raise ValueError(f"scenarios are over: frame {state.frame} is the last")
+        b = state.batch
+        dt = b.dt
+        actions = self.tracker.track(state.ego, trajectories, dt)
+        ego = self.dynamics.forward(state.ego, actions, dt)
+        nxt = state.frame + 1
+
+        log_xy = b.log_xy[:, :, nxt]
+        log_yaw = b.log_yaw[:, :, nxt]
+        log_speed = b.log_speed[:, :, nxt]
+        log_valid = b.log_valid[:, :, nxt]
+        if state.reactive:
+            xy, yaw, speed, valid, s = self._step_reactive(state, ego)
+            use_idm = b.reactive
+            xy = np.where(use_idm[..., None], xy, log_xy)
+            yaw = np.where(use_idm, yaw, log_yaw)
+            speed = np.where(use_idm, speed, log_speed)
+            valid = np.where(use_idm, valid, log_valid)
+        else:
+            xy, yaw, speed, valid, s = log_xy, log_yaw, log_speed, log_valid, state.agent_s
+
+        def roll(hist: np.ndarray, new: np.ndarray, axis: int) -> np.ndarray:
+            return np.concatenate([np.delete(hist, 0, axis=axis), np.expand_dims(new, axis)], axis)
+
+        return replace(
+            state,
+            frame=nxt,
+            ego=ego,
+            ego_history=roll(state.ego_history, ego, 1),
+            agent_xy=xy,
+            agent_yaw=yaw,
+            agent_speed=speed,
+            agent_valid=valid,
+            agent_s=s,
+            agent_history_xy=roll(state.agent_history_xy, xy, 2),
+            agent_history_yaw=roll(state.agent_history_yaw, yaw, 2),
+            agent_history_valid=roll(state.agent_history_valid, valid, 2),
+        )
+
+    def _step_reactive(
+        self, state: SimState, ego_next: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, np.ndarray, FloatArray]:
+        b = state.batch
+        bs, a = state.agent_s.shape
+        # Obstacles: all agents as they are now, plus the bus (its footprint centre).
+        ego_c, ego_yaw = footprint_center(state.ego, self.vehicle)
+        obs = Obstacles(
+            xy=np.concatenate([state.agent_xy, ego_c[:, None]], 1),
+            yaw=np.concatenate([state.agent_yaw, ego_yaw[:, None]], 1),
+            speed=np.concatenate([state.agent_speed, state.ego[:, None, 3]], 1),
+            length=np.concatenate([b.agent_size[..., 0], np.full((bs, 1), self.vehicle.length)], 1),
+            width=np.concatenate([b.agent_size[..., 1], np.full((bs, 1), self.vehicle.width)], 1),
+            valid=np.concatenate([state.agent_valid, np.ones((bs, 1), bool)], 1),
+            is_vehicle=np.concatenate(
+                [np.isin(b.agent_kind, (AGENT_VEHICLE, AGENT_BICYCLE)), np.ones((bs, 1), bool)],
+                1,
+            ),
+        )
+        lights_now = b.light_states[:, :, state.frame]  # (B, L)
+        rows = np.maximum(b.stop_light, 0).reshape(bs, -1)
+        stop_state = np.take_along_axis(lights_now, rows, axis=1).reshape(b.stop_light.shape)
+        stop_state = np.where(b.stop_light >= 0, stop_state, LIGHT_UNKNOWN)
+        active = b.reactive & state.agent_valid
+        s, v, _ = idm_step(
+            s=state.agent_s,
+            v=state.agent_speed,
+            active=active,
+            path_xy=b.path_xy,
+            path_len=b.path_len,
+            desired_speed=b.desired_speed,
+            length=b.agent_size[..., 0],
+            width=b.agent_size[..., 1],
+            stop_s=b.stop_s,
+            stop_state=stop_state,
+            yield_s=b.yield_s,
+            obstacles=obs,
+            self_index=np.broadcast_to(np.arange(a), (bs, a)),
+            dt=b.dt,
+            params=self.idm,
+        )
+        xy, yaw = path_pose(b.path_xy, b.path_len, s)
+        # An agent that reaches the end of its path leaves the scene.
+        end = (b.path_len - 1) * PATH_STEP
+        valid = state.agent_valid & (s < end - 0.5)
+        xy = np.where(active[..., None], xy, state.agent_xy)
+        yaw = np.where(active, yaw, state.agent_yaw)
+        return xy, yaw, v, valid, s
+
+    def rollout(
+        self,
+        planner: Planner,
+        scenarios: Sequence[Scenario] | ScenarioBatch,
+        *,
+        reactive: bool = False,
+        start_frame: int | None = None,
+        keep_plans: bool = False,
+        progress: bool = False,
+        desc: str = "closed loop",
+    ) -> RolloutResult:
+        """Run ``planner`` in closed loop from ``start_frame`` to the scenarios' last frame."""
+        state = self.reset(scenarios, reactive=reactive, start_frame=start_frame)
+        start = state.frame
+        ego, axy, ayaw, aspd, aval = (
+            [state.ego],
+            [state.agent_xy],
+            [state.agent_yaw],
+            [state.agent_speed],
+            [state.agent_valid],
+        )
+        plans = []
+        steps = range(state.batch.num_frames - 1 - start)
+        if progress:
+            from tqdm import tqdm
+
+            steps = tqdm(steps, desc=desc, unit="step", leave=False)
+        for _ in steps:
+            inputs = self.planner_input(state, with_future=planner.may_see_future)
+            traj = planner.compute_trajectories(inputs)
+            if keep_plans:
+                plans.append(traj)
+            state = self.step(state, traj)
+            ego.append(state.ego)
+            axy.append(state.agent_xy)
+            ayaw.append(state.agent_yaw)
+            aspd.append(state.agent_speed)
+            aval.append(state.agent_valid)
+        return RolloutResult(
+            batch=state.batch,
+            start_frame=start,
+            ego=np.stack(ego, 1),
+            agent_xy=np.stack(axy, 2),
+            agent_yaw=np.stack(ayaw, 2),
+            agent_speed=np.stack(aspd, 2),
+            agent_valid=np.stack(aval, 2),
+            plans=np.stack(plans, 1) if keep_plans else None,
+        )

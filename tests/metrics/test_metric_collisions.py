@@ -1,0 +1,219 @@
+"""no_ego_at_fault_collisions and time_to_collision_within_bound on hand-built scenes.
+
+Geometry (see metric_scenes): rear axle at (x, y); the bus footprint spans
+x in [x - 3.4, x + 8.6], y in [y - 1.275, y + 1.275]. A car is 4.5 x 1.8 m (half 2.25 x 0.9).
+Ego at 5 m/s moves 0.5 m per frame. Lanes: L0 y in [-1.75, 1.75], L1 y in [1.75, 5.25].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from metric_scenes import agent, constant_speed, ego_states, make_input, two_lane_road
+
+from dtccl.metrics import build_context, evaluate_run
+from dtccl.metrics.no_ego_at_fault_collisions import (
+    ACTIVE_LATERAL,
+    ACTIVE_REAR,
+    STOPPED_EGO,
+    STOPPED_TRACK,
+    find_collisions,
+    no_ego_at_fault_collisions,
+)
+from dtccl.metrics.time_to_collision_within_bound import (
+    time_to_collision,
+    time_to_collision_within_bound,
+)
+from dtccl.world.scenario import AGENT_PEDESTRIAN, AGENT_STATIC
+
+
+@pytest.fixture(scope="module")
+def road():
+    return two_lane_road()
+
+
+def _collisions(inp):
+    ctx = build_context(inp)
+    return ctx, find_collisions(inp, ctx), no_ego_at_fault_collisions(inp, ctx)
+
+
+def test_stopped_track_rear_end_is_at_fault(road):
+    # Ego at 5 m/s from x = 0: bumper at 8.6 + 0.5 t. Stopped car centred at x = 14.1 ->
+    # its rear at 14.1 - 2.25 = 11.85. Overlap iff 8.6 + 0.5 t > 11.85 <=> t > 6.5 -> frame 7.
+    # (Scenes avoid exact touching at a frame: floating point would decide it.)
+    t = 12
+    inp = make_input(constant_speed(t, 5.0), road, agents=[agent(t, 14.1, 0.0, speed=0.0)])
+    _, events, res = _collisions(inp)
+    assert [(e.agent, e.frame, e.collision_type, e.at_fault) for e in events] == [
+        (0, 7, STOPPED_TRACK, True)
+    ]
+    assert res.value == 0.0  # one vehicle: max(0, 1 - 1 / (0 + 1)) = 0
+    assert res.details["at_fault_counts"] == {"vehicle": 1, "vru": 0, "object": 0}
+    assert evaluate_run(inp).score == 0.0
+
+
+def test_stopped_ego_hit_from_behind_is_not_at_fault(road):
+    # Ego stands at x = 0 (rear bumper at -3.4). Car at 5 m/s, centre -7.4 + 0.5 t -> front
+    # at -5.15 + 0.5 t. Overlap iff -5.15 + 0.5 t > -3.4 <=> t > 3.5 -> frame 4; ego speed 0.
+    t = 12
+    tt = np.arange(t)
+    inp = make_input(
+        ego_states(np.zeros(t)), road, agents=[agent(t, -7.4 + 0.5 * tt, 0.0, speed=5.0)]
+    )
+    _, events, res = _collisions(inp)
+    assert [(e.frame, e.collision_type, e.at_fault) for e in events] == [(4, STOPPED_EGO, False)]
+    assert res.value == 1.0
+
+
+def test_moving_ego_rear_ended_is_active_rear(road):
+    # Ego at 1 m/s (0.1 m/frame, rear bumper at -3.4 + 0.1 t); car at 5 m/s behind, front at
+    # -5.15 + 0.5 t. Overlap iff 0.4 t > 1.75 <=> t > 4.375 -> frame 5. The car centre
+    # is straight behind the rear axle: relative angle 180 deg > 150 -> active rear, no fault.
+    t = 12
+    tt = np.arange(t)
+    inp = make_input(
+        constant_speed(t, 1.0), road, agents=[agent(t, -7.4 + 0.5 * tt, 0.0, speed=5.0)]
+    )
+    _, events, res = _collisions(inp)
+    assert [(e.frame, e.collision_type, e.at_fault) for e in events] == [(5, ACTIVE_REAR, False)]
+    assert res.value == 1.0
+
+
+def test_lateral_collision_while_changing_lanes_is_at_fault(road):
+    # Ego at 5 m/s drifting left: y_t = 1.0 + 0.05 t (yaw 0). Car alongside in L1: centre
+    # (x_t + 3, 3.5), right side y = 2.6, x in [x_t + 0.75, x_t + 5.25] (inside the bus's
+    # x-range, behind its bumper at x_t + 8.6). Overlap iff y_t + 1.275 > 2.6 <=> t > 6.5 ->
+    # frame 7 (y = 1.35). Then the bus's left corners (y = 2.625) are in L1 only and its right
+    # corners (y = 0.075) in L0 only: in two lanes, not within them -> lateral, at fault.
+    # Relative angle from the rear axle: atan2(3.5 - 1.35, 3) = 35.6 deg: not behind.
+    t = 20
+    tt = np.arange(t)
+    ego = ego_states(0.5 * tt, 1.0 + 0.05 * tt, 0.0, 5.0)
+    inp = make_input(ego, road, agents=[agent(t, 3.0 + 0.5 * tt, 3.5, speed=5.0)])
+    ctx, events, res = _collisions(inp)
+    assert [(e.frame, e.collision_type, e.at_fault) for e in events] == [(7, ACTIVE_LATERAL, True)]
+    assert ctx.multiple_lanes[7] and not ctx.within_lanes[7]
+    assert res.value == 0.0
+
+
+def test_car_side_swiping_a_bus_that_keeps_its_lane_is_not_at_fault(road):
+    # Bus centred in L0 (corners y = +-1.275, all in L0). Car at x_t + 3 drifting right:
+    # y_c = 3.5 - 0.1 t, right side y_c - 0.9. Overlap iff y_c - 0.9 < 1.275 <=> t > 13.25 ->
+    # frame 14. Lateral, ego within its lane -> not at fault.
+    t = 20
+    tt = np.arange(t)
+    inp = make_input(
+        constant_speed(t, 5.0), road, agents=[agent(t, 3.0 + 0.5 * tt, 3.5 - 0.1 * tt, speed=5.0)]
+    )
+    ctx, events, res = _collisions(inp)
+    assert [(e.frame, e.collision_type, e.at_fault) for e in events] == [
+        (14, ACTIVE_LATERAL, False)
+    ]
+    assert ctx.within_lanes.all()
+    assert res.value == 1.0
+
+
+def _cone(t, x, y):
+    return agent(t, x, y, speed=0.0, size=(0.5, 0.5), kind=AGENT_STATIC)
+
+
+def test_static_cone_once_is_half_twice_is_zero(road):
+    # Cone 1 at x = 10.95 (rear 10.7): 8.6 + 0.5 t > 10.7 <=> t > 4.2 -> frame 5.
+    # Cone 2 at x = 13.95, y = 0.5 (rear 13.7): t > 10.2 -> frame 11. Both stopped tracks.
+    # Objects allow one: 1 cone -> 1 - 1/2 = 0.5; 2 cones -> max(0, 1 - 2/2) = 0.
+    t = 15
+    one = make_input(constant_speed(t, 5.0), road, agents=[_cone(t, 10.95, 0.0)])
+    two = make_input(
+        constant_speed(t, 5.0), road, agents=[_cone(t, 10.95, 0.0), _cone(t, 13.95, 0.5)]
+    )
+    _, ev1, r1 = _collisions(one)
+    _, ev2, r2 = _collisions(two)
+    assert [(e.frame, e.collision_type) for e in ev1] == [(5, STOPPED_TRACK)]
+    assert [(e.frame, e.collision_type) for e in ev2] == [(5, STOPPED_TRACK), (11, STOPPED_TRACK)]
+    assert r1.value == 0.5
+    assert r2.value == 0.0
+
+
+def test_pedestrian_collision_is_vru_zero(road):
+    # A standing pedestrian (0.6 x 0.6) at x = 11 in the lane: stopped track -> VRU count 1.
+    t = 15
+    ped = agent(t, 11.0, 0.0, speed=0.0, size=(0.6, 0.6), kind=AGENT_PEDESTRIAN)
+    _, _, res = _collisions(make_input(constant_speed(t, 5.0), road, agents=[ped]))
+    assert res.details["at_fault_counts"] == {"vehicle": 0, "vru": 1, "object": 0}
+    assert res.value == 0.0
+
+
+def test_invalid_frames_never_collide(road):
+    t = 12
+    car = agent(t, 14.1, 0.0)
+    car["valid"][:] = False
+    car["xy"][:] = np.nan
+    _, events, res = _collisions(make_input(constant_speed(t, 5.0), road, agents=[car]))
+    assert events == () and res.value == 1.0
+
+
+# --- time to collision -------------------------------------------------------------------
+
+
+def _ttc_scene(road, t_frames):
+    # Ego at 10 m/s: rear axle x_t = t (1 m per frame), bumper at 8.6 + t. Stopped car centred
+    # at 31.35 -> rear at 29.1: gap g_t = 20.5 - t. Projected k steps (0.1 s each) the ego moves
+    # k m: overlap iff k > 20.5 - t -> k_min = 21 - t -> TTC_t = 0.1 (21 - t).
+    # TTC_t > 0.95 <=> 21 - t >= 10 <=> t <= 11: frames 0..11 pass, frame 12 gives 0.9 s.
+    car = agent(t_frames, 31.35, 0.0, speed=0.0)
+    return make_input(constant_speed(t_frames, 10.0), road, agents=[car])
+
+
+def test_ttc_just_above_bound(road):
+    inp = _ttc_scene(road, 12)
+    ctx = build_context(inp)
+    ttc = time_to_collision(inp, ctx)
+    np.testing.assert_allclose(ttc, 0.1 * (21 - np.arange(12)), atol=1e-12)
+    res = time_to_collision_within_bound(inp, ctx)
+    assert res.value == 1.0
+    assert res.details["min_ttc"] == pytest.approx(1.0)
+
+
+def test_ttc_just_below_bound(road):
+    inp = _ttc_scene(road, 13)
+    res = time_to_collision_within_bound(inp, build_context(inp))
+    assert res.value == 0.0
+    assert res.details["min_ttc"] == pytest.approx(0.9)
+    assert res.details["first_violation_frame"] == 12
+
+
+def test_ttc_stopped_ego_is_infinite(road):
+    t = 5
+    inp = make_input(ego_states(np.full(t, 20.0)), road, agents=[agent(t, 31.35, 0.0)])
+    ttc = time_to_collision(inp, build_context(inp))
+    assert np.all(np.isinf(ttc))
+
+
+def test_ttc_zero_at_an_at_fault_collision(road):
+    # The rear-end scene: at-fault collision at frame 7 -> TTC 0 there.
+    t = 12
+    inp = make_input(constant_speed(t, 5.0), road, agents=[agent(t, 14.1, 0.0)])
+    ttc = time_to_collision(inp, build_context(inp))
+    assert ttc[7] == 0.0
+    assert np.isinf(ttc[8:]).all()  # the collided track is no longer considered
+
+
+def test_ttc_lateral_tracks_count_only_when_ego_straddles_lanes(road):
+    # A car whose centre is 4 m ahead of the rear axle at y = 4.5, heading 0.3 rad to the
+    # right at 10 m/s (towards the bus: lateral 10 sin 0.3 = 2.96 m/s; longitudinal 9.55 m/s).
+    # Its lowest corner (front right) is at y = 4.5 - 2.25 sin 0.3 - 0.9 cos 0.3 = 2.975,
+    # x = 4 + 2.25 cos 0.3 + 0.9 sin 0.3 = 6.41 (inside the bus's x-range). Relative angle
+    # from the rear axle atan2(4.5 - y, 4) = 48 deg (y = 0) / 41 deg (y = 1): never "ahead".
+    # Bus in L0 (y = 0): the car is ignored -> TTC inf everywhere -> 1 (were it considered,
+    # the 1.7 m gap would close in ~0.6 s).
+    # Bus straddling L0/L1 (y = 1.0, corners y in [-0.275, 2.275]): the car is considered; the
+    # 0.7 m gap closes in ~0.24 s -> TTC 0.3 s < 0.95 -> 0.
+    t = 3
+    tt = np.arange(t)
+    for y_ego, want in ((0.0, 1.0), (1.0, 0.0)):
+        ego = ego_states(tt * 1.0, y_ego, 0.0, 10.0)
+        car = agent(t, 4.0 + tt * 1.0, 4.5, yaw=-0.3, speed=10.0)
+        inp = make_input(ego, road, agents=[car])
+        ctx = build_context(inp)
+        assert ctx.within_lanes.all() == (y_ego == 0.0)
+        assert time_to_collision_within_bound(inp, ctx).value == want
