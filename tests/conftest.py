@@ -180,3 +180,28 @@ def tiny_scenario() -> Scenario:
     )
     s.validate()
     return s
+
+
+# ---------------------------------------------------------------------------------------------
+# Generated scenarios on the procedural corridor (the expert drives them), shared by the
+# simulator, generator and CLI tests. One nominal scenario and one per hotspot kind.
+
+CORRIDOR_ROUTE = "corridor-main"
+
+
+@pytest.fixture(scope="session")
+def corridor_specs():
+    from dtccl.world.generator import split_specs
+    from dtccl.world.route_types import HOTSPOT_KINDS
+
+    specs = split_specs("nominal", 1, seed=7, routes=[CORRIDOR_ROUTE])
+    for k, kind in enumerate(HOTSPOT_KINDS):
+        specs += split_specs(kind, 1, seed=11 + k, routes=[CORRIDOR_ROUTE])
+    return specs
+
+
+@pytest.fixture(scope="session")
+def corridor_scenarios(corridor_specs):
+    from dtccl.world.generator import generate_scenarios
+
+    return generate_scenarios(corridor_specs)

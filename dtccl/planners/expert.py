@@ -39,11 +39,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
+from scipy.ndimage import minimum_filter1d, uniform_filter1d
 
 from dtccl import DT, TRAJECTORY_STEPS
 from dtccl.geometry import FloatArray, wrap_angle
-from dtccl.planners.idm import IDMParams, plan_idm_profile, speed_envelope, time_to_cover
+from dtccl.planners.idm import (
+    IDMParams,
+    fastest_arrival_times,
+    plan_idm_profile,
+    speed_envelope,
+)
 from dtccl.planners.interface import Planner, PlannerInput
 from dtccl.planners.route_frame import RouteFrame, uniform_interp
 from dtccl.vehicle import VehicleParams, footprint_corners
@@ -106,24 +111,30 @@ class ExpertConfig:
     max_heading_error: float = 0.6  # rad, clip of the initial blend slope
     lat_accel_max: float = 1.5
     envelope_decel: float = 1.0  # look-ahead braking toward lower limits and curves
+    speed_lookahead: float = 10.0  # m, desired speed = lowest envelope over this stretch
     curvature_window: int = 5  # samples of the moving average over the path curvature
     # Corridor and clearances.
     corridor_margin: float = 0.5  # lateral margin of the bus corridor for IDM leaders
     clearance_margin: float = 0.4  # room an offset path needs to the hard limits
     guardrail_margin: float = 0.8  # idem next to a guardrail (if the inputs flag them)
     drivable_slack: float = 0.1  # a path may not get worse than the current pose by more
+    drivable_tolerance: float = 0.3  # m outside the limits that still passes (nuPlan's)
     # Agents.
     agent_dt: float = 0.5  # prediction bins
-    agent_horizon: float = 8.0
+    agent_horizon: float = 10.0  # beyond the 8 s IDM run: a crossing's far end is seen too
     anticipation: float = 1.0  # a leader counts this long before it enters the corridor
     follow_heading: float = np.pi / 4  # agents within this of the route heading follow it
     static_speed: float = 0.3  # slower agents count as standing
+    follow_lateral: float = 8.0  # m, followers are within this of the route now
+    agent_lateral_range: float = 30.0  # m, agents never nearer the route are ignored
     max_leaders: int = 8  # obstacles per path handed to the IDM loop
     # Crossing / oncoming agents (yield).
-    yield_horizon: float = 5.0
+    yield_horizon: float = 8.0  # s, must cover the time the bus needs to clear a junction
     yield_gap_before: float = 1.5  # s the bus must have cleared before they arrive
     yield_gap_after: float = 1.0  # s after they left before the bus may be there
     yield_stop_buffer: float = 1.5  # m, front bumper to the conflict zone when waiting
+    yield_gap_min: float = 0.5  # s, enough to go first when stopping would be harsh
+    yield_decel: float = 3.0  # harsher stops than this count as harsh
     # Stop lines and crosswalks.
     stop_line_buffer: float = 0.5  # m, front bumper to the stop line when waiting
     yellow_decel: float = 3.0
@@ -323,17 +334,21 @@ def _build_paths(
     # Remove the tiny start error of the Frenet round trip so the path starts at the ego.
     fade = 1.0 - _smoothstep(sigma / 8.0)
     xy = xy + (ego[:, None, None, :2] - xy[:, :, :1]) * fade[None, None, :, None]
-    dxy = np.gradient(xy, axis=2)
+    dxy = np.gradient(xy, axis=2, edge_order=2)
     yaw = np.unwrap(np.arctan2(dxy[..., 1], dxy[..., 0]), axis=-1)
     step = np.linalg.norm(np.diff(xy, axis=2), axis=-1)
     stretch = np.concatenate([step, step[..., -1:]], -1) / ds
     stretch = np.maximum(stretch, 0.05)
-    kappa = np.gradient(yaw, axis=-1) / (ds * stretch)
+    kappa = np.gradient(yaw, axis=-1, edge_order=2) / (ds * stretch)
     kappa = uniform_filter1d(kappa, size=max(cfg.curvature_window, 1), axis=-1, mode="nearest")
     v_limit = frame.sample(s_path, "speed_limit")[:, None, :]
     v_curve = np.sqrt(cfg.lat_accel_max / np.maximum(np.abs(kappa), 1e-4))
     v_cap = np.minimum(np.minimum(v_limit, v_curve), vehicle.max_speed)
     envelope = speed_envelope(v_cap, ds, cfg.envelope_decel)
+    # IDM closes on a lower desired speed only asymptotically: look a little ahead.
+    w = 2 * round(cfg.speed_lookahead / (2 * ds)) + 1
+    if w > 1:
+        envelope = minimum_filter1d(envelope, size=w, axis=-1, origin=-(w // 2), mode="nearest")
 
     # Footprint corners against the route clearances, on every 2nd sample as far as the
     # fastest proposal can get within the scoring horizon (values beyond are held).
@@ -432,37 +447,45 @@ def _agents_in_frame(
         z2 = np.zeros((b, 0))
         return _Agents(valid, kind, valid.copy(), size, xy, yaw, speed, z, z, z, z, z, z2, z2)
 
-    guess0 = frame.nearest_s(xy, s0 - 40.0, s0 + cfg.path_samples * cfg.path_ds + 20.0, stride=2)
+    s_min = s0 - 40.0
+    s_max = s0 + cfg.path_samples * cfg.path_ds + 20.0
+    stride = max(round(2.0 / max(float(np.median(np.diff(frame.s[0]))), 1e-3)), 1)
+    guess0 = frame.nearest_s(xy, s_min, s_max, stride=stride)
     s_now, d_now = frame.project(xy, guess0, iterations=3)
     _, ry = frame.pose(s_now)
     rel0 = wrap_angle(yaw - ry)
     standing = speed < cfg.static_speed
-    follower = (np.abs(rel0) < cfg.follow_heading) | standing
+    # Followers: near the route now and moving along it (or standing): their Frenet
+    # coordinates mean something. Everything else is predicted in Cartesian coordinates.
+    near_now = np.abs(d_now) < cfg.follow_lateral
+    follower = near_now & ((np.abs(rel0) < cfg.follow_heading) | standing)
     v_s0 = speed * np.cos(rel0)
     v_d0 = speed * np.sin(rel0)
 
-    # Crossing / oncoming agents: constant velocity along their heading, tracked bin by bin
-    # (only those agents: gathered into a flat list with their scenario row).
-    n_cross = round(min(cfg.yield_horizon + 1.0, cfg.agent_horizon) / cfg.agent_dt) + 1
-    n_cross = min(n_cross, mt)
+    # Crossing / oncoming agents: constant velocity along their heading, each bin projected
+    # afresh (an agent on a road the route leaves projects nowhere useful until it comes
+    # near); only those agents, gathered into a flat list with their scenario row.
+    n_cross = mt
     s_cart = np.repeat(s_now[..., None], mt, -1)
     d_cart = np.repeat(d_now[..., None], mt, -1)
     r_cart = np.repeat(rel0[..., None], mt, -1)
-    rows, cols = np.nonzero(valid & ~follower & (np.abs(d_now) < 40.0))
+    rows, cols = np.nonzero(valid & ~follower)
     if rows.size:
         c_xy, c_head, c_yaw = xy[rows, cols], heading[rows, cols], yaw[rows, cols]
         c_v = speed[rows, cols]
-        s_prev = s_now[rows, cols]
+        moving = c_v >= cfg.static_speed
         for k in range(1, n_cross):
             pos = c_xy + c_head * (c_v * taus[k])[:, None]
-            _, ryp = frame.pose(s_prev, rows)
-            step = c_v * cfg.agent_dt * np.cos(wrap_angle(c_yaw - ryp))
-            s_k, d_k = frame.project(pos, s_prev + step, iterations=2, rows=rows)
+            seed = frame.nearest_s(pos, s_min[rows], s_max[rows], stride=stride, rows=rows)
+            s_k, d_k = frame.project(pos, seed, iterations=2, rows=rows)
             _, ryk = frame.pose(s_k, rows)
+            r_k = wrap_angle(c_yaw - ryk)
+            s_k = np.where(moving, s_k, s_cart[rows, cols, 0])
+            d_k = np.where(moving, d_k, d_cart[rows, cols, 0])
+            r_k = np.where(moving, r_k, r_cart[rows, cols, 0])
             s_cart[rows, cols, k:] = s_k[:, None]  # held beyond the yield horizon
             d_cart[rows, cols, k:] = d_k[:, None]
-            r_cart[rows, cols, k:] = wrap_angle(c_yaw - ryk)[:, None]
-            s_prev = s_k
+            r_cart[rows, cols, k:] = r_k[:, None]
     # Followers: constant velocity in the Frenet frame (they follow the road's curvature).
     s_fr = s_now[..., None] + v_s0[..., None] * taus
     d_fr = d_now[..., None] + v_d0[..., None] * taus
@@ -472,8 +495,7 @@ def _agents_in_frame(
     rel = np.where(f3, rel0[..., None], r_cart)
     e_s, e_d = box_extents_frenet(size[..., None, 0], size[..., None, 1], rel)
     v_s = speed[..., None] * np.cos(rel)
-    far = ~valid | (np.abs(d_now) > 40.0)
-    valid = valid & ~far
+    valid = valid & (np.abs(d).min(-1) < cfg.agent_lateral_range)
     return _Agents(valid, kind, follower, size, xy, yaw, speed, s, d, e_s, e_d, v_s, v_d0, rel0)
 
 
@@ -530,28 +552,51 @@ def _build_obstacles(
         f_s = (ag.s - ag.e_s - s0[:, None, None])[:, None]
         f_ahead = (ag.s - s0[:, None, None] - vehicle.center_offset)[:, None]
         f_v = ag.v_s[:, None]
-        # (d) crossing / oncoming agents: swept box between bins against the corridor.
-        lo = np.minimum(rel_d[..., :-1], rel_d[..., 1:]) - e_d[..., :-1]
-        hi = np.maximum(rel_d[..., :-1], rel_d[..., 1:]) + e_d[..., :-1]
-        swept = (lo < half) & (hi > -half) & ag.valid[:, None, :, None]
-        swept &= (taus[:-1] < cfg.yield_horizon) & ~fol
-        s_lo_bin = np.minimum(ag.s[..., :-1] - ag.e_s[..., :-1], ag.s[..., 1:] - ag.e_s[..., 1:])
-        s_hi_bin = np.maximum(ag.s[..., :-1] + ag.e_s[..., :-1], ag.s[..., 1:] + ag.e_s[..., 1:])
-        has = swept.any(-1)  # (B, P, A)
-        m_in = np.argmax(swept, -1)
-        m_out = swept.shape[-1] - 1 - np.argmax(swept[..., ::-1], -1)
-        t_in = taus[m_in]
-        t_out = taus[m_out] + cfg.agent_dt
-        s_lo = np.where(swept, s_lo_bin[:, None], np.inf).min(-1)
-        s_hi = np.where(swept, s_hi_bin[:, None], -np.inf).max(-1)
+        # (d) crossing / oncoming agents: where (and when) their box, moving linearly between
+        # bins, is inside the corridor: the part of each bin interval with |rel_d| < L.
+        r0, r1 = rel_d[..., :-1], rel_d[..., 1:]
+        l0, l1 = e_d[..., :-1] + half, e_d[..., 1:] + half
+        # |r0 + f (r1 - r0)| < l0 + f (l1 - l0) for f in [0, 1]: two linear conditions.
+        a_lo, a_hi = _linear_positive(l0 - r0, (l1 - l0) - (r1 - r0))
+        b_lo, b_hi = _linear_positive(l0 + r0, (l1 - l0) + (r1 - r0))
+        f_in, f_out = np.maximum(a_lo, b_lo), np.minimum(a_hi, b_hi)
+        swept = (f_in < f_out) & ag.valid[:, None, :, None] & ~fol
+        # The zone is the whole crossing; it counts if it begins within the yield horizon.
+        s_a0, s_a1 = ag.s[:, None, :, :-1], ag.s[:, None, :, 1:]
+        es = np.maximum(ag.e_s[..., :-1], ag.e_s[..., 1:])[:, None]
+        s_at_in = s_a0 + f_in * (s_a1 - s_a0)
+        s_at_out = s_a0 + f_out * (s_a1 - s_a0)
+        s_lo_bin = np.minimum(s_at_in, s_at_out) - es
+        s_hi_bin = np.maximum(s_at_in, s_at_out) + es
+        t_in = np.where(swept, taus[:-1] + f_in * cfg.agent_dt, np.inf).min(-1)
+        has = swept.any(-1) & (t_in < cfg.yield_horizon)  # (B, P, A)
+        t_out = np.where(swept, taus[:-1] + f_out * cfg.agent_dt, -np.inf).max(-1)
+        t_in = np.where(has, t_in, 0.0)
+        t_out = np.where(has, t_out, 0.0)
+        s_lo = np.where(swept, s_lo_bin, np.inf).min(-1)
+        s_hi = np.where(swept, s_hi_bin, -np.inf).max(-1)
         s_lo = np.where(has, s_lo, 0.0)
         s_hi = np.where(has, s_hi, 0.0)
+        # A zone reaching back alongside the bus (an oncoming agent in the corridor) starts
+        # right in front of it: the path is blocked.
+        s_front = (s0 + front)[:, None, None]
+        s_lo = np.where(
+            s_hi > s_front + 1.0, np.maximum(s_lo, s_front + cfg.yield_stop_buffer + 0.5), s_lo
+        )
         d_arrive = s_lo - s0[:, None, None] - front
         d_clear = s_hi - s0[:, None, None] + vehicle.rear_overhang
-        vv, vc = v0[:, None, None], v_cap0[:, None, None]
-        t_clear = time_to_cover(d_clear, vv, idm.a_max, vc)
-        t_arrive = time_to_cover(d_arrive, vv, idm.a_max, vc)
-        go_first = t_clear + cfg.yield_gap_before <= t_in
+        # Earliest arrival along each path under its speed envelope (curves included).
+        t_fast = fastest_arrival_times(v0[:, None], idm.a_max, paths.envelope, cfg.path_ds)
+        t_clear = _time_at(t_fast, d_clear, v_cap0, cfg.path_ds)
+        t_arrive = _time_at(t_fast, d_arrive, v_cap0, cfg.path_ds)
+        # Commit to going first when the gap is ample, or when it is still acceptable and
+        # stopping before the zone would take more than comfortable braking.
+        hard_stop = v0[:, None, None] ** 2 > 2.0 * cfg.yield_decel * np.maximum(
+            d_arrive - cfg.yield_stop_buffer, 1e-3
+        )
+        go_first = (t_clear + cfg.yield_gap_before <= t_in) | (
+            hard_stop & (t_clear + cfg.yield_gap_min <= t_in)
+        )
         gone = t_arrive >= t_out + cfg.yield_gap_after
         yld = has & ~go_first & ~gone & (d_arrive > 0.0)  # (B, P, A)
         yielding = yld.any(-1)
@@ -655,6 +700,29 @@ def _build_obstacles(
     return _Obstacles(o_s, o_ahead, o_v, o_on, stop_light, stop_cw, yielding)
 
 
+def _linear_positive(c: FloatArray, k: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The sub-interval ``[lo, hi]`` of ``f in [0, 1]`` where ``c + k f > 0`` (empty: lo >= hi)."""
+    safe = np.where(np.abs(k) < 1e-12, 1.0, k)
+    root = -c / safe
+    flat = np.abs(k) < 1e-12
+    lo = np.where(flat, np.where(c > 0, 0.0, 1.0), np.where(k > 0, np.clip(root, 0.0, 1.0), 0.0))
+    hi = np.where(flat, np.where(c > 0, 1.0, 0.0), np.where(k > 0, 1.0, np.clip(root, 0.0, 1.0)))
+    return lo, hi
+
+
+def _time_at(t_fast: FloatArray, dist: FloatArray, v_end: FloatArray, ds: float) -> FloatArray:
+    """``t_fast (B, P, M)`` looked up at distances ``dist (B, P, A)``; past the grid's end
+    the last time plus the remainder at ``v_end (B,)``."""
+    m = t_fast.shape[-1]
+    x = np.clip(dist, 0.0, None) / ds
+    i = np.minimum(x.astype(np.int64), m - 2)
+    f = np.minimum(x - i, 1.0)
+    lo = np.take_along_axis(t_fast, i, -1)
+    hi = np.take_along_axis(t_fast, i + 1, -1)
+    beyond = np.maximum(dist - ds * (m - 1), 0.0) / np.maximum(v_end, 1.0)[:, None, None]
+    return lo + f * (hi - lo) + beyond
+
+
 def _agent_boxes_at(
     frame: RouteFrame, ag: _Agents, idx: np.ndarray, times: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
@@ -716,13 +784,24 @@ def _score(
     # Drivable area and offset feasibility along the traversed part of each path.
     flat = sig_h.reshape(b, p_count, -1)
     i_end = np.clip(np.ceil(sig_h[..., -1] / ds).astype(np.int64) + 1, 0, cfg.path_samples - 1)
-    cum_excess = np.maximum.accumulate(paths.excess, -1)
-    cum_short = np.maximum.accumulate(paths.shortfall, -1)
+    # What no path can avoid at an arc length (a 12 m bus in a tight curve of a narrow lane)
+    # is not held against any proposal: otherwise the slowest would win by stopping short.
+    unavoidable = np.maximum(paths.excess.min(axis=1, keepdims=True), 0.0)
+    cum_excess = np.maximum.accumulate(paths.excess - unavoidable, -1)
+    # An offset path may not enter the clearance margin beyond what the centre path suffers
+    # at the same arc length (it may still take the inside line of a tight curve).
+    centre = np.abs(np.asarray(cfg.lateral_offsets)) < 1e-9
+    if centre.any():
+        short_c = np.maximum(paths.shortfall[:, centre][:, :1], 0.0)
+    else:
+        short_c = np.zeros_like(paths.shortfall[:, :1])
+    rel_short = paths.shortfall - short_c
+    cum_short = np.maximum.accumulate(rel_short, -1)
     ex = np.take_along_axis(cum_excess, i_end, -1)  # (B, P, F)
     sh = np.take_along_axis(cum_short, i_end, -1)
-    ex0 = paths.excess[..., :1]
-    sh0 = paths.shortfall[..., :1]
-    drivable = ex <= np.maximum(ex0, 0.0) + cfg.drivable_slack
+    ex0 = paths.excess[..., :1] - unavoidable[..., :1]
+    sh0 = rel_short[..., :1]
+    drivable = ex <= np.maximum(np.maximum(ex0, 0.0) + cfg.drivable_slack, cfg.drivable_tolerance)
     offsets = np.asarray(cfg.lateral_offsets)[None, :, None]
     feasible = (offsets == 0.0) | (sh <= np.maximum(sh0, 0.0) + cfg.drivable_slack)
     margin_score = np.clip(-sh / max(cfg.clearance_margin, 1e-6) + 1.0, 0.0, 1.0)

@@ -8,7 +8,8 @@ Pure functions shared by the expert planner and the safety driver:
   which every later limit can still be met at a comfortable deceleration (look-ahead).
 - ``plan_idm_profile``: forward simulation of an IDM follower along a path with
   time-dependent obstacles (agents, virtual stop points), jerk-limited, never reversing.
-- ``time_to_cover``: time to drive a distance from ``v0`` at full acceleration (gap checks).
+- ``time_to_cover``: time to drive a distance from ``v0`` at full acceleration (gap checks);
+  ``fastest_arrival_times`` does the same along a path with a speed envelope.
 
 Units: m, s, m/s, m/s^2, m/s^3. Positions are arc lengths ``sigma`` (m) along the path,
 sampled on a uniform grid ``0, ds, 2 ds, ...`` where a profile is given per sample.
@@ -34,9 +35,8 @@ class IDMParams:
     replaces ``jerk_down`` when IDM asks for more than ``decel_limit``; ``stop_tau`` makes the
     last metres of a stop an exponential approach (decel <= v / stop_tau + 0.05) so the bus
     comes to rest without a jerk spike. ``kinematic_margin`` caps IDM's over-reaction when it
-    brakes harder than ``b_comf``: the braking is limited to ``kinematic_margin`` times the
-    constant deceleration that reaches the leader's speed at its target gap
-    (``min_gap + headway * v_lead``); 0 disables it.
+    brakes harder than ``b_comf`` (see ``idm_acceleration``); ``kinematic_headway`` scales
+    the headway that the relief restores; ``kinematic_margin = 0`` disables the relief.
     """
 
     a_max: float = 1.1
@@ -51,6 +51,7 @@ class IDMParams:
     jerk_emergency: float = 12.0
     stop_tau: float = 0.8
     kinematic_margin: float = 1.25
+    kinematic_headway: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("a_max", "b_comf", "headway", "decel_limit", "emergency_decel"):
@@ -82,10 +83,13 @@ def idm_acceleration(
     ``[-emergency_decel, a_max]``.
 
     IDM brakes harder than needed when a leader appears at a short but sufficient distance
-    (a light seen late, a cut-in): where it asks for more than ``b_comf`` and the
-    constant-deceleration stop ``a_kin = -(v - v_lead)^2 / (2 (gap - target gap))`` is mild,
-    the braking is capped at ``kinematic_margin * a_kin`` (in the spirit of Treiber and
-    Kesting's ACC model, which blends IDM with a constant-acceleration heuristic).
+    (a light seen late, a cut-in at similar speed): where it asks for more than ``b_comf``,
+    the braking is capped at what is needed, the harder of
+    ``a_need = -kinematic_margin (v - v_lead)^2 / (2 (gap - min_gap))`` (reach the leader's
+    speed before the standstill gap) and ``a_head = -b_comf (target - gap) / target`` (win
+    back the headway ``target = min_gap + kinematic_headway headway v_lead`` gently), unless
+    that need is critical itself (beyond ``decel_limit``); in the spirit of Treiber and
+    Kesting's ACC model, which blends IDM with a constant-acceleration heuristic.
     """
     p = params
     v0 = np.maximum(v_desired, 0.1)
@@ -97,11 +101,17 @@ def idm_acceleration(
     inter = -p.a_max * (s_star / np.maximum(gap, 0.1)) ** 2
     acc = free + np.where(has_lead, inter, 0.0)
     if p.kinematic_margin > 0:
-        avail = gap - p.min_gap - np.maximum(v_lead, 0.0) * p.headway
+        # What is actually needed: not to hit the leader (constant deceleration to its speed
+        # within the gap beyond min_gap, with a margin) and to win back a too short headway
+        # gently (up to b_comf); IDM's stronger braking is kept only when that need is
+        # critical itself.
         closing = np.maximum(dv, 0.0)
-        a_kin = -p.kinematic_margin * closing**2 / (2.0 * np.maximum(avail, 1e-3))
-        relief = has_lead & (avail > 0.5) & (acc < -p.b_comf) & (a_kin > -p.decel_limit)
-        acc = np.where(relief, np.maximum(acc, a_kin), acc)
+        a_need = -p.kinematic_margin * closing**2 / (2.0 * np.maximum(gap - p.min_gap, 1e-3))
+        target = p.min_gap + np.maximum(v_lead, 0.0) * p.headway * p.kinematic_headway
+        a_head = -p.b_comf * np.clip((target - gap) / np.maximum(target, 1e-3), 0.0, 1.0)
+        a_req = np.minimum(a_need, a_head)
+        relief = has_lead & (acc < -p.b_comf) & (gap > p.min_gap) & (a_req > -p.decel_limit)
+        acc = np.where(relief, np.maximum(acc, a_req), acc)
     return np.clip(acc, -p.emergency_decel, p.a_max)
 
 
@@ -126,6 +136,21 @@ def time_to_cover(distance: FloatArray, v0: FloatArray, a: float, v_cap: FloatAr
     d_acc = v0 * t_acc + 0.5 * a * t_acc**2
     t_in_acc = (np.sqrt(v0**2 + 2.0 * a * distance) - v0) / a
     return np.where(distance <= d_acc, t_in_acc, t_acc + (distance - d_acc) / v_cap)
+
+
+def fastest_arrival_times(v0: FloatArray, a: float, v_max: FloatArray, ds: float) -> FloatArray:
+    """Earliest time (s) to reach each sample of a path ``(..., M)`` on the grid ``ds``.
+
+    The speed at sample ``i`` is ``min(v_max[i], sqrt(v0^2 + 2 a i ds))`` (accelerate at
+    ``a`` from ``v0 (...)``, never above the envelope ``v_max (..., M)``); the time is the
+    integral of ``1 / v`` (trapezoids). A gap-acceptance check: when can the bus clear a
+    conflict zone at the earliest.
+    """
+    pos = ds * np.arange(v_max.shape[-1], dtype=np.float64)
+    v0 = np.maximum(np.asarray(v0, dtype=np.float64), 0.0)[..., None]
+    v = np.maximum(np.minimum(v_max, np.sqrt(v0**2 + 2.0 * a * pos)), 0.05)
+    dt = ds * 0.5 * (1.0 / v[..., 1:] + 1.0 / v[..., :-1])
+    return np.concatenate([np.zeros_like(v[..., :1]), np.cumsum(dt, axis=-1)], axis=-1)
 
 
 @dataclass(frozen=True)

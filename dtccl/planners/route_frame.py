@@ -344,16 +344,29 @@ class RouteFrame:
         return s, d
 
     def nearest_s(
-        self, points: FloatArray, s_min: FloatArray, s_max: FloatArray, stride: int = 1
+        self,
+        points: FloatArray,
+        s_min: FloatArray,
+        s_max: FloatArray,
+        stride: int = 1,
+        rows: np.ndarray | None = None,
     ) -> FloatArray:
-        """Arc length of the nearest sample to points ``(B, Q, 2)`` within ``[s_min, s_max]``.
+        """Arc length of the nearest sample to each point within ``[s_min, s_max]``.
 
-        A coarse search (every ``stride``-th sample) to seed ``project``; ``s_min``/``s_max``
-        are ``(B,)`` windows that keep a looping route from capturing far-away points.
+        A coarse search (every ``stride``-th sample) to seed ``project``. Either points
+        ``(B, Q, 2)`` with windows ``(B,)``, or, with ``rows (Q,)``, points ``(Q, 2)`` with
+        windows ``(Q,)``. The window keeps a looping route from capturing far-away points.
         """
         sub = slice(None, None, max(int(stride), 1))
         grid_s = self.s[:, sub]  # (B, Ns)
         grid_xy = self.xy[:, sub]
+        if rows is not None:
+            gs, gxy = grid_s[rows], grid_xy[rows]  # (Q, Ns)
+            inside = (gs >= s_min[:, None]) & (gs <= s_max[:, None])
+            dx = points[:, None, 0] - gxy[..., 0]
+            dy = points[:, None, 1] - gxy[..., 1]
+            best = np.argmin(dx * dx + dy * dy + np.where(inside, 0.0, 1e12), axis=-1)
+            return gs[np.arange(len(rows)), best]
         inside = (grid_s >= s_min[:, None]) & (grid_s <= s_max[:, None])
         dx = points[:, :, None, 0] - grid_xy[:, None, :, 0]
         dy = points[:, :, None, 1] - grid_xy[:, None, :, 1]

@@ -33,6 +33,7 @@ class IDMParams:
     lookahead: float = 48.0  # m of path searched for leaders
     lookahead_step: float = 2.0  # m between path probe points
     lateral_margin: float = 0.4  # m added to half widths for the corridor test
+    candidates: int = 6  # nearest obstacles per agent given the exact corridor test
     yield_radius: float = 40.0  # m around a yield point where approaching traffic matters
     yield_speed: float = 1.0  # m/s: slower vehicles do not block a yielding agent
 
@@ -71,10 +72,11 @@ def idm_accel(
 
 def _point_segment_distance(pts: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
     """Distance from points ``(..., 2)`` to segments ``a``-``b`` ``(..., 2)`` (broadcast)."""
-    ab = b - a
-    t = np.clip(np.sum((pts - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-9), 0.0, 1.0)
-    foot = a + t[..., None] * ab
-    return np.linalg.norm(pts - foot, axis=-1)
+    abx, aby = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    px, py = pts[..., 0] - a[..., 0], pts[..., 1] - a[..., 1]
+    t = np.clip((px * abx + py * aby) / np.maximum(abx * abx + aby * aby, 1e-9), 0.0, 1.0)
+    dx, dy = px - t * abx, py - t * aby
+    return np.sqrt(dx * dx + dy * dy)
 
 
 @dataclass(frozen=True)
@@ -127,25 +129,47 @@ def idm_step(
     probe_xy = probe_xy.reshape(b, a, len(offsets), 2)
     _, probe_yaw = path_pose(path_xy, path_len, front)
 
-    # Obstacle long axis as a segment, so a 12 m bus blocks along its whole length.
-    half = np.maximum(obstacles.length - obstacles.width, 0.0) / 2.0
-    axis = np.stack([np.cos(obstacles.yaw), np.sin(obstacles.yaw)], -1) * half[..., None]
-    seg_a = (obstacles.xy - axis)[:, None, :, None, :]  # (B, 1, O, 1, 2)
-    seg_b = (obstacles.xy + axis)[:, None, :, None, :]
-    dist = _point_segment_distance(probe_xy[:, :, None], seg_a, seg_b)  # (B, A, O, M)
-    tol = (width[..., None] + obstacles.width[:, None, :]) / 2.0 + params.lateral_margin
-    hit = dist < tol[..., None]
+    # Candidates: the few obstacles nearest to the probe path (centre distance to every 4th
+    # probe), so the exact corridor test below runs on (B, A, K, M) instead of (B, A, O, M).
     o = obstacles.valid.shape[1]
     not_self = np.arange(o)[None, None, :] != self_index[..., None]
-    hit &= (obstacles.valid[:, None, :] & not_self)[..., None]
-    any_hit = hit.any(-1)  # (B, A, O)
+    usable = obstacles.valid[:, None, :] & not_self  # (B, A, O)
+    coarse = probe_xy[:, :, None, ::4, :] - obstacles.xy[:, None, :, None, :]
+    near = np.sqrt(np.min(np.sum(coarse * coarse, -1), -1))  # (B, A, O)
+    near = np.where(usable, near, np.inf)
+    k = min(o, params.candidates)
+    cand = (
+        np.argpartition(near, k - 1, axis=-1)[..., :k]
+        if k < o
+        else np.broadcast_to(np.arange(o), near.shape)
+    )
+    cand_ok = np.take_along_axis(near, cand, -1) < params.lookahead + 20.0  # (B, A, K)
+
+    def gather(x: np.ndarray) -> np.ndarray:  # (B, O, ...) -> (B, A, K, ...)
+        idx = cand.reshape(b, a * k)
+        extra = x.shape[2:]
+        idx = idx.reshape(b, a * k, *([1] * len(extra)))
+        out = np.take_along_axis(x, np.broadcast_to(idx, (b, a * k, *extra)), 1)
+        return out.reshape(b, a, k, *extra)
+
+    c_xy, c_yaw = gather(obstacles.xy), gather(obstacles.yaw)
+    c_len, c_wid, c_spd = gather(obstacles.length), gather(obstacles.width), gather(obstacles.speed)
+    # Obstacle long axis as a segment, so a 12 m bus blocks along its whole length.
+    half = np.maximum(c_len - c_wid, 0.0) / 2.0
+    axis = np.stack([np.cos(c_yaw), np.sin(c_yaw)], -1) * half[..., None]  # (B, A, K, 2)
+    seg_a = (c_xy - axis)[..., None, :]  # (B, A, K, 1, 2)
+    seg_b = (c_xy + axis)[..., None, :]
+    dist = _point_segment_distance(probe_xy[:, :, None], seg_a, seg_b)  # (B, A, K, M)
+    tol = (width[..., None] + c_wid) / 2.0 + params.lateral_margin
+    hit = (dist < tol[..., None]) & cand_ok[..., None]
+    any_hit = hit.any(-1)  # (B, A, K)
     first = np.argmax(hit, axis=-1)
     # Gap to the obstacle's near end: the probe that first touches it, minus the part of the
     # obstacle's body (up to its half width) that reaches toward the agent.
-    gap_o = np.where(any_hit, offsets[first] - obstacles.width[:, None, :] / 2.0, np.inf)
+    gap_o = np.where(any_hit, offsets[first] - c_wid / 2.0, np.inf)
     gap_o = np.maximum(gap_o, 0.0)
-    rel = np.cos(obstacles.yaw[:, None, :] - probe_yaw[..., None])
-    lead_speed_o = np.maximum(obstacles.speed[:, None, :] * rel, 0.0)
+    rel = np.cos(c_yaw - probe_yaw[..., None])
+    lead_speed_o = np.maximum(c_spd * rel, 0.0)
     lead = np.argmin(gap_o, axis=-1)  # (B, A)
     gap = np.take_along_axis(gap_o, lead[..., None], -1)[..., 0]
     lead_v = np.take_along_axis(lead_speed_o, lead[..., None], -1)[..., 0]

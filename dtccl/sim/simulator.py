@@ -92,13 +92,22 @@ def _project_on_paths(batch: ScenarioBatch, xy: FloatArray) -> FloatArray:
     d = np.where(np.arange(p)[None, None] < batch.path_len[..., None], d, np.inf)
     i = np.argmin(d, axis=-1)
     last = np.maximum(batch.path_len - 1, 1)
-    i0 = np.minimum(i, last - 1)
-    idx0 = np.repeat(i0[..., None, None], 2, -1)
-    p0 = np.take_along_axis(batch.path_xy, idx0, 2)[..., 0, :]
-    p1 = np.take_along_axis(batch.path_xy, idx0 + 1, 2)[..., 0, :]
-    seg = p1 - p0
-    t = np.sum((xy - p0) * seg, -1) / np.maximum(np.sum(seg * seg, -1), 1e-12)
-    s = (i0 + np.clip(t, -1.0, 1.0)) * PATH_STEP
+    best_s = i * PATH_STEP
+    best_d = np.full(i.shape, np.inf)
+    for shift in (-1, 0):  # the segments before and after the nearest point
+        i0 = np.clip(i + shift, 0, last - 1)
+        idx0 = np.repeat(i0[..., None, None], 2, -1)
+        p0 = np.take_along_axis(batch.path_xy, idx0, 2)[..., 0, :]
+        p1 = np.take_along_axis(batch.path_xy, idx0 + 1, 2)[..., 0, :]
+        seg = p1 - p0
+        t = np.sum((xy - p0) * seg, -1) / np.maximum(np.sum(seg * seg, -1), 1e-12)
+        # Past the path's end the pose is extrapolated along the last segment: allow t > 1.
+        t = np.clip(t, 0.0, np.where(i0 == last - 1, np.inf, 1.0))
+        dist = np.linalg.norm(xy - (p0 + t[..., None] * seg), axis=-1)
+        better = dist < best_d
+        best_s = np.where(better, (i0 + t) * PATH_STEP, best_s)
+        best_d = np.where(better, dist, best_d)
+    s = best_s
     return np.maximum(s, 0.0)
 
 
@@ -108,6 +117,7 @@ class Simulator:
 
     vehicle: VehicleParams = BUS
     idm: IDMParams = field(default_factory=IDMParams)
+    ego_preview_s: tuple[float, ...] = (1.0, 2.0)  # s: predicted bus poses traffic yields to
     dynamics: KinematicBicycle = field(init=False, repr=False, compare=False)
     tracker: LQRTracker = field(init=False, repr=False, compare=False)
 
@@ -246,18 +256,25 @@ class Simulator:
         b = state.batch
         bs, a = state.agent_s.shape
         # Obstacles: all agents as they are now, plus the bus (its footprint centre).
+        # Obstacles: all agents as they are now, plus the bus now and where it will be in
+        # ``ego_preview_s`` seconds at constant velocity, so traffic gives way to a bus that is
+        # about to enter its path (a merging or turning bus), as drivers do.
         ego_c, ego_yaw = footprint_center(state.ego, self.vehicle)
+        heading = np.stack([np.cos(ego_yaw), np.sin(ego_yaw)], -1)
+        ahead = np.asarray(self.ego_preview_s)[None, :, None] * state.ego[:, None, 3:4]
+        bus_xy = np.concatenate([ego_c[:, None], ego_c[:, None] + ahead * heading[:, None]], 1)
+        nb = bus_xy.shape[1]
+        is_vehicle = np.isin(b.agent_kind, (AGENT_VEHICLE, AGENT_BICYCLE))
         obs = Obstacles(
-            xy=np.concatenate([state.agent_xy, ego_c[:, None]], 1),
-            yaw=np.concatenate([state.agent_yaw, ego_yaw[:, None]], 1),
-            speed=np.concatenate([state.agent_speed, state.ego[:, None, 3]], 1),
-            length=np.concatenate([b.agent_size[..., 0], np.full((bs, 1), self.vehicle.length)], 1),
-            width=np.concatenate([b.agent_size[..., 1], np.full((bs, 1), self.vehicle.width)], 1),
-            valid=np.concatenate([state.agent_valid, np.ones((bs, 1), bool)], 1),
-            is_vehicle=np.concatenate(
-                [np.isin(b.agent_kind, (AGENT_VEHICLE, AGENT_BICYCLE)), np.ones((bs, 1), bool)],
-                1,
+            xy=np.concatenate([state.agent_xy, bus_xy], 1),
+            yaw=np.concatenate([state.agent_yaw, np.repeat(ego_yaw[:, None], nb, 1)], 1),
+            speed=np.concatenate([state.agent_speed, np.repeat(state.ego[:, 3:4], nb, 1)], 1),
+            length=np.concatenate(
+                [b.agent_size[..., 0], np.full((bs, nb), self.vehicle.length)], 1
             ),
+            width=np.concatenate([b.agent_size[..., 1], np.full((bs, nb), self.vehicle.width)], 1),
+            valid=np.concatenate([state.agent_valid, np.ones((bs, nb), bool)], 1),
+            is_vehicle=np.concatenate([is_vehicle, np.ones((bs, nb), bool)], 1),
         )
         lights_now = b.light_states[:, :, state.frame]  # (B, L)
         rows = np.maximum(b.stop_light, 0).reshape(bs, -1)

@@ -11,6 +11,12 @@ serves, its hotspot ``places`` and the overlays it declares:
   ``dtccl.world.networks.load_network`` adds them to the map as ``RoadEdge(kind="guardrail")``.
 - ``bus_stops`` (top level): stops we annotate on networks that have none (Braunschweig).
 
+Bus feasibility (``check_bus_feasible``): a catalogue route must be drivable by the 12 m bus.
+Its reference bends no tighter than ``BUS_MIN_RADIUS`` (``route_min_radius``), its lanes are at
+least ``MIN_LANE_WIDTH`` wide, and the bus footprint swept along it (rear axle on the
+reference, heading along it) stays within ``SWEEP_TOLERANCE`` of the drivable area
+(``swept_excursion``). ``route_survey`` only freezes routes that pass.
+
 Everything here takes the ``RoadMap`` as an argument except ``route_reference``, which loads
 the route's network and caches the built reference on disk next to the map.
 """
@@ -29,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from dtccl.geometry import FloatArray, polyline_lengths, wrap_angle
+from dtccl.vehicle import BUS, VehicleParams, footprint_corners
 from dtccl.world.map_build import map_memo, offset_polyline_mitred
 from dtccl.world.map_types import BusStop, RoadEdge, RoadMap
 from dtccl.world.route_types import (
@@ -55,6 +62,18 @@ PLACE_AFTER = 120.0  # m of route a place needs after it
 GUARDRAIL_MIN_LENGTH = 120.0  # m
 GUARDRAIL_MAX_LENGTH = 200.0  # m
 
+# Bus feasibility (check_bus_feasible). The 12 m bus (wheelbase 5.9 m, road-wheel angle at most
+# 0.61 rad) turns no tighter than 5.9 / tan(0.61) ~ 8.4 m at the rear axle, at full lock and
+# with no margin for tracking errors; below 10 m a route is not one a bus line would be planned
+# on (SUMO's tight right-turn connectors bend at 3.8-5 m: no bus can follow them).
+BUS_MIN_RADIUS = 10.0  # m, the tightest bend a route's reference may have
+RADIUS_WINDOW = 3.5  # m of arc over which the curvature is averaged (route_radius)
+BUS_LANE_MARGIN = 0.3  # m of lane each side of the bus body
+MIN_LANE_WIDTH = BUS.width + 2.0 * BUS_LANE_MARGIN  # 3.15 m: narrower lanes are rejected
+SWEEP_TOLERANCE = 0.3  # m a footprint corner may lie outside the drivable area
+SWEEP_SPACING = 1.0  # m between the rear-axle positions of the swept-footprint check
+SWEEP_END_MARGIN = 15.0  # m at each end of a route the swept check leaves out (network fringe)
+
 
 class UnknownRouteError(ValueError):
     """No route of that name is in the catalogue."""
@@ -62,6 +81,11 @@ class UnknownRouteError(ValueError):
 
 class RouteError(ValueError):
     """A lane sequence is not a drivable route on the map (unknown lane, broken link, ...)."""
+
+
+class BusFeasibilityError(RouteError):
+    """A route the bus cannot drive: too tight a bend, too narrow a lane, or its swept
+    footprint leaves the drivable area."""
 
 
 @dataclass(frozen=True)
@@ -345,6 +369,24 @@ def _smooth(xy: FloatArray, sigma: float) -> FloatArray:
     return out
 
 
+def reference_line(poly: FloatArray, step: float = 0.5) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``(s, xy, yaw)`` of a route reference along the polyline ``poly (P, 2)``.
+
+    ``s (N,)``: arc length along ``poly`` every ``step`` m (or a little less, so that both ends
+    are samples); ``xy (N, 2)``: ``poly`` at ``s`` smoothed with a Gaussian of ``SMOOTH_SIGMA``
+    m; ``yaw (N,)``: central differences of ``xy``. See ``build_route_reference``.
+    """
+    cum = polyline_lengths(poly)
+    length = float(cum[-1])
+    n = max(math.ceil(length / step), 1)
+    s = np.linspace(0.0, length, n + 1)
+    xy = np.stack([np.interp(s, cum, poly[:, 0]), np.interp(s, cum, poly[:, 1])], axis=1)
+    xy = _smooth(xy, SMOOTH_SIGMA / (length / n))
+    d = np.gradient(xy, axis=0)
+    yaw = wrap_angle(np.arctan2(d[:, 1], d[:, 0]))
+    return s, xy, yaw
+
+
 def build_route_reference(
     road_map: RoadMap, route: BusRoute | Sequence[str], step: float = 0.5
 ) -> RouteReference:
@@ -373,14 +415,7 @@ def build_route_reference(
         name, lane_ids = "", tuple(route)
     check_route(road_map, lane_ids)
     poly, starts = route_polyline(road_map, lane_ids)
-    cum = polyline_lengths(poly)
-    length = float(cum[-1])
-    n = max(math.ceil(length / step), 1)
-    s = np.linspace(0.0, length, n + 1)
-    xy = np.stack([np.interp(s, cum, poly[:, 0]), np.interp(s, cum, poly[:, 1])], axis=1)
-    xy = _smooth(xy, SMOOTH_SIGMA / (length / n))
-    d = np.gradient(xy, axis=0)
-    yaw = wrap_angle(np.arctan2(d[:, 1], d[:, 0]))
+    s, xy, yaw = reference_line(poly, step)
     lane_index = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(lane_ids) - 1)
     speed = np.array([road_map.lanes[lid].speed_limit for lid in lane_ids])[lane_index]
     left, guard_left = _clearance(road_map, xy, yaw, +1.0)

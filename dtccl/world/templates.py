@@ -245,8 +245,10 @@ def background_traffic(
     lane_starts = route_lane_starts(ref)
     route_index = {lid: k for k, lid in enumerate(ref.lane_ids)}
     density = float(rng.uniform(0.8, 3.0)) if density is None else density  # per 100 m of lane
+    # Nothing may start on the bus or on the stretch it drives during the 2 s of history.
+    corridor = [ego_box(ctx, s, margin=0.5) for s in np.arange(s0 - 10.0, s0 + 40.0, 6.0)]
     boxes = (
-        [ego_box(ctx, s0, margin=3.0)]
+        [ego_box(ctx, s0, margin=3.0), *corridor]
         + [
             footprint_of(a.script_xy[0], float(a.script_yaw[0]), a.size)
             for a in scene.agents

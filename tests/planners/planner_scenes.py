@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -27,8 +27,9 @@ class Agent:
 
 @dataclass
 class Scene:
-    """One scenario: a road along +x from ``s_start`` (a left arc of ``radius`` after x = 0
-    when ``radius`` is set), the ego's rear axle at ``(x, y)``."""
+    """One scenario: a road along +x from ``s_start`` (when ``radius`` is set, a quarter
+    circle to the left from x = 0, then straight along +y), the ego's rear axle at
+    ``(x, y)``."""
 
     ego_x: float = 0.0
     ego_y: float = 0.0
@@ -47,6 +48,7 @@ class Scene:
     crosswalks: list[tuple[float, float]] = field(default_factory=list)
     ref_pad: int = 0
     left_profile: tuple[float, float, float] | None = None  # (s_from, s_to, clearance)
+    limit_profile: tuple[float, float] | None = None  # (s_from, speed limit beyond)
 
     def reference(self) -> tuple[np.ndarray, ...]:
         s = self.s_start + self.step * np.arange(int(self.length / self.step) + 1)
@@ -55,17 +57,20 @@ class Scene:
             yaw = np.zeros_like(s)
         else:
             r = self.radius
-            ang = np.clip(s, 0.0, None) / r
+            arc = 0.5 * np.pi * r  # a quarter circle to the left, then straight along +y
+            ang = np.clip(s, 0.0, arc) / r
             x = np.where(s < 0, s, r * np.sin(ang))
-            y = np.where(s < 0, 0.0, r * (1.0 - np.cos(ang)))
+            y = np.where(s < 0, 0.0, r * (1.0 - np.cos(ang)) + np.clip(s - arc, 0.0, None))
             xy = np.stack([x, y], -1)
-            yaw = np.where(s < 0, 0.0, ang)
+            yaw = ang
         left = np.full_like(s, self.left)
         if self.left_profile is not None:
             a, b, c = self.left_profile
             left = np.where((s >= a) & (s <= b), c, left)
         right = np.full_like(s, self.right)
         lim = np.full_like(s, self.speed_limit)
+        if self.limit_profile is not None:
+            lim = np.where(s >= self.limit_profile[0], self.limit_profile[1], lim)
         return s, xy, yaw, lim, left, right
 
 
@@ -136,3 +141,47 @@ def stack(scenes: list[Scene]) -> PlannerInput:
         vehicle=BUS,
         scenario_ids=tuple(f"scene{i}" for i in range(b)),
     )
+
+
+@dataclass
+class Rollout:
+    """A perfect-tracking closed loop: ``ego (T, 5)`` [x, y, yaw, v, a] per step,
+    ``agents (T, A, 5)`` [x, y, yaw, length, width], and the plans."""
+
+    ego: np.ndarray
+    agents: np.ndarray
+    plans: list
+
+
+def rollout(scene: Scene, steps: int, plan) -> Rollout:
+    """Drive ``scene`` for ``steps`` x 0.1 s: the ego takes the first planned pose, speed and
+    acceleration of ``plan(inputs)`` (an ``ExpertPlan``); agents move at constant velocity."""
+    sc = replace(scene, agents=[replace(a) for a in scene.agents])
+    ego, agents, plans = [], [], []
+    for _ in range(steps):
+        p = plan(stack([sc]))
+        ego.append((sc.ego_x, sc.ego_y, sc.ego_yaw, sc.ego_v, sc.ego_a))
+        agents.append([(a.x, a.y, a.yaw, a.length, a.width) for a in sc.agents])
+        plans.append(p)
+        sc.ego_x, sc.ego_y, sc.ego_yaw = (float(v) for v in p.poses[0, 0])
+        sc.ego_v, sc.ego_a = float(p.speed[0, 1]), float(p.accel[0, 1])
+        for a in sc.agents:
+            a.x += a.speed * np.cos(a.yaw) * 0.1
+            a.y += a.speed * np.sin(a.yaw) * 0.1
+    return Rollout(np.array(ego), np.array(agents).reshape(steps, len(scene.agents), 5), plans)
+
+
+def min_clearance(run: Rollout) -> float:
+    """Smallest distance (m) between the bus footprint and any agent box over the run."""
+    import shapely
+
+    from dtccl.geometry import box_corners
+    from dtccl.vehicle import footprint_corners
+
+    best = np.inf
+    for t in range(len(run.ego)):
+        bus = shapely.Polygon(footprint_corners(run.ego[t, :3], BUS))
+        for x, y, yaw, length, width in run.agents[t]:
+            box = box_corners(np.array(x), np.array(y), np.array(yaw), length, width)
+            best = min(best, bus.distance(shapely.Polygon(box)))
+    return float(best)

@@ -1,0 +1,105 @@
+"""The batched closed-loop simulator on generated corridor scenarios."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dtccl.planners.expert import ExpertPlanner
+from dtccl.sim.simulator import Simulator
+
+
+@pytest.fixture(scope="module")
+def sim() -> Simulator:
+    return Simulator()
+
+
+@pytest.mark.parametrize("reactive", [False, True])
+def test_batched_equals_one_at_a_time(sim, corridor_scenarios, reactive):
+    # Three scenarios of different agent counts (so padding differs), over the last 5 s.
+    scenarios = corridor_scenarios[1:4]
+    start = scenarios[0].num_frames - 51
+    batched = sim.rollout(ExpertPlanner(), scenarios, reactive=reactive, start_frame=start)
+    for b, sc in enumerate(scenarios):
+        single = sim.rollout(ExpertPlanner(), [sc], reactive=reactive, start_frame=start)
+        a = sc.agents.num_agents
+        np.testing.assert_allclose(single.ego[0], batched.ego[b], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(
+            single.agent_xy[0, :a], batched.agent_xy[b, :a], rtol=0, atol=1e-9
+        )
+        np.testing.assert_array_equal(single.agent_valid[0, :a], batched.agent_valid[b, :a])
+
+
+@pytest.mark.parametrize("reactive", [False, True])
+def test_expert_rerun_reproduces_its_log(sim, corridor_scenarios, reactive):
+    """The log *is* the expert driving the scene: re-running the expert from "now" (log
+    replay or IDM re-simulation from the logged state) must give the log back exactly."""
+    scenarios = [s for s in corridor_scenarios if s.kind != "bus_stop_departure"]
+    result = sim.rollout(ExpertPlanner(), scenarios, reactive=reactive)
+    for b, sc in enumerate(scenarios):
+        h = sc.history_steps
+        np.testing.assert_allclose(result.ego[b], sc.ego_log[h:], rtol=0, atol=1e-6)
+        a = sc.agents.num_agents
+        valid = sc.agents.valid[:, h:]
+        np.testing.assert_allclose(
+            result.agent_xy[b, :a][valid], sc.agents.xy[:, h:][valid], rtol=0, atol=1e-6
+        )
+
+
+def test_step_is_pure(sim, corridor_scenarios):
+    state = sim.reset(corridor_scenarios[:2])
+    before = (state.ego.copy(), state.agent_xy.copy(), state.ego_history.copy(), state.frame)
+    traj = ExpertPlanner().compute_trajectories(sim.planner_input(state))
+    nxt = sim.step(state, traj)
+    assert nxt is not state and nxt.frame == state.frame + 1
+    np.testing.assert_array_equal(state.ego, before[0])
+    np.testing.assert_array_equal(state.agent_xy, before[1])
+    np.testing.assert_array_equal(state.ego_history, before[2])
+    assert state.frame == before[3]
+    # Same input, same output: the simulator keeps nothing between calls.
+    again = sim.step(state, traj)
+    np.testing.assert_array_equal(again.ego, nxt.ego)
+    np.testing.assert_array_equal(nxt.ego_history[:, -1], nxt.ego)
+    np.testing.assert_array_equal(nxt.ego_history[:, :-1], state.ego_history[:, 1:])
+
+
+def test_reset_and_rollout_shapes(sim, corridor_scenarios):
+    scenarios = corridor_scenarios[:3]
+    state = sim.reset(scenarios)
+    h = scenarios[0].history_steps
+    a = max(s.agents.num_agents for s in scenarios)
+    assert state.frame == h
+    assert state.ego.shape == (3, 6)
+    assert state.ego_history.shape == (3, h + 1, 6)
+    assert state.agent_xy.shape == (3, a, 2)
+    assert state.agent_history_xy.shape == (3, a, h + 1, 2)
+    result = sim.rollout(ExpertPlanner(), scenarios, keep_plans=True)
+    f = scenarios[0].num_frames - h
+    assert result.ego.shape == (3, f, 6)
+    assert result.agent_xy.shape == (3, a, f, 2)
+    assert result.plans.shape == (3, f - 1, 80, 3)
+
+
+def test_step_after_the_last_frame_is_refused(sim, corridor_scenarios):
+    sc = corridor_scenarios[0]
+    state = sim.reset([sc], start_frame=sc.num_frames - 2)
+    traj = ExpertPlanner().compute_trajectories(sim.planner_input(state))
+    last = sim.step(state, traj)
+    assert last.done
+    with pytest.raises(ValueError, match="last"):
+        sim.step(last, traj)
+
+
+def test_a_learned_planner_may_not_see_the_future(sim, corridor_scenarios):
+    from dtccl.planners.interface import Planner
+
+    class Peeker(Planner):
+        name = "peeker"
+
+        def compute_planner_trajectories(self, inputs):
+            return np.zeros((inputs.batch_size, 80, 3))
+
+    state = sim.reset(corridor_scenarios[:1])
+    with pytest.raises(PermissionError, match="future"):
+        Peeker().compute_trajectories(sim.planner_input(state, with_future=True))
+    assert sim.planner_input(state).future is None

@@ -1,0 +1,117 @@
+"""The ``dtccl`` command line: JSON on stdout, clear errors, exit codes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from dtccl.cli import EXIT_USER_ERROR, main
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    return subprocess.run(
+        [sys.executable, "-m", "dtccl.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
+
+
+def test_routes_json_lists_real_and_procedural_routes(capsys):
+    assert main(["routes", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    routes = {r["name"]: r for r in doc["routes"]}
+    real = [r for r in routes.values() if r["network"] != "corridor"]
+    assert len(real) >= 3
+    assert sum(r["length_m"] for r in real) >= 2000
+    assert "corridor-main" in routes
+    assert all(r["stops"] for r in real)
+    assert any("OpenStreetMap" in r["attribution"] for r in real)
+
+
+def test_render_route_writes_a_png(tmp_path, capsys):
+    out = tmp_path / "route.png"
+    assert main(["render-route", "corridor-main", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_unknown_route_is_a_clear_user_error(capsys):
+    assert main(["render-route", "no-such-route", "x.png"]) == EXIT_USER_ERROR
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "no-such-route" in err and "corridor-main" in err
+
+
+def test_sim_json_is_one_document_with_the_nuplan_metrics(tmp_path):
+    proc = run_cli(
+        "sim",
+        "--split", "red_light",
+        "--scenarios", "2",
+        "--route", "corridor-main",
+        "--render", str(tmp_path / "renders"),
+        "--json",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)  # stdout holds exactly one JSON document
+    for name in (
+        "no_ego_at_fault_collisions",
+        "drivable_area_compliance",
+        "driving_direction_compliance",
+        "ego_is_making_progress",
+        "ego_progress_along_expert_route",
+        "time_to_collision_within_bound",
+        "speed_limit_compliance",
+        "ego_is_comfortable",
+        "score",
+    ):
+        assert 0.0 <= doc["mean"][name] <= 1.0
+    assert doc["scenarios"] == 2 and len(doc["per_scenario"]) == 2
+    assert set(doc["groups"]) == {"red_light"}
+    pngs = sorted((tmp_path / "renders").glob("*.png"))
+    gifs = sorted((tmp_path / "renders").glob("*.gif"))
+    assert len(pngs) == 2 and gifs
+
+
+def test_metrics_command_scores_the_expert_drive_of_a_saved_scenario(tmp_path, capsys):
+    out = tmp_path / "scen"
+    assert main(["scenarios", "generate", "--split", "nominal", "--scenarios", "1",
+                 "--route", "corridor-main", "--out", str(out), "--with-expert"]) == 0  # fmt: skip
+    capsys.readouterr()
+    scenario = next(out.glob("*.scenario.json"))
+    trajectory = next(out.glob("*.expert.trajectory.json"))
+    assert main(["metrics", str(scenario), str(trajectory), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    # The expert's own drive matches the expert route: full progress, no fault.
+    assert doc["metrics"]["ego_progress_along_expert_route"]["value"] == pytest.approx(1.0)
+    assert set(doc["metrics"]) >= {"no_ego_at_fault_collisions", "ego_is_comfortable"}
+    assert 0.0 <= doc["score"] <= 1.0
+
+
+def test_metrics_command_rejects_bad_files_without_a_traceback(tmp_path):
+    bad = tmp_path / "broken.json"
+    bad.write_text('{"format_version": "dtccl.scenario/1", "id": ')
+    proc = run_cli("metrics", str(bad), str(bad), "--json")
+    assert proc.returncode == EXIT_USER_ERROR
+    assert "Traceback" not in proc.stderr
+    assert str(bad) in proc.stderr and proc.stderr.startswith("error:")
+    assert proc.stdout == ""
+    missing = tmp_path / "missing.json"
+    proc = run_cli("metrics", str(missing), str(missing))
+    assert proc.returncode == EXIT_USER_ERROR and str(missing) in proc.stderr
+
+
+def test_unknown_split_is_a_user_error(capsys):
+    assert main(["sim", "--split", "rush_hour", "--scenarios", "1"]) == EXIT_USER_ERROR
+    assert "rush_hour" in capsys.readouterr().err
+
+
+def test_help_lists_the_subcommands():
+    proc = run_cli("--help")
+    assert proc.returncode == 0
+    for sub in ("routes", "render-route", "sim", "metrics", "bench", "demo", "scenarios"):
+        assert sub in proc.stdout
