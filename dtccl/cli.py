@@ -179,6 +179,9 @@ def _render(report, out_dir: Path, gifs: int = 3) -> list[str]:
     for i, (sc, score) in enumerate(zip(report.scenarios, report.scores, strict=True)):
         result, b = rollout_index(report, i)
         ego = result.ego[b]
+        a = sc.agents.num_agents
+        # What the agents did in this run (differs from the log in reactive mode).
+        agents = (result.agent_xy[b, :a], result.agent_yaw[b, :a], result.agent_valid[b, :a])
         road_map = load_network(sc.network)
         name = sc.id.replace("/", "_")
         png = out_dir / f"{i:03d}_{name}.png"
@@ -187,12 +190,15 @@ def _render(report, out_dir: Path, gifs: int = 3) -> list[str]:
             sc,
             png,
             ego_states=ego,
+            agent_states=agents,
+            frame=sc.num_frames - 1,
             title=f"{sc.kind} @ {sc.place or sc.route}  score {100 * score.score:.1f}",
+            metrics={n: r.value for n, r in score.results.items()},
         )
         written.append(str(png))
         if i < gifs:
             gif = out_dir / f"{i:03d}_{name}.gif"
-            render_gif(road_map, sc, ego, gif)
+            render_gif(road_map, sc, ego, gif, agent_states=agents)
             written.append(str(gif))
     return written
 

@@ -49,6 +49,7 @@ def run_demo(out: Path, *, scenarios: int = 6, seed: int = 0, route: str | None 
                 pool[i],
                 png,
                 ego_states=r.ego[i],
+                frame=pool[i].num_frames - 1,
                 title=f"expert · {pool[i].kind} · score {100 * report.scores[i].score:.1f}",
             )
             doc["files"].append(str(png))

@@ -7,28 +7,35 @@ Per call (stateless: nothing carries over between calls but the ego state itself
 
 1. Route frame: the ego's rear axle is projected onto the route reference -> ``s0``, ``d0``.
 2. Paths: for each lateral offset ``o`` (default -1, 0, +1 m) a path in the route's Frenet
-   frame blends from the current ``(d0, heading error)`` to ``d = o`` over 30-40 m (cubic
-   Hermite). Each path carries its curvature, a speed-limit profile capped so that
-   ``v^2 kappa <= lat_accel_max`` and a look-ahead envelope (slows before lower limits).
-3. Obstacles per path, as IDM leaders (time-dependent, 0.5 s bins over 8 s):
-   a) agents that move with the route (heading within 45 deg, or standing) in the bus
-      corridor (path +- half width + margin), predicted at constant velocity in the Frenet
-      frame, seen up to ``anticipation`` s before they enter it;
+   frame blends from the current ``(d0, heading error)`` to ``d = o`` (cubic Hermite) over
+   ``clip(3 s * v * sqrt(|shift|), 12, 40)`` m: ~0.7 m/s^2 peak lateral acceleration for
+   any shift, 30-40 m for a 1 m shift at cruise speed. Each path carries its curvature, a
+   speed-limit profile capped so that ``v^2 kappa <= lat_accel_max`` and a look-ahead
+   envelope (slows before lower limits and curves). Where the footprint corners would leave
+   the route clearances (``drivable``), or an offset path comes within ``clearance_margin``
+   of them (more than the centre path does), the proposal is out.
+3. Obstacles per path, as IDM leaders (time-dependent, 0.5 s bins over 10 s):
+   a) agents that move along the route (heading within 45 deg of it, either way, or
+      standing) in the bus corridor (path +- half width + margin), predicted at constant
+      velocity (or their current braking) in the Frenet frame, seen up to ``anticipation``
+      s before they enter it;
    b) red lights, and yellow lights with room to stop at <= 3 m/s^2: a stop at the line;
    c) crosswalks with a pedestrian (or cyclist) on them near the bus corridor, or walking
       toward it: a stop before the crosswalk;
-   d) agents crossing or oncoming (heading > 45 deg off the route: unprotected lefts,
-      jaywalkers), predicted at constant velocity along their heading: where their swept
-      box enters a corridor within 5 s, a stop before the conflict zone unless the bus clears
-      it with a safe gap first, or arrives after they left; released once they are through.
+   d) agents crossing the route (heading more than 45 deg off it, or away from it: the
+      oncoming traffic of an unprotected left, cross traffic, jaywalkers), predicted at
+      constant velocity along their heading: where their swept box enters a corridor ahead
+      of the bus within 8 s, a stop before the conflict zone unless the bus clears it with a
+      safe gap first, or arrives after they left; released once they are through. With a
+      green (or a passed stop line) vehicles from the sides count only when about to enter.
 4. Proposals: IDM profiles at ``speed_fractions`` x the envelope, for every path
    (15 by default), simulated for 8 s at 0.1 s, jerk-limited from the ego's current
-   acceleration.
+   acceleration; plus a straight emergency stop per path (the last resort).
 5. Scoring over the first 4 s, nuPlan style: multipliers (at-fault collision with oriented
    boxes, drivable area from the route clearances, offset feasibility) x weighted average
    (progress, TTC, speed limit, comfort, clearance margin). The centre path wins unless an
-   offset path scores ``offset_hysteresis`` better; when every proposal scores 0, the one
-   that collides latest is taken.
+   offset path scores ``offset_hysteresis`` better; when every proposal scores 0, the
+   drivable one that collides latest is taken (usually the emergency stop).
 6. Output: the chosen proposal's rear-axle poses ``(B, 80, 3)``.
 
 Units: m, s, rad, m/s; arc lengths ``s`` are route-absolute, ``sigma = s - s0``.
@@ -45,6 +52,7 @@ from dtccl import DT, TRAJECTORY_STEPS
 from dtccl.geometry import FloatArray, wrap_angle
 from dtccl.planners.idm import (
     IDMParams,
+    braking_profile,
     fastest_arrival_times,
     plan_idm_profile,
     speed_envelope,
@@ -52,10 +60,11 @@ from dtccl.planners.idm import (
 from dtccl.planners.interface import Planner, PlannerInput
 from dtccl.planners.route_frame import RouteFrame, uniform_interp
 from dtccl.vehicle import VehicleParams, footprint_corners
-from dtccl.world.map_types import LIGHT_RED, LIGHT_YELLOW
+from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_UNKNOWN, LIGHT_YELLOW
 from dtccl.world.scenario import (
     AGENT_BICYCLE,
     AGENT_PEDESTRIAN,
+    AGENT_STATIC,
     EGO_A,
     EGO_V,
     EGO_YAW,
@@ -125,6 +134,9 @@ class ExpertConfig:
     anticipation: float = 1.0  # a leader counts this long before it enters the corridor
     follow_heading: float = np.pi / 4  # agents within this of the route heading follow it
     static_speed: float = 0.3  # slower agents count as standing
+    brake_window: float = 0.5  # s of history over which braking is estimated
+    brake_min: float = 0.8  # m/s^2, weaker braking is taken as noise (constant velocity)
+    brake_max: float = 6.0
     follow_lateral: float = 8.0  # m, followers are within this of the route now
     agent_lateral_range: float = 30.0  # m, agents never nearer the route are ignored
     max_leaders: int = 8  # obstacles per path handed to the IDM loop
@@ -135,6 +147,10 @@ class ExpertConfig:
     yield_stop_buffer: float = 1.5  # m, front bumper to the conflict zone when waiting
     yield_gap_min: float = 0.5  # s, enough to go first when stopping would be harsh
     yield_decel: float = 3.0  # harsher stops than this count as harsh
+    oncoming_heading: float = np.pi / 4  # agents within this of the ego's reverse: oncoming
+    cross_commit_time: float = 1.5  # s: crossing vehicles this close still count on a green
+    priority_behind: float = 40.0  # m behind the front a passed stop line still rules
+    priority_ahead: float = 60.0  # m ahead the next stop line rules the junction
     # Stop lines and crosswalks.
     stop_line_buffer: float = 0.5  # m, front bumper to the stop line when waiting
     yellow_decel: float = 3.0
@@ -155,6 +171,7 @@ class ExpertConfig:
     weights: ScoreWeights = field(default_factory=ScoreWeights)
     comfort: ComfortLimits = field(default_factory=ComfortLimits)
     offset_hysteresis: float = 0.05
+    emergency_stop: bool = True  # add a straight emergency stop per path (fraction 0)
     progress_min: float = 2.0  # m, below this best progress every proposal scores 1
 
     def __post_init__(self) -> None:
@@ -171,10 +188,13 @@ class ExpertConfig:
             raise ValueError("ExpertConfig.blend_min must be <= blend_max")
         if self.score_horizon > TRAJECTORY_STEPS * DT:
             raise ValueError("ExpertConfig.score_horizon exceeds the 8 s trajectory")
+        if self.agent_horizon < TRAJECTORY_STEPS * DT:
+            raise ValueError("ExpertConfig.agent_horizon must cover the 8 s trajectory")
 
     @property
     def num_proposals(self) -> int:
-        return len(self.speed_fractions) * len(self.lateral_offsets)
+        """Proposals per scenario: paths x (speed fractions + the emergency stop)."""
+        return (len(self.speed_fractions) + int(self.emergency_stop)) * len(self.lateral_offsets)
 
 
 @dataclass(frozen=True)
@@ -183,12 +203,16 @@ class ExpertPlan:
 
     - ``poses (B, 80, 3)``: rear-axle ``[x, y, yaw]`` at ``t + 0.1 k``, ``k = 1..80``
     - ``speed (B, 81)``, ``accel (B, 81)``: the chosen profile, index 0 = now
-    - ``chosen (B,)`` proposal index; ``offset (B,)`` its lateral offset (m) and
-      ``fraction (B,)`` its speed fraction
+    - ``chosen (B,)`` proposal index (``path * F + f`` with ``F`` = speed fractions, plus one
+      for the emergency stop); ``offset (B,)`` its lateral offset (m) and ``fraction (B,)``
+      its speed fraction (0 = the emergency stop)
     - ``scores (B, Q)``; ``multiplier (B, Q)``; ``progress (B, Q)`` (m in the scoring horizon)
+    - ``terms``: each scoring term ``(B, Q)`` by name (``no_collision``, ``drivable``,
+      ``offset_feasible``, ``progress``, ``ttc``, ``speed_limit``, ``comfort``, ``clearance``)
     - ``s0, d0 (B,)``: the ego's route arc length and lateral offset
     - ``stop_light``, ``stop_crosswalk (B,)``: a light / crosswalk stop was active
-    - ``yielding (B, P)``: some crossing agent made that path yield
+    - ``yielding (B, P)``: some crossing agent made that path yield; ``yield_agent (B, P)``
+      the agent index whose conflict zone is nearest (-1 if none)
     """
 
     poses: FloatArray
@@ -200,11 +224,13 @@ class ExpertPlan:
     scores: FloatArray
     multiplier: FloatArray
     progress: FloatArray
+    terms: dict[str, FloatArray]
     s0: FloatArray
     d0: FloatArray
     stop_light: np.ndarray
     stop_crosswalk: np.ndarray
     yielding: np.ndarray
+    yield_agent: np.ndarray
 
 
 # ----------------------------------------------------------------------------------------
@@ -404,7 +430,7 @@ class _Agents:
 
     valid: np.ndarray
     kind: np.ndarray
-    follower: np.ndarray  # moves with the route (or stands): Frenet constant velocity
+    follower: np.ndarray  # moves along the route, either way (or stands): Frenet prediction
     size: FloatArray  # (B, A, 2)
     xy: FloatArray  # (B, A, 2) now
     yaw: FloatArray
@@ -416,11 +442,14 @@ class _Agents:
     v_s: FloatArray  # speed along the route
     v_d0: FloatArray  # (B, A) lateral speed now
     rel_yaw0: FloatArray  # (B, A) heading relative to the route now
+    accel: FloatArray  # (B, A) braking estimated from the history (<= 0)
+    drift: FloatArray  # (B, A) followers' lateral metres per metre travelled
 
 
 def _agents_in_frame(
     inputs: PlannerInput, frame: RouteFrame, s0: FloatArray, cfg: ExpertConfig
 ) -> _Agents:
+    half_width = 0.5 * inputs.vehicle.width
     valid = np.asarray(inputs.agent_valid, dtype=bool)
     xy_raw = np.asarray(inputs.agent_xy, dtype=np.float64)
     yaw_raw = np.asarray(inputs.agent_yaw, dtype=np.float64)
@@ -445,8 +474,11 @@ def _agents_in_frame(
     if a == 0:
         z = np.zeros((b, 0, mt))
         z2 = np.zeros((b, 0))
-        return _Agents(valid, kind, valid.copy(), size, xy, yaw, speed, z, z, z, z, z, z2, z2)
+        return _Agents(
+            valid, kind, valid.copy(), size, xy, yaw, speed, z, z, z, z, z, z2, z2, z2, z2
+        )
 
+    accel = _braking_from_history(inputs, valid, speed, cfg)
     s_min = s0 - 40.0
     s_max = s0 + cfg.path_samples * cfg.path_ds + 20.0
     stride = max(round(2.0 / max(float(np.median(np.diff(frame.s[0]))), 1e-3)), 1)
@@ -455,11 +487,18 @@ def _agents_in_frame(
     _, ry = frame.pose(s_now)
     rel0 = wrap_angle(yaw - ry)
     standing = speed < cfg.static_speed
-    # Followers: near the route now and moving along it (or standing): their Frenet
-    # coordinates mean something. Everything else is predicted in Cartesian coordinates.
+    # Followers: near the route now and moving along it, either way (or standing): they
+    # follow the road's curvature in the Frenet frame (an oncoming car on a curved road
+    # stays in its lane instead of cutting across ours). Everything else is predicted in
+    # Cartesian coordinates.
     near_now = np.abs(d_now) < cfg.follow_lateral
-    follower = near_now & ((np.abs(rel0) < cfg.follow_heading) | standing)
-    v_s0 = speed * np.cos(rel0)
+    same_way = np.abs(rel0) < cfg.follow_heading
+    # Oncoming traffic follows its own lane only while it is beside the bus's corridor: one
+    # in or entering the corridor (crossing at a junction, head-on) is a crossing agent.
+    _, e_d0 = box_extents_frenet(size[..., 0], size[..., 1], rel0)
+    beside = np.abs(d_now) - e_d0 > half_width + cfg.corridor_margin
+    reverse = (np.abs(rel0) > np.pi - cfg.follow_heading) & beside
+    follower = near_now & (same_way | reverse | standing)
     v_d0 = speed * np.sin(rel0)
 
     # Crossing / oncoming agents: constant velocity along their heading, each bin projected
@@ -472,31 +511,80 @@ def _agents_in_frame(
     rows, cols = np.nonzero(valid & ~follower)
     if rows.size:
         c_xy, c_head, c_yaw = xy[rows, cols], heading[rows, cols], yaw[rows, cols]
-        c_v = speed[rows, cols]
+        c_v, c_a = speed[rows, cols], accel[rows, cols]
         moving = c_v >= cfg.static_speed
+        s_prev, d_prev, r_prev = s_now[rows, cols], d_now[rows, cols], rel0[rows, cols]
+        coarse = 4 * stride
         for k in range(1, n_cross):
-            pos = c_xy + c_head * (c_v * taus[k])[:, None]
-            seed = frame.nearest_s(pos, s_min[rows], s_max[rows], stride=stride, rows=rows)
-            s_k, d_k = frame.project(pos, seed, iterations=2, rows=rows)
+            dist_k = travel(c_v, c_a, taus[k])[0]
+            pos = c_xy + c_head * dist_k[:, None]
+            # Near the route: track the previous projection along the route's direction.
+            # Far from it (on a road the route leaves), search afresh: it may come near.
+            step = (dist_k - travel(c_v, c_a, taus[k - 1])[0]) * np.cos(r_prev)
+            seed = s_prev + step
+            far = np.abs(d_prev) > cfg.follow_lateral
+            if far.any():
+                seed[far] = frame.nearest_s(
+                    pos[far], s_min[rows[far]], s_max[rows[far]], stride=coarse, rows=rows[far]
+                )
+            s_k, d_k = frame.project(pos, seed, iterations=3, rows=rows)
             _, ryk = frame.pose(s_k, rows)
             r_k = wrap_angle(c_yaw - ryk)
+            s_prev, d_prev, r_prev = s_k, d_k, r_k
             s_k = np.where(moving, s_k, s_cart[rows, cols, 0])
             d_k = np.where(moving, d_k, d_cart[rows, cols, 0])
             r_k = np.where(moving, r_k, r_cart[rows, cols, 0])
             s_cart[rows, cols, k:] = s_k[:, None]  # held beyond the yield horizon
             d_cart[rows, cols, k:] = d_k[:, None]
             r_cart[rows, cols, k:] = r_k[:, None]
-    # Followers: constant velocity in the Frenet frame (they follow the road's curvature).
-    s_fr = s_now[..., None] + v_s0[..., None] * taus
-    d_fr = d_now[..., None] + v_d0[..., None] * taus
+    # Followers: constant velocity (or braking) in the Frenet frame, following the road.
+    dist, spd = travel(speed[..., None], accel[..., None], taus)  # (B, A, Mt)
+    s_fr = s_now[..., None] + dist * np.cos(rel0)[..., None]
+    drift = np.where(reverse, 0.0, np.sin(rel0))  # oncoming traffic keeps its lane
+    d_fr = d_now[..., None] + dist * drift[..., None]
     f3 = follower[..., None]
     s = np.where(f3, s_fr, s_cart)
     d = np.where(f3, d_fr, d_cart)
     rel = np.where(f3, rel0[..., None], r_cart)
     e_s, e_d = box_extents_frenet(size[..., None, 0], size[..., None, 1], rel)
-    v_s = speed[..., None] * np.cos(rel)
+    v_s = spd * np.cos(rel)
     valid = valid & (np.abs(d).min(-1) < cfg.agent_lateral_range)
-    return _Agents(valid, kind, follower, size, xy, yaw, speed, s, d, e_s, e_d, v_s, v_d0, rel0)
+    return _Agents(
+        valid, kind, follower, size, xy, yaw, speed, s, d, e_s, e_d, v_s, v_d0, rel0, accel, drift
+    )
+
+
+def travel(v0: FloatArray, accel: FloatArray, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Distance and speed after ``tau`` s from ``v0`` at constant ``accel`` (<= 0 brakes to
+    a standstill and stays there); all arguments broadcast."""
+    a = np.minimum(accel, 0.0)
+    t_stop = np.where(a < 0.0, v0 / np.where(a < 0.0, -a, 1.0), np.inf)
+    t = np.minimum(tau, t_stop)
+    return v0 * t + 0.5 * a * t * t, np.maximum(v0 + a * t, 0.0)
+
+
+def _braking_from_history(
+    inputs: PlannerInput, valid: np.ndarray, speed: FloatArray, cfg: ExpertConfig
+) -> FloatArray:
+    """``(B, A)`` deceleration (<= 0, m/s^2) of vehicles and cyclists that are braking: the
+    speed now against the speed ``brake_window`` s ago from the position history; 0 when the
+    history is missing, for other kinds, or below ``brake_min`` (noise)."""
+    hist = np.asarray(inputs.agent_history_xy, dtype=np.float64)
+    hval = np.asarray(inputs.agent_history_valid, dtype=bool)
+    b, a = valid.shape
+    h = hist.shape[2] if hist.ndim == 4 else 0
+    k = round(cfg.brake_window / DT)
+    if h < k + 2 or a == 0:
+        return np.zeros((b, a))
+    i1, i0 = h - 1 - k, h - 2 - k  # a 0.1 s step around the time brake_window ago
+    ok = valid & hval[..., i1] & hval[..., i0]
+    step = np.where(ok[..., None], hist[..., i1, :] - hist[..., i0, :], 0.0)
+    v_then = np.sqrt(np.sum(step * step, -1)) / DT
+    acc = (speed - v_then) / cfg.brake_window
+    vehicle_like = ~np.isin(np.asarray(inputs.agent_kind), (AGENT_PEDESTRIAN, AGENT_STATIC))
+    acc = np.where(ok & vehicle_like & np.isfinite(acc), acc, 0.0)
+    acc = np.where(acc < -cfg.brake_min, np.maximum(acc, -cfg.brake_max), 0.0)
+    return acc
 
 
 @dataclass(frozen=True)
@@ -510,6 +598,7 @@ class _Obstacles:
     stop_light: np.ndarray  # (B,)
     stop_crosswalk: np.ndarray  # (B,)
     yielding: np.ndarray  # (B, P)
+    yield_agent: np.ndarray  # (B, P), -1 = none
 
 
 def _build_obstacles(
@@ -531,9 +620,11 @@ def _build_obstacles(
     front = vehicle.front_offset
     sigma_max = cfg.path_ds * (cfg.path_samples - 1)
     v_cap0 = np.maximum(frame.sample(s0, "speed_limit"), 1.0)
+    priority = _signal_priority(inputs, s0 + front, v0, cfg)  # (B,)
 
     obs_s, obs_ahead, obs_v, obs_on = [], [], [], []
     yielding = np.zeros((b, p_count), dtype=bool)
+    yield_agent = np.full((b, p_count), -1)
     a = ag.valid.shape[1]
     if a:
         sig = np.clip(ag.s - s0[:, None, None], 0.0, sigma_max)  # (B, A, Mt)
@@ -577,12 +668,25 @@ def _build_obstacles(
         s_hi = np.where(swept, s_hi_bin, -np.inf).max(-1)
         s_lo = np.where(has, s_lo, 0.0)
         s_hi = np.where(has, s_hi, 0.0)
-        # A zone reaching back alongside the bus (an oncoming agent in the corridor) starts
-        # right in front of it: the path is blocked.
+        # Only agents that enter the corridor ahead of the bus front count (one catching up
+        # from behind or merging into the bus's side is not a reason to stop). A zone that
+        # then reaches back alongside the bus (an oncoming agent in the corridor) starts right
+        # in front of it: the path is blocked.
         s_front = (s0 + front)[:, None, None]
-        s_lo = np.where(
-            s_hi > s_front + 1.0, np.maximum(s_lo, s_front + cfg.yield_stop_buffer + 0.5), s_lo
-        )
+        first = np.argmin(np.where(swept, taus[:-1] + f_in * cfg.agent_dt, np.inf), -1)
+        s_entry = np.take_along_axis(s_at_in, first[..., None], -1)[..., 0]
+        e_entry = np.take_along_axis(np.broadcast_to(es, s_at_in.shape), first[..., None], -1)
+        has &= s_entry - e_entry[..., 0] > s_front
+        s_lo = np.maximum(s_lo, s_front + cfg.yield_stop_buffer + 0.5)
+        # Right of way: with a green (or a yellow the bus goes through) at this junction,
+        # vehicles crossing from the sides are expected to wait at their red; only those
+        # about to enter within cross_commit_time count. Oncoming traffic (an unprotected
+        # left) and pedestrians always count.
+        rel_ego = np.abs(wrap_angle(ag.yaw - inputs.ego[:, None, EGO_YAW] - np.pi))  # (B, A)
+        oncoming = rel_ego < cfg.oncoming_heading
+        vehicle_like = ~np.isin(ag.kind, (AGENT_PEDESTRIAN,))
+        cross_ok = (vehicle_like & ~oncoming)[:, None, :] & priority[:, None, None]
+        has &= ~cross_ok | (t_in <= cfg.cross_commit_time)
         d_arrive = s_lo - s0[:, None, None] - front
         d_clear = s_hi - s0[:, None, None] + vehicle.rear_overhang
         # Earliest arrival along each path under its speed envelope (curves included).
@@ -600,6 +704,7 @@ def _build_obstacles(
         gone = t_arrive >= t_out + cfg.yield_gap_after
         yld = has & ~go_first & ~gone & (d_arrive > 0.0)  # (B, P, A)
         yielding = yld.any(-1)
+        yield_agent = np.where(yielding, np.argmin(np.where(yld, s_lo, np.inf), -1), -1)
         stop_pt = s_lo - s0[:, None, None] - cfg.yield_stop_buffer - front  # rear-axle sigma
         y_s = (stop_pt + front + idm.min_gap)[..., None] + 0.0 * taus
         y_ahead = (stop_pt + 1.0)[..., None] + 0.0 * taus
@@ -682,6 +787,7 @@ def _build_obstacles(
             stop_light,
             stop_cw,
             yielding,
+            yield_agent,
         )
     o_s = np.concatenate(obs_s, 2)
     o_ahead = np.concatenate(obs_ahead, 2)
@@ -697,7 +803,31 @@ def _build_obstacles(
         o_s, o_ahead, o_v, o_on = (
             np.take_along_axis(x, keep, 2) for x in (o_s, o_ahead, o_v, o_on)
         )
-    return _Obstacles(o_s, o_ahead, o_v, o_on, stop_light, stop_cw, yielding)
+    return _Obstacles(o_s, o_ahead, o_v, o_on, stop_light, stop_cw, yielding, yield_agent)
+
+
+def _signal_priority(
+    inputs: PlannerInput, s_front: FloatArray, v0: FloatArray, cfg: ExpertConfig
+) -> np.ndarray:
+    """``(B,)``: the bus has the right of way at the junction it is in or approaching: its
+    front passed a signalled stop line less than ``priority_behind`` m ago (it entered and
+    must clear the junction, whatever the light shows now), or the next stop line, within
+    ``priority_ahead`` m, shows green or a yellow it does not stop for."""
+    stop_s = np.asarray(inputs.stop_s, dtype=np.float64).reshape(len(s_front), -1)
+    state = np.asarray(inputs.stop_state).reshape(stop_s.shape)
+    if stop_s.shape[1] == 0:
+        return np.zeros(len(s_front), dtype=bool)
+    rel = np.where(np.isfinite(stop_s), stop_s - s_front[:, None], np.inf)
+    rel = np.where(rel >= -cfg.priority_behind, rel, np.inf)
+    k = np.argmin(rel, axis=1)
+    rows = np.arange(len(s_front))
+    near = np.isfinite(rel[rows, k]) & (rel[rows, k] <= cfg.priority_ahead)
+    st = state[rows, k]
+    dist = rel[rows, k] - cfg.stop_line_buffer
+    going = ~stop_decision(dist, v0, st, cfg.yellow_decel, cfg.red_decel)
+    signalled = st != LIGHT_UNKNOWN
+    entered = signalled & (rel[rows, k] < 0.0)
+    return near & (entered | (st == LIGHT_GREEN) | ((st == LIGHT_YELLOW) & going))
 
 
 def _linear_positive(c: FloatArray, k: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -734,18 +864,17 @@ def _agent_boxes_at(
     xy = np.take_along_axis(ag.xy, idx[..., None], 1)  # (B, K, 2)
     yaw, speed = take(ag.yaw), take(ag.speed)
     s_now, d_now = take(ag.s[..., 0]), take(ag.d[..., 0])
-    v_s = take(ag.v_s[..., 0])
-    v_d = take(ag.v_d0)
     rel = take(ag.rel_yaw0)
     fol = take(ag.follower)
+    acc = take(ag.accel)
     t = times  # (T,)
+    dist, _ = travel(speed[..., None], acc[..., None], t)  # (B, K, T)
     cart = (
         xy[:, :, None, :]
-        + (speed[..., None] * t)[..., None]
-        * np.stack([np.cos(yaw), np.sin(yaw)], -1)[:, :, None, :]
+        + dist[..., None] * np.stack([np.cos(yaw), np.sin(yaw)], -1)[:, :, None, :]
     )
-    s_f = s_now[..., None] + v_s[..., None] * t
-    d_f = d_now[..., None] + v_d[..., None] * t
+    s_f = s_now[..., None] + dist * np.cos(rel)[..., None]
+    d_f = d_now[..., None] + dist * take(ag.drift)[..., None]
     fxy, fyaw = frame.to_xy(s_f, d_f)
     out_xy = np.where(fol[..., None, None], fxy, cart)
     out_yaw = np.where(fol[..., None], fyaw + rel[..., None], yaw[..., None] + 0.0 * t)
@@ -763,8 +892,9 @@ def _score(
     prof_a: FloatArray,
     vehicle: VehicleParams,
     cfg: ExpertConfig,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Scores ``(B, P, F)``: final score, multiplier, progress (m), fallback key."""
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, dict[str, FloatArray]]:
+    """Scores ``(B, P, F)``: final score, multiplier, progress (m), fallback key, and each
+    term by name."""
     b, p_count, f_count, _ = prof_sigma.shape
     ds = cfg.path_ds
     n_h = round(cfg.score_horizon / DT)
@@ -836,12 +966,14 @@ def _score(
         kc = sel.shape[1]
         nk = len(ks)
         t_s = ks * DT  # (Ks,)
-        taus = np.asarray((0.0, *cfg.ttc_taus))
-        nt = len(taus)
-        times = (t_s[:, None] + taus[None, :]).ravel()  # (Ks * Nt,)
-        axy, ayaw = _agent_boxes_at(frame, ag, sel, times)
-        axy = axy.reshape(b, kc, nk, nt, 2)
-        ayaw = ayaw.reshape(b, kc, nk, nt)
+        # Samples: contact at every scoring step, then the TTC projections (every
+        # ``ttc_every``-th step, each ``tau`` ahead): step index and tau per sample.
+        every = max(cfg.ttc_every, 1)
+        sub = np.arange(every - 1, nk, every)
+        taus = np.asarray(cfg.ttc_taus, dtype=np.float64)
+        smp_k = np.concatenate([np.arange(nk), np.repeat(sub, len(taus))])
+        smp_tau = np.concatenate([np.zeros(nk), np.tile(taus, len(sub))])
+        axy, ayaw = _agent_boxes_at(frame, ag, sel, t_s[smp_k] + smp_tau)  # (B, Kc, S, .)
         asize = np.take_along_axis(ag.size, sel[..., None], 1)  # (B, Kc, 2)
         ahalf = 0.5 * asize + np.array([0.0, cfg.passing_margin])  # (B, Kc, 2)
         # Ego poses at the scoring steps, projected at constant velocity for TTC.
@@ -852,39 +984,46 @@ def _score(
         hx, hy = np.cos(eyaw), np.sin(eyaw)
         cx = exy[..., 0] + vehicle.center_offset * hx
         cy = exy[..., 1] + vehicle.center_offset * hy
-        ex_t = cx[..., None] + (ev[..., None] * taus) * hx[..., None]  # (B, P, F, Ks, Nt)
-        ey_t = cy[..., None] + (ev[..., None] * taus) * hy[..., None]
+        ahead = ev[..., smp_k] * smp_tau  # (B, P, F, S)
+        hx_s, hy_s = hx[..., smp_k], hy[..., smp_k]
+        ex_s = cx[..., smp_k] + ahead * hx_s
+        ey_s = cy[..., smp_k] + ahead * hy_s
         ehalf = np.array([0.5 * vehicle.length, 0.5 * vehicle.width])
-        # (B, P, F, Kc, Ks, Nt)
-        dx = axy[:, None, None, ..., 0] - ex_t[:, :, :, None]
-        dy = axy[:, None, None, ..., 1] - ey_t[:, :, :, None]
-        # Broadphase: the agent's bounding circle against the ego's box (in its axes).
+        # Broadphase (B, P, F, Kc, S): the agent's bounding circle against the ego's box.
+        dx = axy[:, None, None, ..., 0] - ex_s[:, :, :, None]
+        dy = axy[:, None, None, ..., 1] - ey_s[:, :, :, None]
         r_a = np.where(sel_ok, np.hypot(ahalf[..., 0], ahalf[..., 1]), -1e3)
-        r_a = r_a[:, None, None, :, None, None]
-        hx_t, hy_t = hx[:, :, :, None, :, None], hy[:, :, :, None, :, None]
-        near = np.abs(dx * hx_t + dy * hy_t) < ehalf[0] + r_a
-        near &= np.abs(dy * hx_t - dx * hy_t) < ehalf[1] + r_a
-        bi, pi, fi, ki, ti, ni = np.nonzero(near)
+        r_a = r_a[:, None, None, :, None]
+        hx_b, hy_b = hx_s[:, :, :, None], hy_s[:, :, :, None]
+        near = np.abs(dx * hx_b + dy * hy_b) < ehalf[0] + r_a
+        near &= np.abs(dy * hx_b - dx * hy_b) < ehalf[1] + r_a
+        bi, pi, fi, ki, si = np.nonzero(near)
         if bi.size:
+            ti = smp_k[si]
             hit = obb_overlap(
-                np.stack([ex_t[bi, pi, fi, ti, ni], ey_t[bi, pi, fi, ti, ni]], -1),
+                np.stack([ex_s[bi, pi, fi, si], ey_s[bi, pi, fi, si]], -1),
                 eyaw[bi, pi, fi, ti],
                 ehalf,
-                axy[bi, ki, ti, ni],
-                ayaw[bi, ki, ti, ni],
+                axy[bi, ki, si],
+                ayaw[bi, ki, si],
                 ahalf[bi, ki],
             )
-            bi, pi, fi, ki, ti, ni = (x[hit] for x in (bi, pi, fi, ki, ti, ni))
+            bi, pi, fi, ki, si, ti = (x[hit] for x in (bi, pi, fi, ki, si, ti))
             # nuPlan's rules: no fault while stopped, none for a hit from behind (the agent
-            # more than 150 deg off the ego's heading, seen from the ego's centre).
-            rx = axy[bi, ki, ti, 0, 0] - cx[bi, pi, fi, ti]
-            ry = axy[bi, ki, ti, 0, 1] - cy[bi, pi, fi, ti]
+            # more than 150 deg off the ego's heading, seen from the ego's centre, now).
+            rx = axy[bi, ki, ti, 0] - cx[bi, pi, fi, ti]  # sample ti = contact at step ti
+            ry = axy[bi, ki, ti, 1] - cy[bi, pi, fi, ti]
             along = rx * hx[bi, pi, fi, ti] + ry * hy[bi, pi, fi, ti]
             behind = along < -np.cos(np.deg2rad(30.0)) * np.hypot(rx, ry)
             fault = (ev[bi, pi, fi, ti] > 0.05) & ~behind
-            col = fault & (ni == 0)
-            every = max(cfg.ttc_every, 1)
-            ttc = fault & (ni > 0) & (ti % every == every - 1)
+            # Each agent's collision is judged at its first contact (as nuPlan counts each
+            # track once): a car that rear-ends the bus stays not at fault even once its
+            # constant-velocity forecast has driven through the bus.
+            contact = si < nk
+            first = np.full((b, p_count, f_count, kc), nk)
+            np.minimum.at(first, (bi[contact], pi[contact], fi[contact], ki[contact]), ti[contact])
+            col = fault & contact & (ti == first[bi, pi, fi, ki])
+            ttc = fault & ~contact & (ti <= first[bi, pi, fi, ki])
             collided = np.zeros((b, p_count, f_count), dtype=bool)
             collided[bi[col], pi[col], fi[col]] = True
             # nuPlan tolerates one hit static object (x 0.5); the expert tolerates none.
@@ -904,8 +1043,20 @@ def _score(
     ) / w.total
     score = multiplier * weighted
     horizon = cfg.score_horizon
-    fallback = np.minimum(first_hit, horizon) / horizon + 0.5 * drivable + 0.1 * weighted
-    return score, multiplier, progress, fallback
+    # When every proposal scores 0: stay on the road, collide as late as possible (the
+    # emergency stop usually), then the best of the rest.
+    fallback = np.minimum(first_hit, horizon) / horizon + drivable + 0.1 * weighted
+    terms = {
+        "no_collision": collision_mult,
+        "drivable": drivable.astype(np.float64),
+        "offset_feasible": feasible.astype(np.float64),
+        "progress": prog_score,
+        "ttc": ttc_ok.astype(np.float64),
+        "speed_limit": speed_score,
+        "comfort": comfortable.astype(np.float64),
+        "clearance": margin_score,
+    }
+    return score, multiplier, progress, fallback, terms
 
 
 def _collision_candidates(
@@ -997,8 +1148,25 @@ def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> Exp
         front_offset=vehicle.front_offset,
         stretch=paths.stretch[:, :, None, :],
     )
-    score, mult, progress, fallback = _score(
-        inputs, frame, s0, paths, ag, prof.sigma, prof.v, prof.a, vehicle, cfg
+    sig_all, v_all, a_all = prof.sigma, prof.v, prof.a
+    if cfg.emergency_stop:
+        # One more proposal per path: brake straight away at the emergency deceleration. It
+        # scores poorly on progress and comfort and so only wins when everything else hits.
+        stop = braking_profile(
+            v0[:, None, None] + np.zeros((b, p_count, 1)),
+            a0[:, None, None],
+            cfg.idm.emergency_decel,
+            cfg.idm.jerk_emergency,
+            TRAJECTORY_STEPS,
+            DT,
+        )
+        sig_all = np.concatenate([sig_all, stop.sigma], 2)
+        v_all = np.concatenate([v_all, stop.v], 2)
+        a_all = np.concatenate([a_all, stop.a], 2)
+        fr = np.concatenate([fr, [0.0]])
+        f_count += 1
+    score, mult, progress, fallback, terms = _score(
+        inputs, frame, s0, paths, ag, sig_all, v_all, a_all, vehicle, cfg
     )
     flat_score = score.reshape(b, -1)
     q = p_count * f_count
@@ -1017,9 +1185,9 @@ def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> Exp
     rows = np.arange(b)
     p_idx = best // f_count
     f_idx = best % f_count
-    sig = prof.sigma.reshape(b, q, -1)[rows, best]  # (B, 81)
-    spd = prof.v.reshape(b, q, -1)[rows, best]
-    acc = prof.a.reshape(b, q, -1)[rows, best]
+    sig = sig_all.reshape(b, q, -1)[rows, best]  # (B, 81)
+    spd = v_all.reshape(b, q, -1)[rows, best]
+    acc = a_all.reshape(b, q, -1)[rows, best]
     pxy = paths.xy[rows, p_idx]  # (B, M, 2)
     pyaw = paths.yaw[rows, p_idx]
     xy = uniform_interp(pxy, cfg.path_ds, sig[:, 1:])
@@ -1035,11 +1203,13 @@ def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> Exp
         scores=flat_score,
         multiplier=mult.reshape(b, -1),
         progress=progress.reshape(b, -1),
+        terms={k: np.broadcast_to(v, score.shape).reshape(b, -1) for k, v in terms.items()},
         s0=s0,
         d0=d0,
         stop_light=obs.stop_light,
         stop_crosswalk=obs.stop_crosswalk,
         yielding=obs.yielding,
+        yield_agent=obs.yield_agent,
     )
 
 

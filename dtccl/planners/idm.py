@@ -8,6 +8,7 @@ Pure functions shared by the expert planner and the safety driver:
   which every later limit can still be met at a comfortable deceleration (look-ahead).
 - ``plan_idm_profile``: forward simulation of an IDM follower along a path with
   time-dependent obstacles (agents, virtual stop points), jerk-limited, never reversing.
+- ``braking_profile``: a straight jerk-limited emergency stop (the expert's last resort).
 - ``time_to_cover``: time to drive a distance from ``v0`` at full acceleration (gap checks);
   ``fastest_arrival_times`` does the same along a path with a speed envelope.
 
@@ -37,6 +38,9 @@ class IDMParams:
     comes to rest without a jerk spike. ``kinematic_margin`` caps IDM's over-reaction when it
     brakes harder than ``b_comf`` (see ``idm_acceleration``); ``kinematic_headway`` scales
     the headway that the relief restores; ``kinematic_margin = 0`` disables the relief.
+    ``speed_preview`` (s): the desired speed is the lower of the profile here and
+    ``speed_preview * v`` metres ahead, so that IDM's sluggish approach from above meets a
+    lower limit in time.
     """
 
     a_max: float = 1.1
@@ -52,6 +56,7 @@ class IDMParams:
     stop_tau: float = 0.8
     kinematic_margin: float = 1.25
     kinematic_headway: float = 1.0
+    speed_preview: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("a_max", "b_comf", "headway", "decel_limit", "emergency_decel"):
@@ -111,7 +116,8 @@ def idm_acceleration(
         a_head = -p.b_comf * np.clip((target - gap) / np.maximum(target, 1e-3), 0.0, 1.0)
         a_req = np.minimum(a_need, a_head)
         relief = has_lead & (acc < -p.b_comf) & (gap > p.min_gap) & (a_req > -p.decel_limit)
-        acc = np.where(relief, np.maximum(acc, a_req), acc)
+        # Relief caps the leader's share only: never above the free-road demand.
+        acc = np.where(relief, np.maximum(acc, np.minimum(free, a_req)), acc)
     return np.clip(acc, -p.emergency_decel, p.a_max)
 
 
@@ -240,6 +246,12 @@ def plan_idm_profile(
         i = np.minimum(x.astype(np.int64), m_samples - 2)
         f = x - i
         v_des = v_des_f[rr, i] + f * (v_des_f[rr, i + 1] - v_des_f[rr, i])
+        if p.speed_preview > 0:  # IDM lags a falling desired speed: aim a little ahead
+            xa = np.minimum((sigma + v * p.speed_preview) * inv_ds, m_samples - 1.0)
+            ia = np.minimum(xa.astype(np.int64), m_samples - 2)
+            fa = xa - ia
+            ahead = v_des_f[rr, ia] + fa * (v_des_f[rr, ia + 1] - v_des_f[rr, ia])
+            v_des = np.minimum(v_des, ahead)
         jac = 1.0 if jac_f is None else jac_f[rr, i] + f * (jac_f[rr, i + 1] - jac_f[rr, i])
         sig_c = sigma[:, None]
         on = o_on_b[m] & (o_ahead > sig_c)
@@ -270,3 +282,30 @@ def plan_idm_profile(
     return IDMProfile(
         sigma=_out(out_s), v=_out(out_v), a=_out(out_a), gap=_out(gaps), closing=_out(closes)
     )
+
+
+def braking_profile(
+    v0: FloatArray,
+    a0: FloatArray,
+    decel: float,
+    jerk: float,
+    steps: int,
+    dt: float,
+) -> IDMProfile:
+    """A straight emergency stop: the acceleration falls from ``min(a0, 0)`` at ``jerk``
+    (m/s^3) to ``-decel`` and holds until the bus stands. Shapes as in ``plan_idm_profile``;
+    positions are path length (no ``stretch``); ``gap`` is inf and ``closing`` 0.
+    """
+    v0 = np.maximum(np.asarray(v0, dtype=np.float64), 0.0)
+    lead = np.broadcast_shapes(v0.shape, np.shape(a0))
+    a_start = np.minimum(np.broadcast_to(np.asarray(a0, dtype=np.float64), lead), 0.0)
+    k = np.arange(1, steps + 1)
+    a_cmd = np.maximum(a_start[..., None] - jerk * dt * k, -decel)  # (..., T)
+    v = np.maximum(v0[..., None] + np.cumsum(a_cmd, -1) * dt, 0.0)  # braking only: monotone
+    v = np.concatenate([np.broadcast_to(v0, lead)[..., None], v], -1)
+    a = np.concatenate([a_start[..., None], np.diff(v, axis=-1) / dt], -1)
+    sigma = np.concatenate(
+        [np.zeros((*lead, 1)), np.cumsum(0.5 * (v[..., 1:] + v[..., :-1]) * dt, -1)], -1
+    )
+    gap = np.full((*lead, steps), np.inf)
+    return IDMProfile(sigma=sigma, v=v, a=a, gap=gap, closing=np.zeros_like(gap))

@@ -19,26 +19,9 @@ import numpy as np
 from dtccl.geometry import FloatArray, wrap_angle
 
 _EXTENSION_STEP = 5.0  # m between the synthetic samples that replace the padding
+_PRE_SAMPLES = 8  # synthetic samples (40 m) before the first real one
 _FALLBACK_CLEARANCE = 2.25  # m, used only for rows without a usable reference
 _FALLBACK_SPEED = 8.0  # m/s, idem
-
-
-def batched_searchsorted(grid: FloatArray, query: FloatArray) -> np.ndarray:
-    """Row-wise ``searchsorted(side="right") - 1`` clipped to ``[0, N - 2]``.
-
-    ``grid (R, N)`` non-decreasing per row, ``query (R, Q)`` -> segment index ``(R, Q)`` such
-    that ``grid[r, i] <= query < grid[r, i + 1]`` where possible (end segments otherwise). One
-    flattened search: rows are shifted apart so the flat array stays sorted.
-    """
-    r, n = grid.shape
-    lo = grid[:, :1]
-    span = float(np.max(grid[:, -1] - grid[:, 0], initial=0.0)) + 1.0
-    offset = span * np.arange(r, dtype=np.float64)[:, None]
-    flat = (grid - lo + offset).ravel()
-    q = np.clip(query - lo, 0.0, (grid[:, -1:] - lo)) + offset
-    idx = np.searchsorted(flat, q.ravel(), side="right").reshape(q.shape) - 1
-    idx -= n * np.arange(r)[:, None]
-    return np.clip(idx, 0, n - 2)
 
 
 def uniform_interp(values: FloatArray, ds: float, sigma: FloatArray) -> FloatArray:
@@ -66,8 +49,9 @@ def uniform_interp(values: FloatArray, ds: float, sigma: FloatArray) -> FloatArr
 class RouteFrame:
     """The route reference of ``B`` scenarios as clean rows ``(B, N)``.
 
-    - ``s (B, N)`` strictly increasing; samples past ``n_valid`` are a straight extension of
-      the last valid sample (every 5 m), so queries past the route's end stay finite
+    - ``s (B, N)`` strictly increasing; 8 samples before the real ones and those past them
+      are straight extensions of the first / last valid sample (every 5 m), so a bus just
+      before the cropped reference or queries past its end stay well defined
     - ``xy (B, N, 2)``, ``yaw (B, N)`` (unwrapped along the row), ``speed_limit``,
       ``left_clearance``, ``right_clearance`` ``(B, N)``
     - ``n_valid (B,)``: real samples per row (rows with < 2 get a synthetic straight road
@@ -177,6 +161,18 @@ class RouteFrame:
             yaw = np.where(pad, yaw_last, yaw)
             for arr in (lim, left, right, *ext_f):
                 arr[pad] = np.broadcast_to(arr[np.arange(b), last][:, None], arr.shape)[pad]
+        # And a straight extension before the first sample: a bus that starts before the
+        # cropped reference projects onto it instead of onto the first point.
+        k = np.arange(-_PRE_SAMPLES, 0, dtype=np.float64)[None, :] * _EXTENSION_STEP  # (1, K)
+        pre_yaw = yaw[:, :1]
+        dirv = np.stack([np.cos(pre_yaw), np.sin(pre_yaw)], -1)  # (B, 1, 2)
+        s = np.concatenate([s[:, :1] + k, s], 1)
+        xy = np.concatenate([xy[:, :1] + k[..., None] * dirv, xy], 1)
+        yaw = np.concatenate([np.repeat(pre_yaw, _PRE_SAMPLES, 1), yaw], 1)
+        lim, left, right = (
+            np.concatenate([np.repeat(x[:, :1], _PRE_SAMPLES, 1), x], 1) for x in (lim, left, right)
+        )
+        ext_f = [np.concatenate([np.repeat(x[:, :1], _PRE_SAMPLES, 1), x], 1) for x in ext_f]
         return cls(
             s=s,
             xy=xy,
@@ -204,7 +200,6 @@ class RouteFrame:
 
     @cached_property
     def _flat_fields(self) -> dict[str, FloatArray]:
-        n = self.s.shape[1]
         out = {
             name: getattr(self, name).reshape(-1)
             for name in ("s", "yaw", "speed_limit", "left_clearance", "right_clearance")
@@ -212,7 +207,6 @@ class RouteFrame:
         out["xy"] = self.xy.reshape(-1, 2)
         for i, x in enumerate(self.extra):
             out[f"extra{i}"] = x.reshape(-1)
-        out["_n"] = np.array([n])
         return out
 
     def _rows(self, s: FloatArray, rows: np.ndarray | None) -> np.ndarray:
@@ -265,11 +259,6 @@ class RouteFrame:
         g, frac = self.locate(s, rows)
         frac = np.clip(frac, 0.0, 1.0)
         return tuple(self._gather(name, g, frac) for name in fields)
-
-    def sample_nearest(self, s: FloatArray, field: str, rows: np.ndarray | None = None):
-        """A per-sample field at the nearest sample (for flags)."""
-        g, frac = self.locate(s, rows)
-        return self._flat_fields[field][np.where(frac > 0.5, g + 1, g)]
 
     def pose(self, s: FloatArray, rows: np.ndarray | None = None) -> tuple[FloatArray, FloatArray]:
         """Centerline point ``(..., 2)`` and smooth heading ``(...)`` at ``s``.

@@ -62,7 +62,7 @@ class GeneratorConfig:
     max_agents: int = 32
     window_behind: float = 30.0  # m of route kept behind the bus's frame-0 position
     window_ahead: float = 380.0  # m kept ahead: 17 s at 50 km/h plus the 8 s plan
-    nominal_margin: float = 340.0  # nominal starts at least this far from the route end
+    nominal_margin: float = 250.0  # nominal starts at least this far from the route end
 
     @property
     def num_frames(self) -> int:
@@ -102,8 +102,8 @@ def split_specs(
         for i in range(count):
             name = names[i % len(names)]
             _, _, ref = route_world(name)
-            hi = max(ref.s[-1] - config.nominal_margin, ref.s[0] + 1.0)
-            s0 = float(rng.uniform(ref.s[0] + 10.0, hi))
+            lo = ref.s[0] + 10.0
+            s0 = float(rng.uniform(lo, max(ref.s[-1] - config.nominal_margin, lo)))
             specs.append(ScenarioSpec(name, NOMINAL, int(rng.integers(2**31)), start_s=s0))
         return specs
     kinds = HOTSPOT_KINDS if split == "hotspot" else (split,)
@@ -117,6 +117,12 @@ def split_specs(
     ]
     if not pairs:
         raise ValueError(f"no place of kind {kinds} on routes {names}")
+    # Interleave the kinds (round-robin over kind, then over that kind's places), so that even
+    # a small split covers every hotspot kind the routes offer.
+    per_kind = {k: [p for p in pairs if p[2] == k] for k in kinds}
+    per_kind = {k: v for k, v in per_kind.items() if v}
+    longest = max(len(v) for v in per_kind.values())
+    pairs = [v[i % len(v)] for i in range(longest) for v in per_kind.values()]
     for i in range(count):
         name, place, kind = pairs[i % len(pairs)]
         specs.append(ScenarioSpec(name, kind, int(rng.integers(2**31)), place=place))

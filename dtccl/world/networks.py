@@ -25,7 +25,7 @@ from dtccl.world.map_cache import cache_key, cached, file_sha256
 from dtccl.world.map_types import RoadMap
 
 OSM_ATTRIBUTION = "© OpenStreetMap contributors (ODbL), via Eclipse SUMO"
-PROCEDURAL_VERSION = 1  # bump when procedural_corridor changes
+PROCEDURAL_VERSION = 2  # bump when procedural_corridor changes
 
 
 class UnknownNetworkError(ValueError):

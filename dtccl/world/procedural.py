@@ -17,9 +17,12 @@ within a few metres of these)::
 - ``W2`` (200 m) has two lanes per direction (``W2E_0`` right, ``W2E_1`` left: the lane a
   vehicle cuts in from); at ``JM`` (40 m) the two eastbound lanes merge into ``W1E_0`` (the
   right lane's connector is an S-curve), westbound splits back into two.
-- ``J1``: 24 m x 24 m box; link order per approach straight, left, right (west 0-2, east 3-5,
-  south 6-8, north 9-11). Program: E-W green 25 s (lefts ``g``: yield to oncoming), yellow
-  3 s, all-red 2 s, N-S green 25 s, yellow 3 s, all-red 2 s (60 s cycle).
+- ``J1``: 24 m x 24 m box, flared where the arms meet it by kerb arcs of radius
+  ``J1_KERB_RADIUS`` (the bus turning left sweeps its front overhang over a square corner);
+  link order per approach
+  straight, left, right (west 0-2, east 3-5, south 6-8, north 9-11). Program: E-W green
+  25 s (lefts ``g``: yield to oncoming), yellow 3 s, all-red 2 s, N-S green 25 s, yellow 3 s,
+  all-red 2 s (60 s cycle).
 - ``J2``: 12 m box with a 4 m crosswalk; program green 25 s, yellow 3 s, red 17 s (the
   pedestrians' phase), offset 10 s.
 - Speed limit 13.9 m/s (50 km/h) everywhere, connectors included (a limit, not a comfortable
@@ -50,6 +53,9 @@ from dtccl.world.map_types import (
 
 SPEED_LIMIT = 13.9  # m/s, 50 km/h
 J1_HALF = 12.0  # m, half the side of the J1 box
+# m, kerb radius of J1's corners: turning left with its rear axle on the connector, the 12 m
+# bus's front overhang swings 1.6 m past a square corner; with 20 m it stays on the road.
+J1_KERB_RADIUS = 20.0
 J2_LENGTH = 12.0  # m
 MERGE_LENGTH = 40.0  # m
 GUARDRAIL_OFFSET = 0.15  # m, guardrail beyond the lane's right edge
@@ -228,7 +234,7 @@ def procedural_corridor(seed: int = 0) -> RoadMap:
     ).convex_hull
     junctions = (
         Junction("JM", np.asarray(merge_hull.exterior.coords)[:-1]),
-        Junction("J1", _rect(xc - J1_HALF, -J1_HALF, xc + J1_HALF, J1_HALF)),
+        Junction("J1", _kerbed_box(xc, J1_HALF, w, J1_KERB_RADIUS)),
         Junction("J2", _rect(xc - w, d, xc + w, e)),
     )
     cw_poly = _rect(xc - w, d + 4.0, xc + w, d + 8.0)
@@ -260,6 +266,25 @@ def procedural_corridor(seed: int = 0) -> RoadMap:
         bus_stops=bus_stops,
         attribution="",
     )
+
+
+def _kerbed_box(xc: float, half: float, w: float, kerb: float) -> FloatArray:
+    """Ring ``(K, 2)``: the junction box ``xc +- half``, ``+-half`` of a 4-way crossing of
+    two-lane roads (lane width ``w``, centred on ``x = xc`` and ``y = 0``), flared between each
+    two arms by a kerb arc of radius ``kerb`` tangent to both arms' edges."""
+    import shapely
+
+    reach = w + kerb  # the kerb arc meets the arms' edges this far from the centre lines
+    square = shapely.box(xc - reach, -reach, xc + reach, reach)
+    corners = [
+        shapely.Point(xc + sx * reach, sy * reach).buffer(kerb, quad_segs=8)
+        for sx in (-1.0, 1.0)
+        for sy in (-1.0, 1.0)
+    ]
+    rounded = shapely.difference(square, shapely.union_all(corners))
+    box = shapely.polygons(_rect(xc - half, -half, xc + half, half))
+    ring = shapely.union(box, rounded).exterior
+    return np.asarray(shapely.simplify(ring, 0.01).coords)[:-1]
 
 
 def _rect(x0: float, y0: float, x1: float, y1: float) -> FloatArray:

@@ -3,13 +3,15 @@
 Routes are frozen in ``dtccl/world/data/routes.json`` (written by
 ``python -m dtccl.world.route_survey``): an explicit lane-id sequence per route (lane ->
 connector -> lane ..., each consecutive pair linked by ``successors``), the bus stops it
-serves, its hotspot ``places`` and the overlays it declares:
+serves, its hotspot ``places``, the bus-feasibility measures it passed with (informative) and
+the overlays it declares:
 
 - ``guardrails``: arc-length intervals of the route along which a guardrail stands
   ``GUARDRAIL_OFFSET`` m beyond the right edge of the route's lane. They are our annotation
   (OSM carries no guardrails here) for the ``slow_lead_guardrail`` hotspot;
   ``dtccl.world.networks.load_network`` adds them to the map as ``RoadEdge(kind="guardrail")``.
-- ``bus_stops`` (top level): stops we annotate on networks that have none (Braunschweig).
+- ``bus_stops`` (top level): stops we annotate (on Braunschweig and Ingolstadt, which have
+  none, and on an Adlershof route that passes no DRT stop).
 
 Bus feasibility (``check_bus_feasible``): a catalogue route must be drivable by the 12 m bus.
 Its reference bends no tighter than ``BUS_MIN_RADIUS`` (``route_min_radius``), its lanes are at
@@ -369,7 +371,9 @@ def _smooth(xy: FloatArray, sigma: float) -> FloatArray:
     return out
 
 
-def reference_line(poly: FloatArray, step: float = 0.5) -> tuple[FloatArray, FloatArray, FloatArray]:
+def reference_line(
+    poly: FloatArray, step: float = 0.5
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """``(s, xy, yaw)`` of a route reference along the polyline ``poly (P, 2)``.
 
     ``s (N,)``: arc length along ``poly`` every ``step`` m (or a little less, so that both ends
@@ -477,6 +481,170 @@ def route_reference(name: str, step: float = 0.5) -> RouteReference:
     )
     _REFERENCES[(name, step)] = ref
     return ref
+
+
+# --- bus feasibility -----------------------------------------------------------------------
+
+
+def path_radius(xy: FloatArray, yaw: FloatArray, window: float = RADIUS_WINDOW) -> FloatArray:
+    """Turning radius (m) ``(N,)`` along a sampled path ``xy (N, 2)`` with headings ``yaw (N,)``.
+
+    At each sample: the arc length of the ``window`` m of path centred on it divided by the
+    heading change across that window, i.e. the mean curvature over ``window`` m, which neither
+    a single kinked vertex nor sample noise can spike. Near an end the window is shifted to fit
+    (a path shorter than ``window`` gets one window). ``inf`` where the path is straight.
+    """
+    n = len(xy)
+    if n < 2:
+        return np.full(n, np.inf)
+    arc = polyline_lengths(xy)
+    total = float(arc[-1])
+    width = min(window, total)
+    a = np.clip(arc - width / 2.0, 0.0, total - width)
+    b = a + width
+    heading = np.unwrap(yaw)
+    turn = np.abs(np.interp(b, arc, heading) - np.interp(a, arc, heading))
+    with np.errstate(divide="ignore"):
+        return np.where(turn > 1e-12, width / np.maximum(turn, 1e-300), np.inf)
+
+
+def route_radius(ref: RouteReference, window: float = RADIUS_WINDOW) -> FloatArray:
+    """Turning radius (m) of the reference line at each sample ``(N,)`` (see ``path_radius``)."""
+    return path_radius(ref.xy, ref.yaw, window)
+
+
+def route_min_radius(ref: RouteReference, window: float = RADIUS_WINDOW) -> float:
+    """The tightest turning radius (m) anywhere along the reference line."""
+    return float(route_radius(ref, window).min())
+
+
+def footprint_excursion(
+    road_map: RoadMap,
+    s: FloatArray,
+    xy: FloatArray,
+    yaw: FloatArray,
+    at: FloatArray,
+    params: VehicleParams = BUS,
+) -> FloatArray:
+    """How far (m) the vehicle sticks out of the drivable area, ``(len(at),)``.
+
+    The vehicle's rear axle stands on the path (``xy`` at arc lengths ``s``, headings ``yaw``) at
+    each arc length of ``at``, heading along it; the result is the largest
+    ``RoadMap.distance_outside_drivable`` of its four footprint corners (0 when inside).
+    """
+    at = np.asarray(at, dtype=np.float64)
+    if len(at) == 0:
+        return np.zeros(0)
+    states = np.stack(
+        [np.interp(at, s, xy[:, 0]), np.interp(at, s, xy[:, 1]), np.interp(at, s, np.unwrap(yaw))],
+        axis=1,
+    )
+    return road_map.distance_outside_drivable(footprint_corners(states, params)).max(axis=1)
+
+
+def swept_excursion(
+    road_map: RoadMap,
+    ref: RouteReference,
+    params: VehicleParams = BUS,
+    spacing: float = SWEEP_SPACING,
+) -> tuple[FloatArray, FloatArray]:
+    """``(s, excursion)``: rear axle every ``spacing`` m along ``ref`` (see
+    ``footprint_excursion``): how far the swept footprint leaves the drivable area there."""
+    at = np.arange(ref.s[0], ref.s[-1] + 1e-9, spacing)
+    return at, footprint_excursion(road_map, ref.s, ref.xy, ref.yaw, at, params)
+
+
+@dataclass(frozen=True)
+class BusFeasibility:
+    """What ``check_bus_feasible`` measured on a route (arc lengths in the route's frame)."""
+
+    min_radius: float  # m, tightest bend of the reference line
+    min_radius_s: float
+    min_width: float  # m, narrowest lane or connector
+    narrowest_lane: str
+    max_excursion: float  # m, farthest a footprint corner leaves the drivable area
+    max_excursion_s: float  # rear-axle arc length where it does
+
+
+def bus_feasibility(
+    road_map: RoadMap,
+    route: BusRoute | Sequence[str],
+    *,
+    ref: RouteReference | None = None,
+    params: VehicleParams = BUS,
+    end_margin: float = SWEEP_END_MARGIN,
+) -> BusFeasibility:
+    """Measure ``route`` for ``check_bus_feasible`` (``ref``: its reference, built if None).
+
+    The swept footprint is checked with the rear axle from ``end_margin`` m after the route's
+    start to ``end_margin`` m before its end: at the ends the bus overhangs the network's fringe.
+    """
+    lane_ids = tuple(route.lane_ids if isinstance(route, BusRoute) else route)
+    if ref is None:
+        ref = build_route_reference(road_map, lane_ids)
+    radius = route_radius(ref)
+    k = int(np.argmin(radius))
+    widths = [road_map.lanes[lid].width for lid in lane_ids]
+    w = int(np.argmin(widths))
+    at, exc = swept_excursion(road_map, ref, params)
+    inner = (at >= ref.s[0] + end_margin) & (at <= ref.s[-1] - end_margin)
+    at, exc = at[inner], exc[inner]
+    e = int(np.argmax(exc)) if len(exc) else 0
+    return BusFeasibility(
+        min_radius=float(radius[k]),
+        min_radius_s=float(ref.s[k]),
+        min_width=float(widths[w]),
+        narrowest_lane=lane_ids[w],
+        max_excursion=float(exc[e]) if len(exc) else 0.0,
+        max_excursion_s=float(at[e]) if len(exc) else float(ref.s[0]),
+    )
+
+
+def check_bus_feasible(
+    road_map: RoadMap,
+    route: BusRoute | Sequence[str],
+    *,
+    ref: RouteReference | None = None,
+    min_radius: float = BUS_MIN_RADIUS,
+    min_width: float = MIN_LANE_WIDTH,
+    tolerance: float = SWEEP_TOLERANCE,
+    params: VehicleParams = BUS,
+    end_margin: float = SWEEP_END_MARGIN,
+) -> BusFeasibility:
+    """Raise ``BusFeasibilityError`` unless the bus can drive ``route``; return the measures.
+
+    The route's reference must bend no tighter than ``min_radius`` m, every lane and connector
+    must be at least ``min_width`` m wide, and the bus footprint swept along the reference (see
+    ``bus_feasibility``) must stay within ``tolerance`` m of the drivable area.
+    """
+    lane_ids = tuple(route.lane_ids if isinstance(route, BusRoute) else route)
+    if ref is None:
+        ref = build_route_reference(road_map, lane_ids)
+    f = bus_feasibility(road_map, lane_ids, ref=ref, params=params, end_margin=end_margin)
+
+    def lane_at(s: float) -> str:
+        return lane_ids[int(ref.lane_index[np.searchsorted(ref.s, s).clip(0, len(ref.s) - 1)])]
+
+    problems = []
+    if f.min_radius < min_radius:
+        problems.append(
+            f"bends at radius {f.min_radius:.1f} m < {min_radius:.1f} m at s={f.min_radius_s:.0f} "
+            f"m (lane {lane_at(f.min_radius_s)!r})"
+        )
+    if f.min_width < min_width:
+        problems.append(
+            f"lane {f.narrowest_lane!r} is {f.min_width:.2f} m < {min_width:.2f} m wide"
+        )
+    if f.max_excursion > tolerance:
+        problems.append(
+            f"the swept footprint leaves the drivable area by {f.max_excursion:.2f} m > "
+            f"{tolerance:.2f} m at s={f.max_excursion_s:.0f} m "
+            f"(lane {lane_at(f.max_excursion_s)!r})"
+        )
+    if problems:
+        name = route.name if isinstance(route, BusRoute) else ref.route or "route"
+        raise BusFeasibilityError(f"{name} on {road_map.name!r}: " + "; ".join(problems))
+    return f
 
 
 # --- finding routes and places (used by route_survey to write routes.json) ------------------

@@ -39,7 +39,8 @@ def test_attribution_and_overlays(networks):
     assert networks["corridor"].attribution == ""
     guard = {e.id for e in networks["adlershof"].road_edges if e.kind == "guardrail"}
     assert guard == {g.id for g in guardrail_overlays("adlershof")} and guard
-    assert {s.id for s in networks["braunschweig"].bus_stops} == {"bs-south"}  # annotation
+    assert {s.id for s in networks["braunschweig"].bus_stops} == {"bs-south-arm"}  # annotation
+    assert "ad-wagner-regeny" in {s.id for s in networks["adlershof"].bus_stops}  # annotation
     assert load_network("adlershof") is networks["adlershof"]  # memoised
 
 

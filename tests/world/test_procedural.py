@@ -11,6 +11,7 @@ from dtccl.world.procedural import procedural_corridor
 from dtccl.world.route_types import HOTSPOT_KINDS
 from dtccl.world.routes import (
     build_route_reference,
+    check_bus_feasible,
     check_route,
     find_route_places,
     get_route,
@@ -87,6 +88,7 @@ def test_corridor_route_has_every_hotspot(seed):
     ref.validate()
     places = find_route_places(m, route.lane_ids, ref=ref)
     assert {p.kind for p in places} == set(HOTSPOT_KINDS)
+    check_bus_feasible(m, route, ref=ref)  # J1's kerb radius leaves room for the bus to turn
     # the guardrail is the right limit along 180 m, 0.15 m beyond the lane edge
     assert ref.guardrail_right.sum() * ref.step == pytest.approx(180.0, abs=2.0)
     assert not ref.guardrail_left.any()

@@ -3,26 +3,34 @@
 from __future__ import annotations
 
 import itertools
+import json
 
 import numpy as np
 import pytest
 
+from dtccl.vehicle import BUS, footprint_corners
 from dtccl.world import map_cache, routes
 from dtccl.world.render_map import render_route
 from dtccl.world.route_survey import SPECS, survey
 from dtccl.world.route_types import HOTSPOT_KINDS, SLOW_LEAD_GUARDRAIL
 from dtccl.world.routes import (
+    BUS_MIN_RADIUS,
     CLEARANCE_CAP,
+    MIN_LANE_WIDTH,
     PLACE_AFTER,
     PLACE_BEFORE,
+    BusFeasibilityError,
     RouteError,
     UnknownRouteError,
     build_route_reference,
+    check_bus_feasible,
     check_route,
     get_route,
     list_routes,
+    path_radius,
     route_bus_stops,
     route_length,
+    route_min_radius,
     route_reference,
 )
 
@@ -121,7 +129,7 @@ def test_guardrail_only_where_declared(references):
         assert bool(ref.guardrail_right.any()) == has, r.name
 
 
-@pytest.mark.parametrize("name", ["corridor-main", "braunschweig-west-south"])
+@pytest.mark.parametrize("name", ["corridor-main", "braunschweig-east-south"])
 def test_frozen_catalogue_matches_a_fresh_survey(networks, name):
     from dataclasses import replace
 
@@ -135,6 +143,72 @@ def test_frozen_catalogue_matches_a_fresh_survey(networks, name):
     route = get_route(name)
     assert tuple(entry["lane_ids"]) == route.lane_ids
     assert [(p["kind"], p["s"]) for p in entry["places"]] == [(p.kind, p.s) for p in route.places]
+
+
+@pytest.mark.parametrize("name", ROUTE_NAMES)
+def test_bus_sweeps_inside_the_drivable_area(networks, references, name):
+    """The acceptance test of bus feasibility: the 12 m bus with its rear axle on the reference
+    every 1 m, heading along it, has every footprint corner within 0.3 m of the drivable area
+    (the first and last 15 m, where it overhangs the network's fringe, left out)."""
+    route, ref = get_route(name), references[name]
+    m = networks[route.network]
+    s = np.arange(15.0, ref.length - 15.0, 1.0)
+    yaw = np.interp(s, ref.s, np.unwrap(ref.yaw))
+    states = np.stack(
+        [np.interp(s, ref.s, ref.xy[:, 0]), np.interp(s, ref.s, ref.xy[:, 1]), yaw], 1
+    )
+    outside = m.distance_outside_drivable(footprint_corners(states, BUS)).max(axis=1)
+    k = int(np.argmax(outside))
+    assert outside[k] <= 0.3, f"{name}: {outside[k]:.2f} m outside at s={s[k]:.0f} m"
+
+
+@pytest.mark.parametrize("name", ROUTE_NAMES)
+def test_route_bends_wide_enough_on_wide_lanes(networks, references, name):
+    route, ref = get_route(name), references[name]
+    m = networks[route.network]
+    assert route_min_radius(ref) >= BUS_MIN_RADIUS >= 10.0
+    assert min(m.lanes[lid].width for lid in route.lane_ids) >= MIN_LANE_WIDTH
+    assert pytest.approx(BUS.width + 2 * 0.3) == MIN_LANE_WIDTH
+    f = check_bus_feasible(m, route, ref=ref)
+    entry = next(
+        r for r in json.loads(routes.ROUTES_FILE.read_text())["routes"] if r["name"] == name
+    )
+    assert entry["min_radius_m"] == pytest.approx(f.min_radius, abs=0.051)
+    assert entry["max_sweep_excursion_m"] == pytest.approx(f.max_excursion, abs=0.006)
+
+
+def test_path_radius():
+    for r in (5.0, 12.0, 40.0):
+        t = np.arange(0.0, np.pi, 0.5 / r)
+        xy = r * np.stack([np.cos(t), np.sin(t)], 1)
+        radius = path_radius(xy, t + np.pi / 2)
+        assert np.allclose(radius, r, rtol=0.01)
+    x = np.arange(0.0, 50.0, 0.5)
+    line = np.stack([x, 0.1 * x], 1)
+    assert np.isinf(path_radius(line, np.full(len(x), np.arctan(0.1)))).all()
+    # a 20 degree kink drawn as one vertex reads as the bend it is over the 3.5 m window
+    yaw = np.where(x < 25.0, 0.0, np.radians(20.0))
+    kinked = np.stack([x, np.where(x < 25.0, 0.0, (x - 25.0) * np.tan(np.radians(20.0)))], 1)
+    assert path_radius(kinked, yaw).min() == pytest.approx(3.5 / np.radians(20.0), rel=0.02)
+
+
+def test_infeasible_routes_are_rejected(networks, monkeypatch):
+    ad = networks["adlershof"]
+    # Rudower Chaussee, then SUMO's right-turn connector at HU (radius ~4.7 m)
+    tight = ("670062907#4_1", ":671564363_0_0", "-143308493#3_1")
+    with pytest.raises(BusFeasibilityError, match=r"bends at radius [3-5]\.\d m < 10\.0 m"):
+        check_bus_feasible(ad, tight)
+    bs = networks["braunschweig"]
+    narrow = ("7_2",)  # the bus-only lane of the south arm, 3.0 m wide
+    with pytest.raises(BusFeasibilityError, match=r"lane '7_2' is 3\.00 m < 3\.15 m wide"):
+        check_bus_feasible(bs, narrow)
+    assert isinstance(BusFeasibilityError("x"), RouteError)
+    # the corridor's J1 with square corners: turning left, the front overhang sweeps the kerb
+    from dtccl.world import procedural
+
+    monkeypatch.setattr(procedural, "J1_KERB_RADIUS", 0.0)
+    with pytest.raises(BusFeasibilityError, match="swept footprint leaves the drivable area"):
+        check_bus_feasible(procedural.procedural_corridor(0), get_route("corridor-main"))
 
 
 def test_broken_route_is_rejected(networks):
@@ -162,7 +236,7 @@ def test_render_route(tmp_path, networks):
     out = render_route(networks["corridor"], route, tmp_path / "r" / "corridor.png")
     assert out.exists() and out.stat().st_size > 10_000
     m = networks["braunschweig"]
-    out = render_route(m, get_route("braunschweig-west-south"), tmp_path / "bs.png", title="t")
+    out = render_route(m, get_route("braunschweig-east-south"), tmp_path / "bs.png", title="t")
     assert out.stat().st_size > 10_000
 
 
