@@ -441,7 +441,7 @@ class _Agents:
     e_d: FloatArray  # half extent across
     v_s: FloatArray  # speed along the route
     v_d0: FloatArray  # (B, A) lateral speed now
-    rel_yaw0: FloatArray  # (B, A) heading relative to the route now
+    rel_yaw0: FloatArray  # (B, A) heading relative to the route now (pi: lane-keeping oncoming)
     accel: FloatArray  # (B, A) braking estimated from the history (<= 0)
     drift: FloatArray  # (B, A) followers' lateral metres per metre travelled
 
@@ -493,10 +493,10 @@ def _agents_in_frame(
     # Cartesian coordinates.
     near_now = np.abs(d_now) < cfg.follow_lateral
     same_way = np.abs(rel0) < cfg.follow_heading
-    # Oncoming traffic follows its own lane only while it is beside the bus's corridor: one
+    # Oncoming traffic follows its own lane (box taken as aligned with the route, no drift)
+    # only while its width clears the bus's corridor: one
     # in or entering the corridor (crossing at a junction, head-on) is a crossing agent.
-    _, e_d0 = box_extents_frenet(size[..., 0], size[..., 1], rel0)
-    beside = np.abs(d_now) - e_d0 > half_width + cfg.corridor_margin
+    beside = np.abs(d_now) - 0.5 * size[..., 1] > half_width + cfg.corridor_margin
     reverse = (np.abs(rel0) > np.pi - cfg.follow_heading) & beside
     follower = near_now & (same_way | reverse | standing)
     v_d0 = speed * np.sin(rel0)
@@ -539,18 +539,19 @@ def _agents_in_frame(
             r_cart[rows, cols, k:] = r_k[:, None]
     # Followers: constant velocity (or braking) in the Frenet frame, following the road.
     dist, spd = travel(speed[..., None], accel[..., None], taus)  # (B, A, Mt)
-    s_fr = s_now[..., None] + dist * np.cos(rel0)[..., None]
-    drift = np.where(reverse, 0.0, np.sin(rel0))  # oncoming traffic keeps its lane
+    rel_f = np.where(reverse, np.pi, rel0)  # oncoming traffic keeps its lane
+    s_fr = s_now[..., None] + dist * np.cos(rel_f)[..., None]
+    drift = np.sin(rel_f)
     d_fr = d_now[..., None] + dist * drift[..., None]
     f3 = follower[..., None]
     s = np.where(f3, s_fr, s_cart)
     d = np.where(f3, d_fr, d_cart)
-    rel = np.where(f3, rel0[..., None], r_cart)
+    rel = np.where(f3, rel_f[..., None], r_cart)
     e_s, e_d = box_extents_frenet(size[..., None, 0], size[..., None, 1], rel)
     v_s = spd * np.cos(rel)
     valid = valid & (np.abs(d).min(-1) < cfg.agent_lateral_range)
     return _Agents(
-        valid, kind, follower, size, xy, yaw, speed, s, d, e_s, e_d, v_s, v_d0, rel0, accel, drift
+        valid, kind, follower, size, xy, yaw, speed, s, d, e_s, e_d, v_s, v_d0, rel_f, accel, drift
     )
 
 

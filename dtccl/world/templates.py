@@ -14,7 +14,7 @@ import numpy as np
 
 from dtccl.geometry import FloatArray, interpolate_polyline, polyline_lengths
 from dtccl.vehicle import VehicleParams, footprint_corners
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, RoadMap
+from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, Lane, RoadMap
 from dtccl.world.route_types import (
     BUS_STOP_DEPARTURE,
     CUT_IN,
@@ -28,15 +28,19 @@ from dtccl.world.route_types import (
     RouteReference,
 )
 from dtccl.world.traffic import (
+    CAR_SIZE,
+    CONE_SIZE,
     VAN_SIZE,
     AgentInit,
     LanePath,
     blend_paths,
     footprint_of,
     lane_path_from,
+    lane_point,
     overlaps_any,
     random_lane_walk,
     scripted_walker,
+    static_object,
     vehicle_on_lane,
 )
 
@@ -278,6 +282,75 @@ def background_traffic(
             scene.agents.extend(
                 walkers_on_crosswalk(ctx, idx, int(rng.integers(1, 3)), rng, arrive_s=(0.0, 14.0))
             )
+    # Some pedestrians do not use a crosswalk.
+    if rng.random() < 0.15:
+        jaywalker = _jaywalker(ctx, s0, rng)
+        if jaywalker is not None:
+            scene.agents.append(jaywalker)
+    # Static objects: vehicles parked at the kerb of nearby lanes, now and then cones.
+    others = [
+        lid
+        for lid in sorted(candidates)
+        if lid not in route_lanes
+        and not ctx.road_map.lanes[lid].is_connector
+        and ctx.road_map.lanes[lid].right_neighbor is None
+        and ctx.road_map.lanes[lid].length > 20.0
+    ]
+    if others and rng.random() < 0.35:
+        for _ in range(int(rng.integers(1, 3))):
+            lane = ctx.road_map.lanes[others[int(rng.integers(len(others)))]]
+            _place_static(ctx, scene, boxes, lane, rng, size=CAR_SIZE, role="parked")
+    if others and rng.random() < 0.15:
+        lane = ctx.road_map.lanes[others[int(rng.integers(len(others)))]]
+        for _ in range(int(rng.integers(2, 5))):
+            _place_static(ctx, scene, boxes, lane, rng, size=CONE_SIZE, role="cone")
+
+
+def _place_static(
+    ctx: SceneContext,
+    scene: Scene,
+    boxes: list[FloatArray],
+    lane: Lane,
+    rng: np.random.Generator,
+    *,
+    size: tuple[float, float],
+    role: str,
+) -> None:
+    """A static object at the right edge of ``lane``, half on the lane, half on the kerb."""
+    xy, yaw = lane_point(lane, float(rng.uniform(5.0, lane.length - 5.0)))
+    right = np.array([np.sin(yaw), -np.cos(yaw)])
+    xy = xy + right * (lane.width / 2.0 - size[1] / 2.0 + 0.3)
+    box = footprint_of(xy, yaw, size, 0.5)
+    if overlaps_any(box, boxes):
+        return
+    boxes.append(box)
+    scene.agents.append(static_object(xy, yaw, ctx.num_frames, size=size, role=role))
+
+
+def _jaywalker(ctx: SceneContext, s0: float, rng: np.random.Generator) -> AgentInit | None:
+    """A pedestrian crossing the route mid-block, 40-140 m ahead of the bus's start, away
+    from crosswalks, timed to step out a few seconds before the bus gets there."""
+    ref = ctx.reference
+    s = float(rng.uniform(s0 + 40.0, s0 + 140.0))
+    if s > ref.s[-1] - 5.0:
+        return None
+    near_cw = len(ref.crosswalk_s) and np.any(
+        (ref.crosswalk_s[:, 0] - 15.0 <= s) & (s <= ref.crosswalk_s[:, 1] + 15.0)
+    )
+    if near_cw:
+        return None
+    i = int(np.clip(np.searchsorted(ref.s, s), 0, len(ref.s) - 1))
+    xy, yaw = route_pose(ref, s)
+    left = np.array([-np.sin(yaw), np.cos(yaw)])
+    start = xy - left * (ref.right_clearance[i] + 1.0)
+    end = xy + left * (ref.left_clearance[i] + 1.0)
+    if rng.random() < 0.5:
+        start, end = end, start
+    v_bus = max(float(np.interp(s0, ref.s, ref.speed_limit)) * 0.7, 3.0)
+    delay = max((s - s0) / v_bus - float(rng.uniform(3.0, 7.0)), 0.0)
+    return scripted_walker(
+        start, end, float(rng.uniform(1.0, 1.6)), delay, ctx.num_frames, ctx.dt, role="jaywalker"
+    )
 
 
 def trim_agents(ctx: SceneContext, scene: Scene) -> None:
