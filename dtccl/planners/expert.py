@@ -1214,14 +1214,12 @@ def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> Exp
     )
 
 
-def _guardrail_flags(inputs: PlannerInput) -> tuple[FloatArray, FloatArray] | None:
-    """``ref_guardrail_left/right (B, N)`` if the inputs carry them (``PlannerInput`` does not
-    yet; ``RouteReference`` has ``guardrail_left/right``)."""
-    gl = getattr(inputs, "ref_guardrail_left", None)
-    gr = getattr(inputs, "ref_guardrail_right", None)
-    if gl is None or gr is None:
-        return None
-    return np.asarray(gl, dtype=np.float64), np.asarray(gr, dtype=np.float64)
+def _guardrail_flags(inputs: PlannerInput) -> tuple[FloatArray, FloatArray]:
+    """``ref_guardrail_left/right (B, N)`` as floats (1 where that side ends at a guardrail)."""
+    return (
+        np.asarray(inputs.ref_guardrail_left, dtype=np.float64),
+        np.asarray(inputs.ref_guardrail_right, dtype=np.float64),
+    )
 
 
 class ExpertPlanner(Planner):

@@ -37,7 +37,9 @@ class PlannerInput:
       ``agent_history_valid (B, A, H + 1)``
     Route reference (padded, ``ref_valid`` marks real samples; arc lengths route-absolute):
     - ``ref_xy (B, N, 2)``, ``ref_yaw``, ``ref_s``, ``ref_speed_limit``,
-      ``ref_left_clearance``, ``ref_right_clearance``, ``ref_valid`` (all ``(B, N)``)
+      ``ref_left_clearance``, ``ref_right_clearance``, ``ref_valid`` (all ``(B, N)``);
+      ``ref_guardrail_left`` / ``ref_guardrail_right`` (bool): that clearance ends at a
+      guardrail
     - ``stop_s (B, K)`` stop lines on the route (NaN pad) and ``stop_state (B, K)``, the
       current ``LIGHT_*`` state governing each (``LIGHT_UNKNOWN`` when unsignalled)
     - ``crosswalk_s (B, C, 2)`` [enter, exit] arc lengths of crosswalks (NaN pad)
@@ -65,6 +67,8 @@ class PlannerInput:
     ref_left_clearance: FloatArray
     ref_right_clearance: FloatArray
     ref_valid: np.ndarray
+    ref_guardrail_left: np.ndarray
+    ref_guardrail_right: np.ndarray
     stop_s: FloatArray
     stop_state: np.ndarray
     crosswalk_s: FloatArray

@@ -32,7 +32,8 @@ class ScenarioBatch:
     Lights: ``light_states (B, L, T)`` (``LIGHT_UNKNOWN`` pad)
     Route reference (``ref_valid (B, N)``; padding repeats the last sample):
     - ``ref_xy (B, N, 2)``, ``ref_yaw``, ``ref_s``, ``ref_speed_limit``,
-      ``ref_left_clearance``, ``ref_right_clearance``
+      ``ref_left_clearance``, ``ref_right_clearance``, ``ref_guardrail_left`` /
+      ``ref_guardrail_right`` (bool: that side's limit is a guardrail)
     - ``stop_s_route (B, K2)`` (NaN pad), ``stop_light_route (B, K2)`` row into light_states
       (-1 = unsignalled or pad); ``crosswalk_s (B, C, 2)``, ``bus_stop_s (B, S, 2)`` (NaN pad)
     """
@@ -63,6 +64,8 @@ class ScenarioBatch:
     ref_speed_limit: FloatArray
     ref_left_clearance: FloatArray
     ref_right_clearance: FloatArray
+    ref_guardrail_left: np.ndarray
+    ref_guardrail_right: np.ndarray
     ref_valid: np.ndarray
     stop_s_route: FloatArray
     stop_light_route: np.ndarray
@@ -169,6 +172,8 @@ def batch_scenarios(scenarios: Sequence[Scenario]) -> ScenarioBatch:
         ref_speed_limit=_pad_edge([r.speed_limit for r in refs], n),
         ref_left_clearance=_pad_edge([r.left_clearance for r in refs], n),
         ref_right_clearance=_pad_edge([r.right_clearance for r in refs], n),
+        ref_guardrail_left=_pad_edge([r.guardrail_left for r in refs], n),
+        ref_guardrail_right=_pad_edge([r.guardrail_right for r in refs], n),
         ref_valid=_pad([np.ones(len(r.s), bool) for r in refs], (n,), False),
         stop_s_route=_pad([r.stop_s for r in refs], (k2,), np.nan),
         stop_light_route=_pad(stop_light_route, (k2,), -1),

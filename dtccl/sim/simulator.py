@@ -198,6 +198,8 @@ class Simulator:
             ref_left_clearance=b.ref_left_clearance,
             ref_right_clearance=b.ref_right_clearance,
             ref_valid=b.ref_valid,
+            ref_guardrail_left=b.ref_guardrail_left,
+            ref_guardrail_right=b.ref_guardrail_right,
             stop_s=b.stop_s_route,
             stop_state=stop_state,
             crosswalk_s=b.crosswalk_s,

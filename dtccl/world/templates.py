@@ -385,8 +385,11 @@ def nominal(ctx: SceneContext, rng: np.random.Generator) -> Scene:
 
 def red_light(ctx: SceneContext, rng: np.random.Generator) -> Scene:
     place = _place(ctx)
-    ego_s = place.s - float(rng.uniform(55.0, 85.0))
-    v = _speed_limit_at(ctx, ego_s) * float(rng.uniform(0.7, 0.9))
+    v = _speed_limit_at(ctx, place.s) * float(rng.uniform(0.6, 0.85))
+    # Far enough that a careful driver stops at <= 2 m/s^2 (the bus covers ~2 s of history
+    # before "now", and the light may turn up to 1.5 s after it).
+    need = v * (2.0 + 1.5) + v * v / (2.0 * 2.0) + 10.0
+    ego_s = place.s - max(float(rng.uniform(55.0, 85.0)), need)
     scene = Scene(ego_s=ego_s, ego_speed=v, agents=[])
     k = int(np.argmin(np.abs(ctx.reference.stop_s - place.s))) if len(ctx.reference.stop_s) else -1
     lane = ctx.reference.stop_light_lane[k] if k >= 0 else ""
@@ -470,7 +473,8 @@ def cut_in(ctx: SceneContext, rng: np.random.Generator) -> Scene:
     neighbour = next((lid for lid in place.lane_ids if lid in ctx.road_map.lanes), None)
     if neighbour is not None:
         # The cutter starts beside / slightly ahead of the bus front in the neighbour lane.
-        ahead = ctx.vehicle.front_offset + float(rng.uniform(-2.0, 8.0))
+        # Far enough ahead that a merge in front of the bus is tight but physically fair.
+        ahead = ctx.vehicle.front_offset + float(rng.uniform(4.0, 12.0))
         start_route_s = ego_s + ahead
         b = route_path(ctx, start_route_s)
         xy0 = b.xy[0]
@@ -480,10 +484,10 @@ def cut_in(ctx: SceneContext, rng: np.random.Generator) -> Scene:
         s_on = float(cum[int(np.argmin(d))])
         walk = random_lane_walk(ctx.road_map, neighbour, 300.0 + s_on, rng, prefer="straight")
         a = lane_path_from(ctx.road_map, walk, start_s=s_on)
-        start = float(rng.uniform(4.0, 12.0))
-        blended = blend_paths(a.xy, b.xy, start, float(rng.uniform(18.0, 28.0)))
+        start = float(rng.uniform(6.0, 14.0))
+        blended = blend_paths(a.xy, b.xy, start, float(rng.uniform(22.0, 32.0)))
         path = LanePath(blended, b.lane_ids, b.connector_entries)
-        v_c = v + float(rng.uniform(0.5, 2.5))
+        v_c = v + float(rng.uniform(1.0, 3.0))
         scene.agents.append(
             AgentInit(kind=0, size=(4.6, 1.9), path=path, v0=v_c, desired_speed=v_c, role="cut_in")
         )
@@ -505,7 +509,8 @@ def bus_stop_departure(ctx: SceneContext, rng: np.random.Generator) -> Scene:
         ahead = ctx.vehicle.front_offset + float(rng.uniform(1.0, 5.0))
         start = xy + fwd * ahead - left * (right_clear + 1.0)
         end = xy + fwd * ahead + left * float(rng.uniform(3.0, 6.0))
-        delay = ctx.history_steps * ctx.dt + float(rng.uniform(-1.0, 3.5))
+        # They step off the kerb around "now": visible, but in the bus's way as it leaves.
+        delay = ctx.history_steps * ctx.dt + float(rng.uniform(-1.5, 1.0))
         scene.agents.append(
             scripted_walker(
                 start,

@@ -133,6 +133,8 @@ def stack(scenes: list[Scene]) -> PlannerInput:
         ref_left_clearance=ref["left"],
         ref_right_clearance=ref["right"],
         ref_valid=ref_valid,
+        ref_guardrail_left=np.zeros_like(ref_valid),
+        ref_guardrail_right=np.zeros_like(ref_valid),
         stop_s=stop_s,
         stop_state=stop_state,
         crosswalk_s=cw,
