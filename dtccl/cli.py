@@ -183,7 +183,7 @@ def _render(report, out_dir: Path, gifs: int = 3) -> list[str]:
         # What the agents did in this run (differs from the log in reactive mode).
         agents = (result.agent_xy[b, :a], result.agent_yaw[b, :a], result.agent_valid[b, :a])
         road_map = load_network(sc.network)
-        name = sc.id.replace("/", "_")
+        name = f"{sc.route}_{sc.kind}_{sc.seed}"
         png = out_dir / f"{i:03d}_{name}.png"
         render_scenario(
             road_map,
@@ -192,7 +192,7 @@ def _render(report, out_dir: Path, gifs: int = 3) -> list[str]:
             ego_states=ego,
             agent_states=agents,
             frame=sc.num_frames - 1,
-            title=f"{sc.kind} @ {sc.place or sc.route}  score {100 * score.score:.1f}",
+            title=f"{sc.place or sc.kind} on {sc.route} · score {100 * score.score:.1f}",
             metrics={n: r.value for n, r in score.results.items()},
         )
         written.append(str(png))
@@ -231,8 +231,8 @@ def cmd_scenarios_generate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     files = []
-    for sc in scenarios:
-        name = sc.id.replace("/", "_")
+    for i, sc in enumerate(scenarios):
+        name = f"{i:03d}_{sc.route}_{sc.kind}_{sc.seed}"
         path = out / f"{name}.scenario.json"
         save_scenario(sc, path)
         files.append(str(path))

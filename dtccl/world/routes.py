@@ -934,6 +934,12 @@ def find_route_places(
             found.append(RoutePlace(BUS_STOP_DEPARTURE, f"{BUS_STOP_DEPARTURE}@{stop.id}", a))
     places = _spread(found, max_per_kind, min_gap)
     places.sort(key=lambda p: (p.s, HOTSPOT_KINDS.index(p.kind)))
+    # Names an operator can read: the kind and where it is on the route (a bus stop keeps its
+    # stop id). Map element ids (SUMO cluster names run to 150 characters) stay in lane_ids.
+    places = [
+        p if p.kind == BUS_STOP_DEPARTURE else replace(p, name=f"{p.kind}@{p.s:.0f}m")
+        for p in places
+    ]
     seen: dict[str, int] = {}
     unique = []
     for p in places:  # a route that passes a junction twice: name the second visit apart

@@ -394,3 +394,11 @@ def test_valid_documents_take_the_fast_path(tiny_scenario, tmp_path, monkeypatch
 
     monkeypatch.setattr(ser, "_validator", no_jsonschema)
     assert_same(tiny_scenario, ser.load_scenario(path))
+
+
+def test_docs_carry_the_same_schemas_as_the_package():
+    from pathlib import Path
+
+    docs = Path(__file__).resolve().parents[2] / "docs" / "schemas"
+    for name in ("scenario.schema.json", "trajectory.schema.json"):
+        assert json.loads((docs / name).read_text()) == ser.load_schema(name)
