@@ -52,14 +52,14 @@ from dtccl import DT, TRAJECTORY_STEPS
 from dtccl.geometry import FloatArray, wrap_angle
 from dtccl.planners.idm import (
     IDMParams,
+    IDMRollout,
     braking_profile,
     fastest_arrival_times,
-    plan_idm_profile,
     speed_envelope,
 )
 from dtccl.planners.interface import Planner, PlannerInput
 from dtccl.planners.route_frame import RouteFrame, uniform_interp
-from dtccl.vehicle import VehicleParams, footprint_corners
+from dtccl.vehicle import VehicleParams
 from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_UNKNOWN, LIGHT_YELLOW
 from dtccl.world.scenario import (
     AGENT_BICYCLE,
@@ -264,21 +264,34 @@ def obb_overlap(
 
     Same answer as ``dtccl.geometry.boxes_overlap`` on the corners, at a fraction of the cost.
     """
-    d = cb - ca
-    ua = np.stack([np.cos(yaw_a), np.sin(yaw_a)], -1)
-    va = np.stack([-ua[..., 1], ua[..., 0]], -1)
-    ub = np.stack([np.cos(yaw_b), np.sin(yaw_b)], -1)
-    vb = np.stack([-ub[..., 1], ub[..., 0]], -1)
-    cuu = np.abs(np.sum(ua * ub, -1))
-    cuv = np.abs(np.sum(ua * vb, -1))
-    cvu = np.abs(np.sum(va * ub, -1))
-    cvv = np.abs(np.sum(va * vb, -1))
+    return _obb_overlap_dirs(
+        ca, np.cos(yaw_a), np.sin(yaw_a), half_a, cb, np.cos(yaw_b), np.sin(yaw_b), half_b
+    )
+
+
+def _obb_overlap_dirs(
+    ca: FloatArray,
+    ax: FloatArray,
+    ay: FloatArray,
+    half_a: FloatArray,
+    cb: FloatArray,
+    bx: FloatArray,
+    by: FloatArray,
+    half_b: FloatArray,
+) -> np.ndarray:
+    """``obb_overlap`` with each box's heading given as a unit vector ``(x, y)``."""
+    dx, dy = cb[..., 0] - ca[..., 0], cb[..., 1] - ca[..., 1]
+    # Box a's axes u = (ax, ay), v = (-ay, ax); box b's likewise.
+    cuu = np.abs(ax * bx + ay * by)
+    cuv = np.abs(ay * bx - ax * by)
+    cvu = cuv
+    cvv = cuu
     la, wa = half_a[..., 0], half_a[..., 1]
     lb, wb = half_b[..., 0], half_b[..., 1]
-    sep = np.abs(np.sum(d * ua, -1)) >= la + lb * cuu + wb * cuv
-    sep |= np.abs(np.sum(d * va, -1)) >= wa + lb * cvu + wb * cvv
-    sep |= np.abs(np.sum(d * ub, -1)) >= lb + la * cuu + wa * cvu
-    sep |= np.abs(np.sum(d * vb, -1)) >= wb + la * cuv + wa * cvv
+    sep = np.abs(dx * ax + dy * ay) >= la + lb * cuu + wb * cuv
+    sep |= np.abs(ax * dy - ay * dx) >= wa + lb * cvu + wb * cvv
+    sep |= np.abs(dx * bx + dy * by) >= lb + la * cuu + wa * cvu
+    sep |= np.abs(bx * dy - by * dx) >= wb + la * cuv + wa * cvv
     return ~sep
 
 
@@ -361,8 +374,11 @@ def _build_paths(
     fade = 1.0 - _smoothstep(sigma / 8.0)
     xy = xy + (ego[:, None, None, :2] - xy[:, :, :1]) * fade[None, None, :, None]
     dxy = np.gradient(xy, axis=2, edge_order=2)
-    yaw = np.unwrap(np.arctan2(dxy[..., 1], dxy[..., 0]), axis=-1)
-    step = np.linalg.norm(np.diff(xy, axis=2), axis=-1)
+    yaw = np.arctan2(dxy[..., 1], dxy[..., 0])
+    if np.any(np.abs(np.diff(yaw, axis=-1)) >= np.pi):  # unwrap is a no-op otherwise
+        yaw = np.unwrap(yaw, axis=-1)
+    dstep = np.diff(xy, axis=2)
+    step = np.sqrt(dstep[..., 0] ** 2 + dstep[..., 1] ** 2)
     stretch = np.concatenate([step, step[..., -1:]], -1) / ds
     stretch = np.maximum(stretch, 0.05)
     kappa = np.gradient(yaw, axis=-1, edge_order=2) / (ds * stretch)
@@ -382,10 +398,22 @@ def _build_paths(
     reach = float(v0.max(initial=0.0)) * h + 0.5 * cfg.idm.a_max * h * h + 20.0
     n_check = min(m, int(np.ceil(reach / ds)) + 2)
     sub = slice(0, n_check, 2)
-    states = np.stack([xy[:, :, sub, 0], xy[:, :, sub, 1], yaw[:, :, sub]], -1)
-    corners = footprint_corners(states, vehicle)  # (B, P, Mc, 4, 2)
+    # The footprint's corners (front-left, rear-left, rear-right, front-right).
+    hdx, hdy = np.cos(yaw[:, :, sub]), np.sin(yaw[:, :, sub])
+    cxf = xy[:, :, sub, 0] + vehicle.center_offset * hdx
+    cyf = xy[:, :, sub, 1] + vehicle.center_offset * hdy
+    hl, hw = 0.5 * vehicle.length, 0.5 * vehicle.width
+    c_lon = np.array([hl, -hl, -hl, hl])
+    c_lat = np.array([hw, hw, -hw, -hw])
+    corners = np.stack(
+        [
+            cxf[..., None] + c_lon * hdx[..., None] - c_lat * hdy[..., None],
+            cyf[..., None] + c_lon * hdy[..., None] + c_lat * hdx[..., None],
+        ],
+        -1,
+    )  # (B, P, Mc, 4, 2)
     lon = np.array([vehicle.front_offset, -vehicle.rear_overhang] * 2)[[0, 1, 1, 0]]
-    s_guess = s_path[:, None, sub, None] + lon + 0.0 * corners[..., 0]
+    s_guess = s_path[:, None, sub, None] + lon
     s_c, d_c = frame.project(corners, s_guess, iterations=2)
     if guardrails:
         left, right, gl, gr = frame.sample_fields(
@@ -504,39 +532,45 @@ def _agents_in_frame(
     # Crossing / oncoming agents: constant velocity along their heading, each bin projected
     # afresh (an agent on a road the route leaves projects nowhere useful until it comes
     # near); only those agents, gathered into a flat list with their scenario row.
-    n_cross = mt
     s_cart = np.repeat(s_now[..., None], mt, -1)
     d_cart = np.repeat(d_now[..., None], mt, -1)
-    r_cart = np.repeat(rel0[..., None], mt, -1)
-    rows, cols = np.nonzero(valid & ~follower)
+    # Standing ones keep their projection now (the loop only runs over moving ones).
+    rows, cols = np.nonzero(valid & ~follower & (speed >= cfg.static_speed))
     if rows.size:
         c_xy, c_head, c_yaw = xy[rows, cols], heading[rows, cols], yaw[rows, cols]
-        c_v, c_a = speed[rows, cols], accel[rows, cols]
-        moving = c_v >= cfg.static_speed
-        s_prev, d_prev, r_prev = s_now[rows, cols], d_now[rows, cols], rel0[rows, cols]
-        coarse = 4 * stride
-        for k in range(1, n_cross):
-            dist_k = travel(c_v, c_a, taus[k])[0]
-            pos = c_xy + c_head * dist_k[:, None]
+        dist_q = travel(speed[rows, cols][:, None], accel[rows, cols][:, None], taus)[0]
+        pos_q = c_xy[:, None, :] + c_head[:, None, :] * dist_q[..., None]  # (Q, Mt, 2)
+        # A fresh coarse search for every bin at once (used where the agent was far).
+        fresh = frame.nearest_s(
+            pos_q[:, 1:], s_min[rows], s_max[rows], stride=4 * stride, rows=rows
+        )  # (Q, Mt - 1)
+        # Every bin projected from its fresh seed at once (what the loop below takes where
+        # the agent was far from the route the bin before); the loop then only tracks the
+        # agents that were near.
+        q_rows = rows[:, None]
+        out_s, out_d = (np.empty((rows.size, mt)) for _ in range(2))
+        out_s[:, 1:], out_d[:, 1:] = frame.project(pos_q[:, 1:], fresh, iterations=3, rows=q_rows)
+        out_s[:, 0], out_d[:, 0] = s_now[rows, cols], d_now[rows, cols]
+        r_prev = rel0[rows, cols]
+        for k in range(1, mt):
             # Near the route: track the previous projection along the route's direction.
             # Far from it (on a road the route leaves), search afresh: it may come near.
-            step = (dist_k - travel(c_v, c_a, taus[k - 1])[0]) * np.cos(r_prev)
-            seed = s_prev + step
-            far = np.abs(d_prev) > cfg.follow_lateral
-            if far.any():
-                seed[far] = frame.nearest_s(
-                    pos[far], s_min[rows[far]], s_max[rows[far]], stride=coarse, rows=rows[far]
+            near = np.flatnonzero(np.abs(out_d[:, k - 1]) <= cfg.follow_lateral)
+            if k > 1:
+                r_prev = wrap_angle(
+                    c_yaw[near] - frame.sample(out_s[near, k - 1], "yaw", rows=rows[near])
                 )
-            s_k, d_k = frame.project(pos, seed, iterations=3, rows=rows)
-            _, ryk = frame.pose(s_k, rows)
-            r_k = wrap_angle(c_yaw - ryk)
-            s_prev, d_prev, r_prev = s_k, d_k, r_k
-            s_k = np.where(moving, s_k, s_cart[rows, cols, 0])
-            d_k = np.where(moving, d_k, d_cart[rows, cols, 0])
-            r_k = np.where(moving, r_k, r_cart[rows, cols, 0])
-            s_cart[rows, cols, k:] = s_k[:, None]  # held beyond the yield horizon
-            d_cart[rows, cols, k:] = d_k[:, None]
-            r_cart[rows, cols, k:] = r_k[:, None]
+            else:
+                r_prev = r_prev[near]
+            if near.size:
+                step = (dist_q[near, k] - dist_q[near, k - 1]) * np.cos(r_prev)
+                out_s[near, k], out_d[near, k] = frame.project(
+                    pos_q[near, k], out_s[near, k - 1] + step, iterations=3, rows=rows[near]
+                )
+        out_r = np.empty_like(out_s)
+        out_r[:, 0] = rel0[rows, cols]
+        out_r[:, 1:] = wrap_angle(c_yaw[:, None] - frame.sample(out_s[:, 1:], "yaw", rows=q_rows))
+        s_cart[rows, cols], d_cart[rows, cols] = out_s, out_d
     # Followers: constant velocity (or braking) in the Frenet frame, following the road.
     dist, spd = travel(speed[..., None], accel[..., None], taus)  # (B, A, Mt)
     rel_f = np.where(reverse, np.pi, rel0)  # oncoming traffic keeps its lane
@@ -546,9 +580,16 @@ def _agents_in_frame(
     f3 = follower[..., None]
     s = np.where(f3, s_fr, s_cart)
     d = np.where(f3, d_fr, d_cart)
-    rel = np.where(f3, rel_f[..., None], r_cart)
-    e_s, e_d = box_extents_frenet(size[..., None, 0], size[..., None, 1], rel)
-    v_s = spd * np.cos(rel)
+    # Heading relative to the route per bin: constant but for the moving crossing agents.
+    rel_const = np.where(follower, rel_f, rel0)
+    cos_rel = np.repeat(np.cos(rel_const)[..., None], mt, -1)
+    sin_rel = np.repeat(np.sin(rel_const)[..., None], mt, -1)
+    if rows.size:
+        cos_rel[rows, cols], sin_rel[rows, cols] = np.cos(out_r), np.sin(out_r)
+    c_abs, s_abs = np.abs(cos_rel), np.abs(sin_rel)  # box extents along / across the route
+    e_s = 0.5 * (size[..., None, 0] * c_abs + size[..., None, 1] * s_abs)
+    e_d = 0.5 * (size[..., None, 0] * s_abs + size[..., None, 1] * c_abs)
+    v_s = spd * cos_rel
     valid = valid & (np.abs(d).min(-1) < cfg.agent_lateral_range)
     return _Agents(
         valid, kind, follower, size, xy, yaw, speed, s, d, e_s, e_d, v_s, v_d0, rel_f, accel, drift
@@ -623,27 +664,53 @@ def _build_obstacles(
     v_cap0 = np.maximum(frame.sample(s0, "speed_limit"), 1.0)
     priority = _signal_priority(inputs, s0 + front, v0, cfg)  # (B,)
 
-    obs_s, obs_ahead, obs_v, obs_on = [], [], [], []
     yielding = np.zeros((b, p_count), dtype=bool)
     yield_agent = np.full((b, p_count), -1)
     a = ag.valid.shape[1]
+    # Only agents that come within reach of some path's corridor can be obstacles: a flat
+    # list of them (row, agent) instead of every (scenario, agent) pair.
+    half = half_w + cfg.corridor_margin
+    qb = qa = np.zeros(0, dtype=np.int64)
     if a:
-        sig = np.clip(ag.s - s0[:, None, None], 0.0, sigma_max)  # (B, A, Mt)
-        d_p = uniform_interp(paths.d, cfg.path_ds, sig.reshape(b, 1, -1).repeat(p_count, 1))
-        rel_d = ag.d[:, None] - d_p.reshape(b, p_count, a, mt)  # (B, P, A, Mt)
-        e_d = ag.e_d[:, None]
-        half = half_w + cfg.corridor_margin
-        inside = (np.abs(rel_d) < e_d + half) & ag.valid[:, None, :, None]
+        d_lo = paths.d.min(axis=(1, 2))[:, None, None] - half
+        d_hi = paths.d.max(axis=(1, 2))[:, None, None] + half
+        e_max = np.maximum(ag.e_d[..., :-1], ag.e_d[..., 1:])
+        lo = np.minimum(ag.d[..., :-1], ag.d[..., 1:]) - e_max
+        hi = np.maximum(ag.d[..., :-1], ag.d[..., 1:]) + e_max
+        reach = ((lo < d_hi) & (hi > d_lo)).any(-1)
+        qb, qa = np.nonzero(ag.valid & reach)
+    nq = qb.size
+    # Earliest arrival along each path under its speed envelope (curves included).
+    t_fast = fastest_arrival_times(v0[:, None], idm.a_max, paths.envelope, cfg.path_ds)
+
+    def _pairs(qb: np.ndarray, qa: np.ndarray) -> tuple[FloatArray, ...]:
+        """Obstacles ``(Q, P, Mt)`` (s, ahead, v, on) of the agents ``(qb, qa)`` on every
+        path, whether they make a path yield ``(Q, P)`` and where its zone begins."""
+        m = cfg.path_samples
+        s_q, d_q = ag.s[qb, qa], ag.d[qb, qa]  # (Q, Mt)
+        es_q, ed_q = ag.e_s[qb, qa], ag.e_d[qb, qa]
+        s0q = s0[qb][:, None]  # (Q, 1)
+        sig = np.clip(s_q - s0q, 0.0, sigma_max)
+        u = sig / cfg.path_ds
+        i = np.clip(np.floor(u).astype(np.int64), 0, m - 2)
+        frac = (u - i)[:, None]
+        idx = ((qb[:, None] * p_count + np.arange(p_count)) * m)[..., None] + i[:, None]
+        flat_d = paths.d.reshape(-1)
+        lo_d = flat_d[idx]
+        d_p = lo_d + frac * (flat_d[idx + 1] - lo_d)  # (Q, P, Mt)
+        rel_d = d_q[:, None] - d_p
+        e_d = ed_q[:, None]  # (Q, 1, Mt)
+        inside = np.abs(rel_d) < e_d + half
         # (a) followers: leaders while in the corridor, seen `anticipation` s early.
         n_ant = round(cfg.anticipation / cfg.agent_dt)
         seen = inside.copy()
         for j in range(1, n_ant + 1):
             seen[..., :-j] |= inside[..., j:]
-        fol = ag.follower[:, None, :, None]
+        fol = ag.follower[qb, qa][:, None, None]
         f_on = seen & fol
-        f_s = (ag.s - ag.e_s - s0[:, None, None])[:, None]
-        f_ahead = (ag.s - s0[:, None, None] - vehicle.center_offset)[:, None]
-        f_v = ag.v_s[:, None]
+        f_s = (s_q - es_q - s0q)[:, None]
+        f_ahead = (s_q - s0q - vehicle.center_offset)[:, None]
+        f_v = ag.v_s[qb, qa][:, None]
         # (d) crossing / oncoming agents: where (and when) their box, moving linearly between
         # bins, is inside the corridor: the part of each bin interval with |rel_d| < L.
         r0, r1 = rel_d[..., :-1], rel_d[..., 1:]
@@ -652,16 +719,17 @@ def _build_obstacles(
         a_lo, a_hi = _linear_positive(l0 - r0, (l1 - l0) - (r1 - r0))
         b_lo, b_hi = _linear_positive(l0 + r0, (l1 - l0) + (r1 - r0))
         f_in, f_out = np.maximum(a_lo, b_lo), np.minimum(a_hi, b_hi)
-        swept = (f_in < f_out) & ag.valid[:, None, :, None] & ~fol
+        swept = (f_in < f_out) & ~fol
         # The zone is the whole crossing; it counts if it begins within the yield horizon.
-        s_a0, s_a1 = ag.s[:, None, :, :-1], ag.s[:, None, :, 1:]
-        es = np.maximum(ag.e_s[..., :-1], ag.e_s[..., 1:])[:, None]
+        s_a0, s_a1 = s_q[:, None, :-1], s_q[:, None, 1:]
+        es = np.maximum(es_q[..., :-1], es_q[..., 1:])[:, None]
         s_at_in = s_a0 + f_in * (s_a1 - s_a0)
         s_at_out = s_a0 + f_out * (s_a1 - s_a0)
         s_lo_bin = np.minimum(s_at_in, s_at_out) - es
         s_hi_bin = np.maximum(s_at_in, s_at_out) + es
-        t_in = np.where(swept, taus[:-1] + f_in * cfg.agent_dt, np.inf).min(-1)
-        has = swept.any(-1) & (t_in < cfg.yield_horizon)  # (B, P, A)
+        t_enter = np.where(swept, taus[:-1] + f_in * cfg.agent_dt, np.inf)
+        t_in = t_enter.min(-1)
+        has = swept.any(-1) & (t_in < cfg.yield_horizon)  # (Q, P)
         t_out = np.where(swept, taus[:-1] + f_out * cfg.agent_dt, -np.inf).max(-1)
         t_in = np.where(has, t_in, 0.0)
         t_out = np.where(has, t_out, 0.0)
@@ -673,48 +741,66 @@ def _build_obstacles(
         # from behind or merging into the bus's side is not a reason to stop). A zone that
         # then reaches back alongside the bus (an oncoming agent in the corridor) starts right
         # in front of it: the path is blocked.
-        s_front = (s0 + front)[:, None, None]
-        first = np.argmin(np.where(swept, taus[:-1] + f_in * cfg.agent_dt, np.inf), -1)
-        s_entry = np.take_along_axis(s_at_in, first[..., None], -1)[..., 0]
-        e_entry = np.take_along_axis(np.broadcast_to(es, s_at_in.shape), first[..., None], -1)
-        has &= s_entry - e_entry[..., 0] > s_front
+        s_front = (s0 + front)[qb][:, None]  # (Q, 1)
+        first = np.argmin(t_enter, -1)[..., None]
+        s_entry = np.take_along_axis(s_at_in, first, -1)[..., 0]
+        e_entry = np.take_along_axis(np.broadcast_to(es, s_at_in.shape), first, -1)[..., 0]
+        has &= s_entry - e_entry > s_front
         s_lo = np.maximum(s_lo, s_front + cfg.yield_stop_buffer + 0.5)
         # Right of way: with a green (or a yellow the bus goes through) at this junction,
         # vehicles crossing from the sides are expected to wait at their red; only those
         # about to enter within cross_commit_time count. Oncoming traffic (an unprotected
         # left) and pedestrians always count.
-        rel_ego = np.abs(wrap_angle(ag.yaw - inputs.ego[:, None, EGO_YAW] - np.pi))  # (B, A)
+        ego_yaw = np.asarray(inputs.ego, dtype=np.float64)[qb, EGO_YAW]
+        rel_ego = np.abs(wrap_angle(ag.yaw[qb, qa] - ego_yaw - np.pi))  # (Q,)
         oncoming = rel_ego < cfg.oncoming_heading
-        vehicle_like = ~np.isin(ag.kind, (AGENT_PEDESTRIAN,))
-        cross_ok = (vehicle_like & ~oncoming)[:, None, :] & priority[:, None, None]
+        vehicle_like = ag.kind[qb, qa] != AGENT_PEDESTRIAN
+        cross_ok = ((vehicle_like & ~oncoming) & priority[qb])[:, None]
         has &= ~cross_ok | (t_in <= cfg.cross_commit_time)
-        d_arrive = s_lo - s0[:, None, None] - front
-        d_clear = s_hi - s0[:, None, None] + vehicle.rear_overhang
+        d_arrive = s_lo - s0q - front
+        d_clear = s_hi - s0q + vehicle.rear_overhang
         # Earliest arrival along each path under its speed envelope (curves included).
-        t_fast = fastest_arrival_times(v0[:, None], idm.a_max, paths.envelope, cfg.path_ds)
-        t_clear = _time_at(t_fast, d_clear, v_cap0, cfg.path_ds)
-        t_arrive = _time_at(t_fast, d_arrive, v_cap0, cfg.path_ds)
+        t_clear = _time_at_rows(t_fast, qb, d_clear, v_cap0, cfg.path_ds)
+        t_arrive = _time_at_rows(t_fast, qb, d_arrive, v_cap0, cfg.path_ds)
         # Commit to going first when the gap is ample, or when it is still acceptable and
         # stopping before the zone would take more than comfortable braking.
-        hard_stop = v0[:, None, None] ** 2 > 2.0 * cfg.yield_decel * np.maximum(
+        hard_stop = v0[qb][:, None] ** 2 > 2.0 * cfg.yield_decel * np.maximum(
             d_arrive - cfg.yield_stop_buffer, 1e-3
         )
         go_first = (t_clear + cfg.yield_gap_before <= t_in) | (
             hard_stop & (t_clear + cfg.yield_gap_min <= t_in)
         )
         gone = t_arrive >= t_out + cfg.yield_gap_after
-        yld = has & ~go_first & ~gone & (d_arrive > 0.0)  # (B, P, A)
-        yielding = yld.any(-1)
-        yield_agent = np.where(yielding, np.argmin(np.where(yld, s_lo, np.inf), -1), -1)
-        stop_pt = s_lo - s0[:, None, None] - cfg.yield_stop_buffer - front  # rear-axle sigma
-        y_s = (stop_pt + front + idm.min_gap)[..., None] + 0.0 * taus
-        y_ahead = (stop_pt + 1.0)[..., None] + 0.0 * taus
+        yld = has & ~go_first & ~gone & (d_arrive > 0.0)  # (Q, P)
+        stop_pt = s_lo - s0q - cfg.yield_stop_buffer - front  # rear-axle sigma
+        y_s = (stop_pt + front + idm.min_gap)[..., None]
+        y_ahead = (stop_pt + 1.0)[..., None]
         y_on = yld[..., None] & (taus < (t_out + cfg.yield_gap_after)[..., None])
-        shape = (b, p_count, a, mt)
-        obs_s.append(np.broadcast_to(np.where(fol, f_s, y_s), shape))
-        obs_ahead.append(np.broadcast_to(np.where(fol, f_ahead, y_ahead), shape))
-        obs_v.append(np.broadcast_to(np.where(fol, f_v, 0.0), shape))
-        obs_on.append(np.broadcast_to(np.where(fol, f_on, y_on), shape))
+        ag_s = np.where(fol, f_s, y_s)  # (Q, P, Mt)
+        ag_ahead = np.where(fol, f_ahead, y_ahead)
+        ag_v = np.broadcast_to(np.where(fol, f_v, 0.0), ag_s.shape)
+        ag_on = np.where(fol, f_on, y_on) & np.isfinite(ag_s) & np.isfinite(ag_ahead)
+        return ag_s, ag_ahead, ag_v, ag_on, yld, s_lo
+
+    if nq:
+        # In chunks of agents whose temporaries stay in the cache.
+        chunk = max(1, 262144 // (p_count * mt))
+        parts = [_pairs(qb[i : i + chunk], qa[i : i + chunk]) for i in range(0, nq, chunk)]
+        ag_s, ag_ahead, ag_v, ag_on, yld, s_lo = (
+            np.concatenate([part[j] for part in parts]) for j in range(6)
+        )
+        np.logical_or.at(yielding, qb, yld)
+        if yielding.any():  # the agent with the nearest zone (the first on a tie)
+            near = np.where(yld, s_lo, np.inf)
+            best = np.full((b, p_count), np.inf)
+            np.minimum.at(best, qb, near)
+            for pp in range(p_count):
+                hit = np.flatnonzero(yld[:, pp] & (near[:, pp] == best[qb, pp]))
+                rows_hit, first_hit = np.unique(qb[hit], return_index=True)
+                yield_agent[rows_hit, pp] = qa[hit[first_hit]]
+
+    # Obstacles that do not move: stop lines and crosswalks, (B, S) each.
+    st_s, st_ahead, st_on = [], [], []
 
     # (b) lights.
     stop_s = np.asarray(inputs.stop_s, dtype=np.float64).reshape(b, -1)
@@ -727,13 +813,9 @@ def _build_obstacles(
         dist = line - front - cfg.stop_line_buffer
         stop = ok & stop_decision(dist, v0[:, None], stop_state, cfg.yellow_decel, cfg.red_decel)
         stop_light = stop.any(-1)
-        shape = (b, p_count, k, mt)
-        obs_s.append(
-            np.broadcast_to((line - cfg.stop_line_buffer + idm.min_gap)[:, None, :, None], shape)
-        )
-        obs_ahead.append(np.broadcast_to((line + 1.0 - front)[:, None, :, None], shape))
-        obs_v.append(np.zeros(shape))
-        obs_on.append(np.broadcast_to(stop[:, None, :, None], shape))
+        st_s.append(line - cfg.stop_line_buffer + idm.min_gap)
+        st_ahead.append(line + 1.0 - front)
+        st_on.append(stop)
 
     # (c) crosswalks with a pedestrian on them or walking toward the corridor.
     cw = np.asarray(inputs.crosswalk_s, dtype=np.float64).reshape(b, -1, 2)
@@ -770,15 +852,12 @@ def _build_obstacles(
         stop = ok & occupied & can_stop
         stop_cw = stop.any(-1)
         line = enter - s0[:, None]
-        shape = (b, p_count, c, mt)
-        obs_s.append(
-            np.broadcast_to((line - cfg.crosswalk_buffer + idm.min_gap)[:, None, :, None], shape)
-        )
-        obs_ahead.append(np.broadcast_to((line + 0.5 - front)[:, None, :, None], shape))
-        obs_v.append(np.zeros(shape))
-        obs_on.append(np.broadcast_to(stop[:, None, :, None], shape))
+        st_s.append(line - cfg.crosswalk_buffer + idm.min_gap)
+        st_ahead.append(line + 0.5 - front)
+        st_on.append(stop)
 
-    if not obs_s:
+    n_static = sum(x.shape[1] for x in st_s)
+    if not a and not n_static:
         shape = (b, p_count, 1, mt)
         return _Obstacles(
             np.zeros(shape),
@@ -790,21 +869,84 @@ def _build_obstacles(
             yielding,
             yield_agent,
         )
-    o_s = np.concatenate(obs_s, 2)
-    o_ahead = np.concatenate(obs_ahead, 2)
-    o_v = np.concatenate(obs_v, 2)
-    o_on = np.concatenate(obs_on, 2)
-    o_on = o_on & np.isfinite(o_s) & np.isfinite(o_ahead)
+    # Columns: the relevant agents of each row (in agent order; empty slots are off), then
+    # the stop lines and crosswalks; the nearest ``max_leaders`` are handed to the IDM.
+    if n_static:
+        sv_s, sv_ahead, sv_on = (np.concatenate(x, 1) for x in (st_s, st_ahead, st_on))
+        sv_on = sv_on & np.isfinite(sv_s) & np.isfinite(sv_ahead)
+    else:
+        sv_s = sv_ahead = np.zeros((b, 0))
+        sv_on = np.zeros((b, 0), dtype=bool)
+    slots = 0
+    if nq:
+        starts = np.searchsorted(qb, np.arange(b))
+        slot = np.arange(nq) - starts[qb]
+        slots = int(slot.max()) + 1
+        pair = np.full((b, slots), -1)
+        pair[qb, slot] = np.arange(nq)
+        ag_key = np.where(ag_on, ag_s, np.inf).min(-1)  # (Q, P)
+        key_ag = np.full((b, slots, p_count), np.inf)
+        key_ag[qb, slot] = ag_key
+        key_ag = key_ag.transpose(0, 2, 1)
+    else:
+        key_ag = np.zeros((b, p_count, 0))
+    key_st = np.broadcast_to(np.where(sv_on, sv_s, np.inf)[:, None], (b, p_count, n_static))
+    keys = np.concatenate([key_ag, key_st], -1)  # (B, P, slots + static)
+    total = slots + n_static
+    if a + n_static > cfg.max_leaders:  # keep the nearest ones (they decide the IDM leader)
+        order = np.argsort(keys, axis=-1, kind="stable")[..., : min(cfg.max_leaders, total)]
+    else:
+        order = np.broadcast_to(np.arange(total), (b, p_count, total))
+    is_ag = order < slots
+    si = np.clip(order - slots, 0, max(n_static - 1, 0))
+    if n_static:
+        o_s = np.take_along_axis(
+            np.broadcast_to(sv_s[:, None], keys.shape[:2] + (n_static,)), si, -1
+        )
+        o_ahead = np.take_along_axis(
+            np.broadcast_to(sv_ahead[:, None], keys.shape[:2] + (n_static,)), si, -1
+        )
+        o_on = np.take_along_axis(
+            np.broadcast_to(sv_on[:, None], keys.shape[:2] + (n_static,)), si, -1
+        )
+    else:
+        o_s = o_ahead = np.zeros(order.shape)
+        o_on = np.zeros(order.shape, dtype=bool)
+    shape = order.shape + (mt,)
+    o_s, o_ahead = (np.broadcast_to(x[..., None], shape) for x in (o_s, o_ahead))
+    o_on = np.broadcast_to(o_on[..., None], shape)
+    o_v = np.zeros(shape)
+    if nq:
+        rows = np.arange(b)[:, None, None]
+        pid = np.where(is_ag, pair[rows, np.minimum(order, slots - 1)], -1)
+        pp = np.arange(p_count)[None, :, None]
+        q_idx = np.maximum(pid, 0)
+        use = (pid >= 0)[..., None]
+        o_s = np.where(is_ag[..., None], ag_s[q_idx, pp], o_s)
+        o_ahead = np.where(is_ag[..., None], ag_ahead[q_idx, pp], o_ahead)
+        o_v = np.where(is_ag[..., None], ag_v[q_idx, pp], o_v)
+        o_on = np.where(is_ag[..., None], ag_on[q_idx, pp] & use, o_on)
     o_s = np.where(o_on, o_s, 0.0)
     o_ahead = np.where(o_on, o_ahead, 0.0)
     o_v = np.where(o_on, o_v, 0.0)
-    if o_s.shape[2] > cfg.max_leaders:  # keep the nearest ones (they decide the IDM leader)
-        key = np.where(o_on, o_s, np.inf).min(-1)
-        keep = np.argsort(key, axis=-1, kind="stable")[..., : cfg.max_leaders, None]
-        o_s, o_ahead, o_v, o_on = (
-            np.take_along_axis(x, keep, 2) for x in (o_s, o_ahead, o_v, o_on)
-        )
     return _Obstacles(o_s, o_ahead, o_v, o_on, stop_light, stop_cw, yielding, yield_agent)
+
+
+def _time_at_rows(
+    t_fast: FloatArray, qb: np.ndarray, dist: FloatArray, v_end: FloatArray, ds: float
+) -> FloatArray:
+    """``t_fast (B, P, M)`` of rows ``qb (Q,)`` looked up at distances ``dist (Q, P)``; past
+    the grid's end the last time plus the remainder at ``v_end (B,)``."""
+    _, p_count, m = t_fast.shape
+    x = np.clip(dist, 0.0, None) / ds
+    i = np.minimum(x.astype(np.int64), m - 2)
+    f = np.minimum(x - i, 1.0)
+    flat = t_fast.reshape(-1)
+    g = (qb[:, None] * p_count + np.arange(p_count)) * m + i
+    lo = flat[g]
+    hi = flat[g + 1]
+    beyond = np.maximum(dist - ds * (m - 1), 0.0) / np.maximum(v_end[qb], 1.0)[:, None]
+    return lo + f * (hi - lo) + beyond
 
 
 def _signal_priority(
@@ -841,44 +983,21 @@ def _linear_positive(c: FloatArray, k: FloatArray) -> tuple[FloatArray, FloatArr
     return lo, hi
 
 
-def _time_at(t_fast: FloatArray, dist: FloatArray, v_end: FloatArray, ds: float) -> FloatArray:
-    """``t_fast (B, P, M)`` looked up at distances ``dist (B, P, A)``; past the grid's end
-    the last time plus the remainder at ``v_end (B,)``."""
-    m = t_fast.shape[-1]
-    x = np.clip(dist, 0.0, None) / ds
-    i = np.minimum(x.astype(np.int64), m - 2)
-    f = np.minimum(x - i, 1.0)
-    lo = np.take_along_axis(t_fast, i, -1)
-    hi = np.take_along_axis(t_fast, i + 1, -1)
-    beyond = np.maximum(dist - ds * (m - 1), 0.0) / np.maximum(v_end, 1.0)[:, None, None]
-    return lo + f * (hi - lo) + beyond
-
-
-def _agent_boxes_at(
-    frame: RouteFrame, ag: _Agents, idx: np.ndarray, times: FloatArray
+def _agent_boxes_flat(
+    frame: RouteFrame, ag: _Agents, qb: np.ndarray, qa: np.ndarray, times: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """Centres ``(B, K, T, 2)`` and yaws ``(B, K, T)`` of agents ``idx (B, K)`` at ``times``."""
-
-    def take(x: np.ndarray) -> np.ndarray:
-        return np.take_along_axis(x, idx, 1)
-
-    xy = np.take_along_axis(ag.xy, idx[..., None], 1)  # (B, K, 2)
-    yaw, speed = take(ag.yaw), take(ag.speed)
-    s_now, d_now = take(ag.s[..., 0]), take(ag.d[..., 0])
-    rel = take(ag.rel_yaw0)
-    fol = take(ag.follower)
-    acc = take(ag.accel)
-    t = times  # (T,)
-    dist, _ = travel(speed[..., None], acc[..., None], t)  # (B, K, T)
-    cart = (
-        xy[:, :, None, :]
-        + dist[..., None] * np.stack([np.cos(yaw), np.sin(yaw)], -1)[:, :, None, :]
-    )
-    s_f = s_now[..., None] + dist * np.cos(rel)[..., None]
-    d_f = d_now[..., None] + dist * take(ag.drift)[..., None]
-    fxy, fyaw = frame.to_xy(s_f, d_f)
-    out_xy = np.where(fol[..., None, None], fxy, cart)
-    out_yaw = np.where(fol[..., None], fyaw + rel[..., None], yaw[..., None] + 0.0 * t)
+    """Centres ``(Q, T, 2)`` and yaws ``(Q, T)`` of agents ``(qb, qa)`` (row, index) at
+    ``times (T,)``: followers in the route frame, the others along their heading."""
+    xy = ag.xy[qb, qa]  # (Q, 2)
+    yaw, speed, rel = ag.yaw[qb, qa], ag.speed[qb, qa], ag.rel_yaw0[qb, qa]
+    fol = ag.follower[qb, qa]
+    dist, _ = travel(speed[:, None], ag.accel[qb, qa][:, None], times)  # (Q, T)
+    cart = xy[:, None, :] + dist[..., None] * np.stack([np.cos(yaw), np.sin(yaw)], -1)[:, None]
+    s_f = ag.s[qb, qa, 0][:, None] + dist * np.cos(rel)[:, None]
+    d_f = ag.d[qb, qa, 0][:, None] + dist * ag.drift[qb, qa][:, None]
+    fxy, fyaw = frame.to_xy(s_f, d_f, rows=qb[:, None])
+    out_xy = np.where(fol[:, None, None], fxy, cart)
+    out_yaw = np.where(fol[:, None], fyaw + rel[:, None], yaw[:, None] + 0.0 * times)
     return out_xy, out_yaw
 
 
@@ -937,24 +1056,46 @@ def _score(
     feasible = (offsets == 0.0) | (sh <= np.maximum(sh0, 0.0) + cfg.drivable_slack)
     margin_score = np.clip(-sh / max(cfg.clearance_margin, 1e-6) + 1.0, 0.0, 1.0)
 
-    # Speed limit (route limit at the rear axle).
-    lim = uniform_interp(np.broadcast_to(paths.v_limit, paths.d.shape), ds, flat).reshape(
-        sig_h.shape
-    )
-    over = np.maximum(v_h[..., 1:] - lim[..., 1:], 0.0).sum(-1) * DT
+    # Speed limit (route limit at the rear axle) and comfort on the planned profile. The
+    # limit and the curvature are interpolated along each profile only in the rows where a
+    # bound over the samples reached (the lowest limit, the largest curvature) does not
+    # already settle the term.
+    m = cfg.path_samples
+    reach_bp = sig_h.max(axis=(2, 3))  # (B, P)
+    beyond = reach_bp > ds * (m - 1)  # extrapolated past the grid: no bound
+    i_bp = np.minimum(np.floor(reach_bp / ds).astype(np.int64) + 1, m - 1)
+    v_bp = v_h.max(axis=(2, 3))
+    rows_b = np.arange(b)
+    i_b = i_bp.max(1)
+    low = np.minimum.accumulate(paths.v_limit[:, 0], -1)[rows_b, i_b]
+    exact = np.flatnonzero((v_bp.max(1) > low) | beyond.any(1))
+    over = np.zeros((b, p_count, f_count))
+    if exact.size:
+        lim = uniform_interp(paths.v_limit[exact], ds, flat[exact].reshape(exact.size, 1, -1))
+        lim = lim.reshape((exact.size,) + sig_h.shape[1:])
+        over[exact] = np.maximum(v_h[exact, ..., 1:] - lim[..., 1:], 0.0).sum(-1) * DT
     speed_score = np.maximum(0.0, 1.0 - over / (2.23 * cfg.score_horizon))
 
-    # Comfort on the planned profile.
     cl = cfg.comfort
-    kap = uniform_interp(paths.kappa, ds, flat).reshape(sig_h.shape)
     jerk = np.diff(a_h, axis=-1) / DT
     comfortable = (
         (a_h.min(-1) > cl.min_lon_accel)
         & (a_h.max(-1) < cl.max_lon_accel)
         & (np.abs(jerk).max(-1) < cl.max_abs_lon_jerk)
-        & (np.abs(v_h**2 * kap).max(-1) < cl.max_abs_lat_accel)
-        & (np.abs(v_h * kap).max(-1) < cl.max_abs_yaw_rate)
     )
+    k_max = np.take_along_axis(np.maximum.accumulate(np.abs(paths.kappa), -1), i_bp[..., None], -1)[
+        ..., 0
+    ]
+    settled = ~beyond & (v_bp**2 * k_max < cl.max_abs_lat_accel)
+    settled &= v_bp * k_max < cl.max_abs_yaw_rate
+    exact = np.flatnonzero(~settled.all(1))
+    if exact.size:
+        kap = uniform_interp(paths.kappa[exact], ds, flat[exact])
+        kap = kap.reshape((exact.size,) + sig_h.shape[1:])
+        v_e = v_h[exact]
+        comfortable[exact] &= (np.abs(v_e**2 * kap).max(-1) < cl.max_abs_lat_accel) & (
+            np.abs(v_e * kap).max(-1) < cl.max_abs_yaw_rate
+        )
 
     # Collisions and TTC against the nearest agents: a bounding-circle test on every pair,
     # the exact oriented-box test and the at-fault rules only on the few that pass it.
@@ -974,9 +1115,12 @@ def _score(
         taus = np.asarray(cfg.ttc_taus, dtype=np.float64)
         smp_k = np.concatenate([np.arange(nk), np.repeat(sub, len(taus))])
         smp_tau = np.concatenate([np.zeros(nk), np.tile(taus, len(sub))])
-        axy, ayaw = _agent_boxes_at(frame, ag, sel, t_s[smp_k] + smp_tau)  # (B, Kc, S, .)
-        asize = np.take_along_axis(ag.size, sel[..., None], 1)  # (B, Kc, 2)
-        ahalf = 0.5 * asize + np.array([0.0, cfg.passing_margin])  # (B, Kc, 2)
+        # Only the candidates near enough (a flat list of (row, slot) pairs).
+        cb, ck = np.nonzero(sel_ok)
+        ca = sel[cb, ck]
+        axy, ayaw = _agent_boxes_flat(frame, ag, cb, ca, t_s[smp_k] + smp_tau)  # (Qc, S, .)
+        acos, asin = np.cos(ayaw), np.sin(ayaw)
+        ahalf = 0.5 * ag.size[cb, ca] + np.array([0.0, cfg.passing_margin])  # (Qc, 2)
         # Ego poses at the scoring steps, projected at constant velocity for TTC.
         sig_k = sig_h[..., ks].reshape(b, p_count, -1)
         exy = uniform_interp(paths.xy, ds, sig_k).reshape(b, p_count, f_count, nk, 2)
@@ -990,30 +1134,52 @@ def _score(
         ex_s = cx[..., smp_k] + ahead * hx_s
         ey_s = cy[..., smp_k] + ahead * hy_s
         ehalf = np.array([0.5 * vehicle.length, 0.5 * vehicle.width])
-        # Broadphase (B, P, F, Kc, S): the agent's bounding circle against the ego's box.
-        dx = axy[:, None, None, ..., 0] - ex_s[:, :, :, None]
-        dy = axy[:, None, None, ..., 1] - ey_s[:, :, :, None]
-        r_a = np.where(sel_ok, np.hypot(ahalf[..., 0], ahalf[..., 1]), -1e3)
-        r_a = r_a[:, None, None, :, None]
-        hx_b, hy_b = hx_s[:, :, :, None], hy_s[:, :, :, None]
-        near = np.abs(dx * hx_b + dy * hy_b) < ehalf[0] + r_a
-        near &= np.abs(dy * hx_b - dx * hy_b) < ehalf[1] + r_a
-        bi, pi, fi, ki, si = np.nonzero(near)
-        if bi.size:
-            ti = smp_k[si]
-            hit = obb_overlap(
-                np.stack([ex_s[bi, pi, fi, si], ey_s[bi, pi, fi, si]], -1),
-                eyaw[bi, pi, fi, ti],
-                ehalf,
-                axy[bi, ki, si],
-                ayaw[bi, ki, si],
-                ahalf[bi, ki],
+        # Broadphase: the agent's bounding circle against the ego's box, first against a
+        # circle around the ego's box at every speed fraction (Qc, P, S), then per fraction.
+        r_a = np.hypot(ahalf[:, 0], ahalf[:, 1])  # (Qc,)
+        fs = range(f_count)
+        cmx = 0.5 * (_reduce(np.maximum, ex_s, fs) + _reduce(np.minimum, ex_s, fs))  # (B, P, S)
+        cmy = 0.5 * (_reduce(np.maximum, ey_s, fs) + _reduce(np.minimum, ey_s, fs))
+        spread = np.sqrt(
+            _reduce(
+                np.maximum,
+                (ex_s - cmx[:, :, None]) ** 2 + (ey_s - cmy[:, :, None]) ** 2,
+                fs,
             )
-            bi, pi, fi, ki, si, ti = (x[hit] for x in (bi, pi, fi, ki, si, ti))
+        )
+        reach_c = spread + float(np.hypot(ehalf[0], ehalf[1])) + 1e-6
+        gx = axy[:, None, :, 0] - cmx[cb]  # (Qc, P, S)
+        gy = axy[:, None, :, 1] - cmy[cb]
+        lim_c = reach_c[cb] + r_a[:, None, None]
+        q0, p0, s0_ = np.nonzero(gx * gx + gy * gy < lim_c * lim_c)
+        b0 = cb[q0]
+        ex_t, ey_t = ex_s[b0, p0, :, s0_], ey_s[b0, p0, :, s0_]  # (T, F)
+        hx_t, hy_t = hx_s[b0, p0, :, s0_], hy_s[b0, p0, :, s0_]
+        dx = axy[q0, s0_, 0][:, None] - ex_t
+        dy = axy[q0, s0_, 1][:, None] - ey_t
+        r_t = r_a[q0][:, None]
+        near = np.abs(dx * hx_t + dy * hy_t) < ehalf[0] + r_t
+        near &= np.abs(dy * hx_t - dx * hy_t) < ehalf[1] + r_t
+        ti_, fi = np.nonzero(near)
+        qi, pi, si = q0[ti_], p0[ti_], s0_[ti_]
+        if qi.size:
+            bi, ki = cb[qi], ck[qi]
+            ti = smp_k[si]
+            hit = _obb_overlap_dirs(
+                np.stack([ex_s[bi, pi, fi, si], ey_s[bi, pi, fi, si]], -1),
+                hx[bi, pi, fi, ti],
+                hy[bi, pi, fi, ti],
+                ehalf,
+                axy[qi, si],
+                acos[qi, si],
+                asin[qi, si],
+                ahalf[qi],
+            )
+            bi, qi, pi, fi, ki, si, ti = (x[hit] for x in (bi, qi, pi, fi, ki, si, ti))
             # nuPlan's rules: no fault while stopped, none for a hit from behind (the agent
             # more than 150 deg off the ego's heading, seen from the ego's centre, now).
-            rx = axy[bi, ki, ti, 0] - cx[bi, pi, fi, ti]  # sample ti = contact at step ti
-            ry = axy[bi, ki, ti, 1] - cy[bi, pi, fi, ti]
+            rx = axy[qi, ti, 0] - cx[bi, pi, fi, ti]  # sample ti = contact at step ti
+            ry = axy[qi, ti, 1] - cy[bi, pi, fi, ti]
             along = rx * hx[bi, pi, fi, ti] + ry * hy[bi, pi, fi, ti]
             behind = along < -np.cos(np.deg2rad(30.0)) * np.hypot(rx, ry)
             fault = (ev[bi, pi, fi, ti] > 0.05) & ~behind
@@ -1060,6 +1226,15 @@ def _score(
     return score, multiplier, progress, fallback, terms
 
 
+def _reduce(op: np.ufunc, x: FloatArray, index: range) -> FloatArray:
+    """``op`` over axis 2 of ``x`` slice by slice (faster than a reduction over a short
+    middle axis)."""
+    out = x[:, :, index[0]]
+    for i in index[1:]:
+        out = op(out, x[:, :, i])
+    return out
+
+
 def _collision_candidates(
     s0: FloatArray,
     paths: _Paths,
@@ -1078,19 +1253,35 @@ def _collision_candidates(
     n_bins = min(n_bins, mt)
     taus = cfg.agent_dt * np.arange(n_bins)
     s = ag.s[..., :n_bins]
-    sigma_max = cfg.path_ds * (cfg.path_samples - 1)
-    sig = np.clip(s - s0[:, None, None], 0.0, sigma_max)
-    d_p = uniform_interp(paths.d, cfg.path_ds, sig.reshape(b, 1, -1).repeat(p_count, 1))
-    rel_d = np.abs(ag.d[:, None, :, :n_bins] - d_p.reshape(b, p_count, a, n_bins)).min(1)
-    lat_gap = rel_d - ag.e_d[..., :n_bins] - 0.5 * vehicle.width
+    d = ag.d[..., :n_bins]
+    e_d = ag.e_d[..., :n_bins]
     v0 = np.maximum(inputs.ego[:, EGO_V], 0.0)[:, None, None]
     reach = v0 * taus + 0.5 * cfg.idm.a_max * taus**2 + 5.0
     lo = s0[:, None, None] - vehicle.rear_overhang - 2.0
     hi = s0[:, None, None] + vehicle.front_offset + reach
     e_s = ag.e_s[..., :n_bins]
-    lon_gap = np.maximum(lo - (s + e_s), (s - e_s) - hi)
-    cost = (np.maximum(lat_gap, 0.0) + np.maximum(lon_gap, 0.0)).min(-1)
-    cost = np.where(ag.valid, cost, np.inf)
+    lon_gap = np.maximum(np.maximum(lo - (s + e_s), (s - e_s) - hi), 0.0)
+    # A lower bound first (every path's offset lies within [d_lo, d_hi]); the exact cost
+    # only for the agents it does not rule out.
+    d_lo = paths.d.min(axis=(1, 2))[:, None, None]
+    d_hi = paths.d.max(axis=(1, 2))[:, None, None]
+    outside = np.maximum(np.maximum(d_lo - d, d - d_hi), 0.0)
+    bound = (np.maximum(outside - e_d - 0.5 * vehicle.width, 0.0) + lon_gap).min(-1)
+    cost = np.full((b, a), np.inf)
+    qb, qa = np.nonzero(ag.valid & (bound <= cfg.collision_broadphase))
+    if qb.size:
+        m = cfg.path_samples
+        sigma_max = cfg.path_ds * (m - 1)
+        u = np.clip(s[qb, qa] - s0[qb][:, None], 0.0, sigma_max) / cfg.path_ds  # (Q, n)
+        i = np.clip(np.floor(u).astype(np.int64), 0, m - 2)
+        frac = (u - i)[:, None]
+        idx = ((qb[:, None] * p_count + np.arange(p_count)) * m)[..., None] + i[:, None]
+        flat_d = paths.d.reshape(-1)
+        lo_d = flat_d[idx]
+        d_p = lo_d + frac * (flat_d[idx + 1] - lo_d)  # (Q, P, n)
+        rel_d = np.abs(d[qb, qa][:, None] - d_p).min(1)
+        lat_gap = rel_d - e_d[qb, qa] - 0.5 * vehicle.width
+        cost[qb, qa] = (np.maximum(lat_gap, 0.0) + lon_gap[qb, qa]).min(-1)
     k = min(cfg.max_collision_agents, a)
     order = np.argsort(cost, axis=1, kind="stable")[:, :k]
     ok = np.take_along_axis(cost, order, 1) <= cfg.collision_broadphase
@@ -1133,7 +1324,10 @@ def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> Exp
     a0 = np.clip(ego[:, EGO_A], -vehicle.max_decel, vehicle.max_accel)
     shape = (b, p_count, f_count)
     v_des = fr[None, None, :, None] * paths.envelope[:, :, None, :]  # (B, P, F, M)
-    prof = plan_idm_profile(
+    # The proposals are simulated only over the scoring horizon; the chosen one (below)
+    # is then continued to the full 8 s (IDM is causal: the same as simulating all 8 s).
+    n_h = round(cfg.score_horizon / DT)
+    run = IDMRollout(
         v0=np.broadcast_to(v0[:, None, None], shape),
         a0=np.broadcast_to(a0[:, None, None], shape),
         v_desired=v_des,
@@ -1149,7 +1343,10 @@ def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> Exp
         front_offset=vehicle.front_offset,
         stretch=paths.stretch[:, :, None, :],
     )
+    run.advance(n_h)
+    prof = run.profile()
     sig_all, v_all, a_all = prof.sigma, prof.v, prof.a
+    stop = None
     if cfg.emergency_stop:
         # One more proposal per path: brake straight away at the emergency deceleration. It
         # scores poorly on progress and comfort and so only wins when everything else hits.
@@ -1161,16 +1358,15 @@ def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> Exp
             TRAJECTORY_STEPS,
             DT,
         )
-        sig_all = np.concatenate([sig_all, stop.sigma], 2)
-        v_all = np.concatenate([v_all, stop.v], 2)
-        a_all = np.concatenate([a_all, stop.a], 2)
+        sig_all = np.concatenate([sig_all, stop.sigma[..., : n_h + 1]], 2)
+        v_all = np.concatenate([v_all, stop.v[..., : n_h + 1]], 2)
+        a_all = np.concatenate([a_all, stop.a[..., : n_h + 1]], 2)
         fr = np.concatenate([fr, [0.0]])
         f_count += 1
     score, mult, progress, fallback, terms = _score(
         inputs, frame, s0, paths, ag, sig_all, v_all, a_all, vehicle, cfg
     )
     flat_score = score.reshape(b, -1)
-    q = p_count * f_count
     best = np.argmax(flat_score, axis=1)
     offsets = np.repeat(np.asarray(cfg.lateral_offsets, dtype=np.float64), f_count)
     centre = np.abs(offsets) < 1e-9
@@ -1186,9 +1382,21 @@ def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> Exp
     rows = np.arange(b)
     p_idx = best // f_count
     f_idx = best % f_count
-    sig = sig_all.reshape(b, q, -1)[rows, best]  # (B, 81)
-    spd = v_all.reshape(b, q, -1)[rows, best]
-    acc = a_all.reshape(b, q, -1)[rows, best]
+    n_idm = len(cfg.speed_fractions)
+    is_idm = f_idx < n_idm
+    sig = np.empty((b, TRAJECTORY_STEPS + 1))
+    spd, acc = np.empty_like(sig), np.empty_like(sig)
+    if is_idm.any():
+        sel = np.flatnonzero(is_idm)
+        rest = run.subset((sel * p_count + p_idx[sel]) * n_idm + f_idx[sel])
+        rest.advance(TRAJECTORY_STEPS - n_h)
+        full = rest.profile()
+        sig[sel], spd[sel], acc[sel] = full.sigma, full.v, full.a
+    if stop is not None and not is_idm.all():
+        sel = np.flatnonzero(~is_idm)
+        sig[sel] = stop.sigma[sel, p_idx[sel], 0]
+        spd[sel] = stop.v[sel, p_idx[sel], 0]
+        acc[sel] = stop.a[sel, p_idx[sel], 0]
     pxy = paths.xy[rows, p_idx]  # (B, M, 2)
     pyaw = paths.yaw[rows, p_idx]
     xy = uniform_interp(pxy, cfg.path_ds, sig[:, 1:])

@@ -98,12 +98,19 @@ def idm_acceleration(
     """
     p = params
     v0 = np.maximum(v_desired, 0.1)
-    free = np.maximum(p.a_max * (1.0 - (np.maximum(v, 0.0) / v0) ** p.delta), -p.b_comf)
+    ratio = np.maximum(v, 0.0) / v0
+    if p.delta == 4.0:  # the usual exponent, without a pow per element
+        ratio = ratio * ratio
+        power = ratio * ratio
+    else:
+        power = ratio**p.delta
+    free = np.maximum(p.a_max * (1.0 - power), -p.b_comf)
     dv = v - v_lead
     s_star = p.min_gap + np.maximum(
         0.0, v * p.headway + v * dv / (2.0 * np.sqrt(p.a_max * p.b_comf))
     )
-    inter = -p.a_max * (s_star / np.maximum(gap, 0.1)) ** 2
+    q = s_star / np.maximum(gap, 0.1)
+    inter = -p.a_max * (q * q)
     acc = free + np.where(has_lead, inter, 0.0)
     if p.kinematic_margin > 0:
         # What is actually needed: not to hit the leader (constant deceleration to its speed
@@ -113,12 +120,13 @@ def idm_acceleration(
         closing = np.maximum(dv, 0.0)
         a_need = -p.kinematic_margin * closing**2 / (2.0 * np.maximum(gap - p.min_gap, 1e-3))
         target = p.min_gap + np.maximum(v_lead, 0.0) * p.headway * p.kinematic_headway
-        a_head = -p.b_comf * np.clip((target - gap) / np.maximum(target, 1e-3), 0.0, 1.0)
+        short = (target - gap) / np.maximum(target, 1e-3)
+        a_head = -p.b_comf * np.minimum(np.maximum(short, 0.0), 1.0)
         a_req = np.minimum(a_need, a_head)
         relief = has_lead & (acc < -p.b_comf) & (gap > p.min_gap) & (a_req > -p.decel_limit)
         # Relief caps the leader's share only: never above the free-road demand.
         acc = np.where(relief, np.maximum(acc, np.minimum(free, a_req)), acc)
-    return np.clip(acc, -p.emergency_decel, p.a_max)
+    return np.minimum(np.maximum(acc, -p.emergency_decel), p.a_max)
 
 
 def speed_envelope(v_limit: FloatArray, ds: float, decel: float) -> FloatArray:
@@ -204,84 +212,203 @@ def plan_idm_profile(
 
     Each step: nearest present obstacle ahead -> IDM -> clip -> stop smoothing -> jerk limit
     relative to the previous command (starting from ``a0``) -> integrate, never reversing.
+    ``IDMRollout`` does the same in parts (simulate all rows a while, then a few further).
     """
-    p = params
-    v0 = np.asarray(v0, dtype=np.float64)
-    lead = np.broadcast_shapes(v0.shape, np.shape(a0))
-    r = int(np.prod(lead, dtype=np.int64))
-    rr = np.arange(r)
-    v = np.maximum(np.broadcast_to(v0, lead).reshape(r), 0.0)
-    a_prev = np.broadcast_to(np.asarray(a0, dtype=np.float64), lead).reshape(r).copy()
-    sigma = np.zeros(r)
-    j_count, mt = obstacle_s.shape[-2:]
+    run = IDMRollout(
+        v0, a0, v_desired, ds, obstacle_s, obstacle_ahead_s, obstacle_v, obstacle_on,
+        obstacle_dt, params, steps, dt, front_offset, stretch,
+    )  # fmt: skip
+    run.advance(steps)
+    return run.profile()
 
-    def _bins(x: np.ndarray) -> np.ndarray:  # (..., J, Mt) -> (Mt, R, J)
-        x = np.broadcast_to(x, (*lead, j_count, mt)).reshape(r, j_count, mt)
-        return np.ascontiguousarray(np.moveaxis(x, -1, 0))
 
-    o_s_b, o_ahead_b = _bins(obstacle_s), _bins(obstacle_ahead_s)
-    o_v_b, o_on_b = _bins(obstacle_v), _bins(obstacle_on)
-    m_samples = v_desired.shape[-1]
-    v_des_f = np.broadcast_to(v_desired, (*lead, m_samples)).reshape(r, m_samples)
-    jac_f = None
-    if stretch is not None:
-        jac_f = np.broadcast_to(stretch, (*lead, m_samples)).reshape(r, m_samples)
-    inv_ds = 1.0 / ds
-    out_s = np.empty((steps + 1, r))
-    out_v = np.empty((steps + 1, r))
-    out_a = np.empty((steps + 1, r))
-    gaps = np.empty((steps, r))
-    closes = np.empty((steps, r))
-    out_s[0], out_v[0], out_a[0] = sigma, v, a_prev
-    up = p.jerk_up * dt
-    for k in range(steps):
-        u = k * dt / obstacle_dt
-        m = min(int(np.floor(u + 1e-9)), mt - 1)
-        m1 = min(m + 1, mt - 1)
-        w = min(max(u - m, 0.0), 1.0) if m1 > m else 0.0
-        o_s = o_s_b[m] + w * (o_s_b[m1] - o_s_b[m]) if w else o_s_b[m]
-        o_ahead = o_ahead_b[m] + w * (o_ahead_b[m1] - o_ahead_b[m]) if w else o_ahead_b[m]
-        # Per-sample lookups at the current position (uniform grid).
-        x = sigma * inv_ds
-        i = np.minimum(x.astype(np.int64), m_samples - 2)
-        f = x - i
-        v_des = v_des_f[rr, i] + f * (v_des_f[rr, i + 1] - v_des_f[rr, i])
-        if p.speed_preview > 0:  # IDM lags a falling desired speed: aim a little ahead
-            xa = np.minimum((sigma + v * p.speed_preview) * inv_ds, m_samples - 1.0)
-            ia = np.minimum(xa.astype(np.int64), m_samples - 2)
-            fa = xa - ia
-            ahead = v_des_f[rr, ia] + fa * (v_des_f[rr, ia + 1] - v_des_f[rr, ia])
-            v_des = np.minimum(v_des, ahead)
-        jac = 1.0 if jac_f is None else jac_f[rr, i] + f * (jac_f[rr, i + 1] - jac_f[rr, i])
-        sig_c = sigma[:, None]
-        on = o_on_b[m] & (o_ahead > sig_c)
-        gap_all = np.where(on, (o_s - sig_c) * np.reshape(jac, (-1, 1)), np.inf)
-        j = np.argmin(gap_all, axis=-1)
-        gap = gap_all[rr, j] - front_offset
-        has = np.isfinite(gap)
-        v_lead = np.where(has, o_v_b[m][rr, j], 0.0)
-        a_idm = idm_acceleration(v, v_des, np.where(has, gap, 1e6), v_lead, has, p)
-        emergency = a_idm < -p.decel_limit
-        # Normal braking: no harder than decel_limit, exponential in the last metres of a
-        # stop (no jerk spike at standstill); emergencies keep IDM's value.
-        soft = np.maximum(a_idm, np.maximum(-p.decel_limit, -(v / p.stop_tau) - 0.05))
-        a_cmd = np.where(emergency, a_idm, soft)
-        down = np.where(emergency, p.jerk_emergency, p.jerk_down) * dt
-        a_cmd = np.minimum(np.maximum(a_cmd, a_prev - down), a_prev + up)
-        v_new = np.maximum(v + a_cmd * dt, 0.0)
-        a_prev = (v_new - v) / dt
-        sigma = sigma + 0.5 * (v + v_new) * dt / jac
-        gaps[k] = gap
-        closes[k] = np.where(has, v - v_lead, 0.0)
-        v = v_new
-        out_s[k + 1], out_v[k + 1], out_a[k + 1] = sigma, v, a_prev
+class IDMRollout:
+    """``plan_idm_profile`` as a resumable simulation over flattened rows ``R``.
 
-    def _out(x: np.ndarray) -> np.ndarray:
-        return np.moveaxis(x, 0, -1).reshape(*lead, x.shape[0])
+    ``advance(k)`` simulates ``k`` more steps; ``subset(idx)`` continues only the rows
+    ``idx`` (e.g. the proposal a planner chose after scoring the first seconds) with their
+    state and history; ``profile()`` returns the ``IDMProfile`` simulated so far (rows in
+    the leading shape, or flat ``(R', ...)`` after ``subset``).
+    """
 
-    return IDMProfile(
-        sigma=_out(out_s), v=_out(out_v), a=_out(out_a), gap=_out(gaps), closing=_out(closes)
-    )
+    def __init__(
+        self,
+        v0: FloatArray,
+        a0: FloatArray,
+        v_desired: FloatArray,
+        ds: float,
+        obstacle_s: FloatArray,
+        obstacle_ahead_s: FloatArray,
+        obstacle_v: FloatArray,
+        obstacle_on: np.ndarray,
+        obstacle_dt: float,
+        params: IDMParams,
+        steps: int,
+        dt: float,
+        front_offset: float,
+        stretch: FloatArray | None = None,
+    ) -> None:
+        v0 = np.asarray(v0, dtype=np.float64)
+        lead = np.broadcast_shapes(v0.shape, np.shape(a0))
+        r = int(np.prod(lead, dtype=np.int64))
+        self.lead = lead
+        self.params, self.dt, self.ds, self.front = params, dt, ds, front_offset
+        self.obstacle_dt, self.steps = obstacle_dt, steps
+        j_count, mt = obstacle_s.shape[-2:]
+        # Rows that share their obstacles (trailing leading axes where every obstacle array
+        # has size 1, e.g. the speed fractions of one path) keep one copy: groups G x F.
+        ob_lead = np.broadcast_shapes(
+            *(np.shape(x)[:-2] for x in (obstacle_s, obstacle_ahead_s, obstacle_v, obstacle_on))
+        )
+        ob_lead = (1,) * (len(lead) - len(ob_lead)) + tuple(ob_lead)
+        inner = 0
+        while inner < len(lead) and ob_lead[len(lead) - 1 - inner] == 1:
+            inner += 1
+        outer = lead[: len(lead) - inner]
+        g = int(np.prod(outer, dtype=np.int64))
+        self.fan = r // g if g else 1  # rows per group
+
+        def _group(x: np.ndarray) -> np.ndarray:  # (..., J, Mt) -> (G, J, Mt)
+            x = np.asarray(x)
+            x = x.reshape((1,) * (len(lead) + 2 - x.ndim) + x.shape)
+            x = x.reshape(x.shape[: len(outer)] + x.shape[len(lead) :])
+            return np.broadcast_to(x, (*outer, j_count, mt)).reshape(g, j_count, mt)
+
+        on = _group(obstacle_on)
+        # Obstacles that are never present play no part: keep (in order) only as many
+        # columns as the busiest group has present ones.
+        present = on.any(-1)
+        j_eff = int(present.sum(-1).max(initial=0))
+        keep = None
+        if j_eff < j_count:
+            j_eff = max(j_eff, 1)
+            keep = np.argsort(~present, axis=-1, kind="stable")[:, :j_eff]
+
+        def _bins(x: np.ndarray) -> np.ndarray:  # (..., J, Mt) -> (Mt, G, J')
+            x = _group(x)
+            if keep is not None:
+                x = np.take_along_axis(x, keep[..., None], 1)
+            return np.ascontiguousarray(np.moveaxis(x, -1, 0))
+
+        self.o_s, self.o_ahead = _bins(obstacle_s), _bins(obstacle_ahead_s)
+        self.o_v, self.o_on = _bins(obstacle_v), _bins(obstacle_on)
+        self.m_samples = m = v_desired.shape[-1]
+        self.v_des = np.ascontiguousarray(np.broadcast_to(v_desired, (*lead, m)).reshape(r, m))
+        self.jac = None
+        if stretch is not None:
+            self.jac = np.ascontiguousarray(np.broadcast_to(stretch, (*lead, m)).reshape(r, m))
+        self.k = 0
+        self.sigma = np.zeros(r)
+        self.v = np.maximum(np.broadcast_to(v0, lead).reshape(r), 0.0)
+        self.a = np.broadcast_to(np.asarray(a0, dtype=np.float64), lead).reshape(r).copy()
+        self.hist_s, self.hist_v, self.hist_a = [self.sigma], [self.v], [self.a]
+        self.gaps: list[np.ndarray] = []
+        self.closes: list[np.ndarray] = []
+
+    def subset(self, idx: np.ndarray) -> IDMRollout:
+        """A copy that continues only the flat rows ``idx (R',)``."""
+        new = object.__new__(IDMRollout)
+        new.__dict__.update(self.__dict__)
+        new.lead = (len(idx),)
+        new.fan = 1
+        grp = np.asarray(idx) // self.fan
+        new.o_s, new.o_ahead = self.o_s[:, grp], self.o_ahead[:, grp]
+        new.o_v, new.o_on = self.o_v[:, grp], self.o_on[:, grp]
+        new.v_des = self.v_des[idx]
+        new.jac = None if self.jac is None else self.jac[idx]
+        new.sigma, new.v, new.a = self.sigma[idx], self.v[idx], self.a[idx]
+        new.hist_s = [x[idx] for x in self.hist_s]
+        new.hist_v = [x[idx] for x in self.hist_v]
+        new.hist_a = [x[idx] for x in self.hist_a]
+        new.gaps = [x[idx] for x in self.gaps]
+        new.closes = [x[idx] for x in self.closes]
+        return new
+
+    def advance(self, count: int) -> None:
+        """Simulate ``count`` more steps (at most up to ``steps``)."""
+        p, dt = self.params, self.dt
+        r = self.sigma.shape[0]
+        m_samples = self.m_samples
+        mt = self.o_s.shape[0]
+        inv_ds = 1.0 / self.ds
+        base = np.arange(r) * m_samples
+        v_des_f = self.v_des.ravel()
+        jac_f = None if self.jac is None else self.jac.ravel()
+        sigma, v, a_prev = self.sigma, self.v, self.a
+        up = p.jerk_up * dt
+        rr = np.arange(r)
+        grp = (rr // self.fan) * self.o_s.shape[2]
+        for k in range(self.k, min(self.k + count, self.steps)):
+            u = k * dt / self.obstacle_dt
+            m = min(int(np.floor(u + 1e-9)), mt - 1)
+            m1 = min(m + 1, mt - 1)
+            w = min(max(u - m, 0.0), 1.0) if m1 > m else 0.0
+            o_s_m, o_a_m = self.o_s[m], self.o_ahead[m]
+            o_s = o_s_m + w * (self.o_s[m1] - o_s_m) if w else o_s_m
+            o_ahead = o_a_m + w * (self.o_ahead[m1] - o_a_m) if w else o_a_m
+            # Per-sample lookups at the current position (uniform grid).
+            x = sigma * inv_ds
+            i = np.minimum(x.astype(np.int64), m_samples - 2)
+            f = x - i
+            gi = base + i
+            lo = v_des_f[gi]
+            v_des = lo + f * (v_des_f[gi + 1] - lo)
+            if p.speed_preview > 0:  # IDM lags a falling desired speed: aim a little ahead
+                xa = np.minimum((sigma + v * p.speed_preview) * inv_ds, m_samples - 1.0)
+                ia = np.minimum(xa.astype(np.int64), m_samples - 2)
+                ga = base + ia
+                lo_a = v_des_f[ga]
+                v_des = np.minimum(v_des, lo_a + (xa - ia) * (v_des_f[ga + 1] - lo_a))
+            if jac_f is None:
+                jac = 1.0
+            else:
+                lo_j = jac_f[gi]
+                jac = lo_j + f * (jac_f[gi + 1] - lo_j)
+            g_count, j_count = o_s.shape
+            sig_c = sigma.reshape(g_count, -1, 1)  # (G, F, 1)
+            on = self.o_on[m][:, None, :] & (o_ahead[:, None, :] > sig_c)
+            gap_all = np.where(on, (o_s[:, None, :] - sig_c) * np.reshape(jac, sig_c.shape), np.inf)
+            j = np.argmin(gap_all, axis=-1).reshape(r)
+            gap = gap_all.reshape(-1)[rr * j_count + j] - self.front
+            has = np.isfinite(gap)
+            v_lead = np.where(has, self.o_v[m].reshape(-1)[grp + j], 0.0)
+            a_idm = idm_acceleration(v, v_des, np.where(has, gap, 1e6), v_lead, has, p)
+            emergency = a_idm < -p.decel_limit
+            # Normal braking: no harder than decel_limit, exponential in the last metres of a
+            # stop (no jerk spike at standstill); emergencies keep IDM's value.
+            soft = np.maximum(a_idm, np.maximum(-p.decel_limit, -(v / p.stop_tau) - 0.05))
+            a_cmd = np.where(emergency, a_idm, soft)
+            down = np.where(emergency, p.jerk_emergency, p.jerk_down) * dt
+            a_cmd = np.minimum(np.maximum(a_cmd, a_prev - down), a_prev + up)
+            v_new = np.maximum(v + a_cmd * dt, 0.0)
+            a_prev = (v_new - v) / dt
+            sigma = sigma + 0.5 * (v + v_new) * dt / jac
+            self.gaps.append(gap)
+            self.closes.append(np.where(has, v - v_lead, 0.0))
+            v = v_new
+            self.hist_s.append(sigma)
+            self.hist_v.append(v)
+            self.hist_a.append(a_prev)
+            self.k = k + 1
+        self.sigma, self.v, self.a = sigma, v, a_prev
+
+    def profile(self) -> IDMProfile:
+        """``sigma, v, a (..., k + 1)``, ``gap, closing (..., k)`` after ``k`` steps."""
+        lead = self.lead
+
+        def _out(xs: list[np.ndarray]) -> np.ndarray:
+            r = int(np.prod(lead, dtype=np.int64))
+            if not xs:
+                return np.zeros((*lead, 0))
+            return np.stack(xs, -1).reshape(*lead, len(xs)) if r else np.zeros((*lead, len(xs)))
+
+        return IDMProfile(
+            sigma=_out(self.hist_s),
+            v=_out(self.hist_v),
+            a=_out(self.hist_a),
+            gap=_out(self.gaps),
+            closing=_out(self.closes),
+        )
 
 
 def braking_profile(

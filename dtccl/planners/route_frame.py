@@ -16,7 +16,7 @@ from functools import cached_property
 
 import numpy as np
 
-from dtccl.geometry import FloatArray, wrap_angle
+from dtccl.geometry import FloatArray
 
 _EXTENSION_STEP = 5.0  # m between the synthetic samples that replace the padding
 _PRE_SAMPLES = 8  # synthetic samples (40 m) before the first real one
@@ -36,6 +36,21 @@ def uniform_interp(values: FloatArray, ds: float, sigma: FloatArray) -> FloatArr
     u = sigma / ds
     i = np.clip(np.floor(u).astype(np.int64), 0, m - 2)
     frac = u - i
+    lead = values.shape[:-2] if vector else values.shape[:-1]
+    if lead == sigma.shape[:-1]:  # flat gathers (faster than take_along_axis)
+        c = values.shape[-1] if vector else 1
+        n_lead = int(np.prod(lead, dtype=np.int64))
+        base = (np.arange(n_lead, dtype=np.int64) * m).reshape(*lead, 1)
+        flat = np.ascontiguousarray(values).reshape(-1)
+        g = (base + i) * c
+        if not vector:
+            lo = flat[g]
+            return lo + frac * (flat[g + 1] - lo)
+        out = np.empty(sigma.shape + (c,))
+        for ch in range(c):
+            lo = flat[g + ch]
+            out[..., ch] = lo + frac * (flat[g + c + ch] - lo)
+        return out
     if vector:
         lo = np.take_along_axis(values, i[..., None], axis=-2)
         hi = np.take_along_axis(values, i[..., None] + 1, axis=-2)
@@ -103,22 +118,33 @@ class RouteFrame:
             extra = tuple(_pad(x) for x in extra)
         finite = (
             np.isfinite(ref_s)
-            & np.all(np.isfinite(ref_xy), axis=-1)
+            & np.isfinite(ref_xy[..., 0])
+            & np.isfinite(ref_xy[..., 1])
             & np.isfinite(ref_yaw)
             & np.isfinite(speed_limit)
         )
         valid = valid & finite
         key = np.where(valid, ref_s, np.inf)
-        order = np.argsort(key, axis=1, kind="stable")
-        rows = np.arange(b)[:, None]
         n_valid = valid.sum(axis=1)
-        s = np.where(valid, ref_s, 0.0)[rows, order]
-        xy = np.where(valid[..., None], ref_xy, 0.0)[rows, order]
-        yaw = np.where(valid, ref_yaw, 0.0)[rows, order]
-        lim = np.where(valid, speed_limit, 0.0)[rows, order]
-        left = np.where(valid & np.isfinite(left_clearance), left_clearance, 0.0)[rows, order]
-        right = np.where(valid & np.isfinite(right_clearance), right_clearance, 0.0)[rows, order]
-        ext_f = [np.where(valid & np.isfinite(x), x, 0.0)[rows, order] for x in extra]
+        if np.all(key[:, 1:] >= key[:, :-1]):  # already sorted (the usual case)
+
+            def arrange(x: np.ndarray) -> np.ndarray:
+                return x
+
+        else:
+            order = np.argsort(key, axis=1, kind="stable")
+            rows = np.arange(b)[:, None]
+
+            def arrange(x: np.ndarray) -> np.ndarray:
+                return x[rows, order]
+
+        s = arrange(np.where(valid, ref_s, 0.0))
+        xy = arrange(np.where(valid[..., None], ref_xy, 0.0))
+        yaw = arrange(np.where(valid, ref_yaw, 0.0))
+        lim = arrange(np.where(valid, speed_limit, 0.0))
+        left = arrange(np.where(valid & np.isfinite(left_clearance), left_clearance, 0.0))
+        right = arrange(np.where(valid & np.isfinite(right_clearance), right_clearance, 0.0))
+        ext_f = [arrange(np.where(valid & np.isfinite(x), x, 0.0)) for x in extra]
 
         fallback = n_valid < 2
         if np.any(fallback):  # synthetic straight road along the ego's heading
@@ -139,10 +165,13 @@ class RouteFrame:
                 x[f] = 0.0
             n_valid = np.where(fallback, n, n_valid)
 
-        yaw = np.unwrap(yaw, axis=1)
         # Enforce strictly increasing arc length on the valid part (guards duplicates).
         idx = np.arange(n)[None, :]
         in_valid = idx < n_valid[:, None]
+        # Unwrap (a no-op without jumps of pi or more between valid samples; the padding's
+        # yaw is replaced below).
+        if np.any((np.abs(np.diff(yaw, axis=1)) >= np.pi) & in_valid[:, 1:]):
+            yaw = np.unwrap(yaw, axis=1)
         eps = 1e-6 * idx
         s = np.where(in_valid, np.maximum.accumulate(np.where(in_valid, s - eps, -np.inf), 1), s)
         s = np.where(in_valid, s + eps, s)
@@ -156,8 +185,13 @@ class RouteFrame:
             xy_last = xy[np.arange(b), last][:, None, :]
             ext = _EXTENSION_STEP * k
             s = np.where(pad, s_last + ext, s)
-            dirv = np.stack([np.cos(yaw_last), np.sin(yaw_last)], -1)
-            xy = np.where(pad[..., None], xy_last + ext[..., None] * dirv, xy)
+            xy = np.stack(
+                [
+                    np.where(pad, xy_last[..., 0] + ext * np.cos(yaw_last), xy[..., 0]),
+                    np.where(pad, xy_last[..., 1] + ext * np.sin(yaw_last), xy[..., 1]),
+                ],
+                -1,
+            )
             yaw = np.where(pad, yaw_last, yaw)
             for arr in (lim, left, right, *ext_f):
                 arr[pad] = np.broadcast_to(arr[np.arange(b), last][:, None], arr.shape)[pad]
@@ -205,15 +239,92 @@ class RouteFrame:
             for name in ("s", "yaw", "speed_limit", "left_clearance", "right_clearance")
         }
         out["xy"] = self.xy.reshape(-1, 2)
+        out["x"] = np.ascontiguousarray(self.xy[..., 0]).reshape(-1)
+        out["y"] = np.ascontiguousarray(self.xy[..., 1]).reshape(-1)
         for i, x in enumerate(self.extra):
             out[f"extra{i}"] = x.reshape(-1)
         return out
+
+    @cached_property
+    def _segments(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Per flat segment start: unit chord ``(tx, ty)`` and ``ds / chord length``."""
+        dx = np.diff(self.xy[..., 0], axis=1, append=self.xy[:, -1:, 0])
+        dy = np.diff(self.xy[..., 1], axis=1, append=self.xy[:, -1:, 1])
+        dsr = np.diff(self.s, axis=1, append=self.s[:, -1:])
+        length = np.maximum(np.sqrt(dx * dx + dy * dy), 1e-9)
+        return (dx / length).ravel(), (dy / length).ravel(), (dsr / length).ravel()
+
+    @cached_property
+    def _pieces(self) -> tuple[FloatArray, ...]:
+        """Per row ``(B, 1)``: the three uniformly spaced pieces of a row as ``from_arrays``
+        lays it out (straight extension before, the real samples, extension after): their
+        bounds ``s_first, s_a, s_b, s_last``, start indices and samples per metre. Used only
+        to guess a segment index, which ``locate`` checks (and searches where wrong)."""
+        b, n = self.s.shape
+        rows = np.arange(b)
+        ia = np.full(b, min(_PRE_SAMPLES, n - 2))
+        ib = np.clip(ia + np.asarray(self.n_valid) - 1, ia + 1, n - 1)
+        s = self.s
+        s_first, s_a, s_b, s_last = s[:, 0], s[rows, ia], s[rows, ib], s[:, -1]
+
+        def rate(count: np.ndarray, width: FloatArray) -> FloatArray:
+            return np.where(width > 0, count / np.where(width > 0, width, 1.0), 0.0)
+
+        out = (
+            s_first,
+            s_a,
+            s_b,
+            s_last,
+            ia.astype(np.float64),
+            ib.astype(np.float64),
+            rate(ia, s_a - s_first),
+            rate(ib - ia, s_b - s_a),
+            rate(n - 1 - ib, s_last - s_b),
+            (rows * n).astype(np.int64),
+            s[:, -2] + 0.5 * (s[:, -1] - s[:, -2]),  # 10: s_cap, inside the last segment
+            ia + (rows * n).astype(np.float64),  # 11: offset of the real samples' guess
+            (rows * n + n - 2).astype(np.int64),  # 12: last segment's flat index
+        )
+        return tuple(x.reshape(b, 1) for x in out)
 
     def _rows(self, s: FloatArray, rows: np.ndarray | None) -> np.ndarray:
         if rows is not None:
             return np.broadcast_to(rows, np.shape(s))
         b = self.batch_size
         return np.broadcast_to(np.arange(b).reshape((b,) + (1,) * (np.ndim(s) - 1)), np.shape(s))
+
+    @cached_property
+    def _bounds(self) -> tuple[FloatArray, FloatArray]:
+        return self._pieces[0], self._pieces[3]
+
+    @cached_property
+    def _locate_values(self) -> tuple[FloatArray, ...]:
+        p = self._pieces
+        return (p[0], p[1], p[2], p[10], p[11], p[7], p[12])
+
+    def _row_values(
+        self, values: tuple[FloatArray, ...], ndim: int, rows: np.ndarray | None
+    ) -> tuple[FloatArray, ...]:
+        """Per-row ``(B, 1)`` values broadcastable against queries of ``ndim`` dims."""
+        if rows is None:
+            shape = (self.batch_size,) + (1,) * (ndim - 1)
+            return tuple(x.reshape(shape) for x in values)
+        # The same ``rows`` array is often queried many times (projection iterations):
+        # gather its per-row values once.
+        cache = self._row_cache
+        key = (id(rows), id(values))
+        hit = cache.get(key)
+        if hit is not None and hit[0] is rows:
+            return hit[1]
+        out = tuple(x[:, 0][np.asarray(rows)] for x in values)
+        if len(cache) > 8:
+            cache.clear()
+        cache[key] = (rows, out)
+        return out
+
+    @cached_property
+    def _row_cache(self) -> dict:
+        return {}
 
     def locate(
         self, s: FloatArray, rows: np.ndarray | None = None
@@ -222,17 +333,49 @@ class RouteFrame:
 
         ``s (B, ...)`` with ``rows=None``; otherwise ``s`` and ``rows`` (row of each query)
         broadcast together. The fraction may leave ``[0, 1]`` (extrapolation).
+
+        The index is guessed from the row's (piecewise) uniform spacing, checked against the
+        samples and searched for only where the guess is wrong (a non-uniform reference).
         """
-        s = np.asarray(s, dtype=np.float64)
-        r = self._rows(s, rows)
-        flat, lo, rng, span = self._search
-        n = self.s.shape[1]
-        q = np.clip(s - lo[r], 0.0, rng[r]) + span * r
-        g = np.searchsorted(flat, q, side="right") - 1
-        g = np.clip(g, r * n, r * n + n - 2)
+        g = self._index(s, rows)
         fs = self._flat_fields["s"]
-        frac = (s - fs[g]) / (fs[g + 1] - fs[g])
-        return g, frac
+        lo = fs[g]
+        return g, (s - lo) / (fs[g + 1] - lo)
+
+    def _index(self, s: FloatArray, rows: np.ndarray | None) -> np.ndarray:
+        """``locate``'s flat segment index (see there)."""
+        s = np.asarray(s, dtype=np.float64)
+        n = self.s.shape[1]
+        pieces = self._pieces
+        s_first, s_a, s_b, s_cap, off_mid, r_mid, last = self._row_values(
+            self._locate_values, s.ndim, rows
+        )
+        # Clamped into the reference (strictly inside its last segment).
+        x = np.minimum(np.maximum(s, s_first), s_cap)
+        g = ((x - s_a) * r_mid + off_mid).astype(np.int64)  # the real samples' spacing
+        outside = (x < s_a) | (x >= s_b)
+        if outside.any():  # before or after the real samples: the extensions' spacing
+            g = np.array(np.broadcast_to(g, x.shape))
+            outside = np.broadcast_to(outside, x.shape)
+            r = self._rows(x, rows)[outside]
+            xo = x[outside]
+            s_first_o, s_a_o, s_b_o, ib_o, r_pre_o, r_post_o, base_o = (
+                pieces[i][:, 0][r] for i in (0, 1, 2, 5, 6, 8, 9)
+            )
+            guess = np.where(xo < s_a_o, (xo - s_first_o) * r_pre_o, ib_o + (xo - s_b_o) * r_post_o)
+            g[outside] = guess.astype(np.int64) + base_o
+        g = np.minimum(g, last)
+        fs = self._flat_fields["s"]
+        wrong = (fs[g] > x) | (x >= fs[g + 1])
+        if wrong.any():  # not (piecewise) uniform here: search
+            g = np.array(np.broadcast_to(g, s.shape))
+            wrong = np.broadcast_to(wrong, s.shape)
+            rw = self._rows(s, rows)[wrong]
+            flat, lo0, rng, span = self._search
+            q = np.clip(s[wrong] - lo0[rw], 0.0, rng[rw]) + span * rw
+            gw = np.searchsorted(flat, q, side="right") - 1
+            g[wrong] = np.clip(gw, rw * n, rw * n + n - 2)
+        return g
 
     def _gather(self, name: str, g: np.ndarray, frac: FloatArray) -> FloatArray:
         f = self._flat_fields[name]
@@ -269,13 +412,23 @@ class RouteFrame:
         g, frac = self.locate(s, rows)
         return self._gather("xy", g, frac), self._gather("yaw", g, np.clip(frac, 0.0, 1.0))
 
+    def pose_parts(
+        self, s: FloatArray, rows: np.ndarray | None = None
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``pose`` as ``x, y, yaw, cos(yaw), sin(yaw)``, each ``(...)``."""
+        g, frac = self.locate(s, rows)
+        x = self._gather("x", g, frac)
+        y = self._gather("y", g, frac)
+        yaw = self._gather("yaw", g, np.clip(frac, 0.0, 1.0))
+        return x, y, yaw, np.cos(yaw), np.sin(yaw)
+
     def to_xy(
         self, s: FloatArray, d: FloatArray, rows: np.ndarray | None = None
     ) -> tuple[FloatArray, FloatArray]:
         """Frenet ``(s, d)`` -> Cartesian point ``(..., 2)`` and route yaw ``(...)``."""
-        xy, yaw = self.pose(s, rows)
-        normal = np.stack([-np.sin(yaw), np.cos(yaw)], axis=-1)
-        return xy + np.asarray(d)[..., None] * normal, yaw
+        x, y, yaw, c, sn = self.pose_parts(s, rows)
+        d = np.asarray(d)
+        return np.stack([x - d * sn, y + d * c], axis=-1), yaw
 
     def project_ego(self, pose: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Exact projection of one pose per row ``(B, >=3)`` -> ``s (B,)``, ``d (B,)``.
@@ -283,21 +436,23 @@ class RouteFrame:
         Segments pointing more than 90 degrees away from the pose's heading are avoided (a
         route passing the same street twice, in opposite directions), unless all do.
         """
-        a = self.xy[:, :-1]  # (B, N-1, 2)
-        ab = self.xy[:, 1:] - a
-        seg_len2 = np.maximum(np.sum(ab * ab, -1), 1e-12)
-        ap = pose[:, None, :2] - a
-        t = np.clip(np.sum(ap * ab, -1) / seg_len2, 0.0, 1.0)
-        foot = a + t[..., None] * ab
-        dist2 = np.sum((pose[:, None, :2] - foot) ** 2, -1)
-        seg_yaw = np.arctan2(ab[..., 1], ab[..., 0])
-        wrong_way = np.abs(wrap_angle(seg_yaw - pose[:, None, 2])) > 0.5 * np.pi
+        x, y = self.xy[..., 0], self.xy[..., 1]
+        ax, ay = x[:, :-1], y[:, :-1]  # (B, N-1)
+        abx, aby = x[:, 1:] - ax, y[:, 1:] - ay
+        px, py = pose[:, 0:1], pose[:, 1:2]
+        apx, apy = px - ax, py - ay
+        seg_len2 = np.maximum(abx * abx + aby * aby, 1e-12)
+        t = np.clip((apx * abx + apy * aby) / seg_len2, 0.0, 1.0)
+        rx, ry = apx - t * abx, apy - t * aby
+        dist2 = rx * rx + ry * ry
+        # More than 90 degrees off the heading <=> negative dot product with it.
+        wrong_way = abx * np.cos(pose[:, 2:3]) + aby * np.sin(pose[:, 2:3]) < 0.0
         all_wrong = np.all(wrong_way, axis=1, keepdims=True)
         cost = dist2 + np.where(wrong_way & ~all_wrong, 1e6, 0.0)
         best = np.argmin(cost, axis=1)
         rows = np.arange(self.batch_size)
         s = self.s[rows, best] + t[rows, best] * (self.s[rows, best + 1] - self.s[rows, best])
-        cross = ab[rows, best, 0] * ap[rows, best, 1] - ab[rows, best, 1] * ap[rows, best, 0]
+        cross = abx[rows, best] * apy[rows, best] - aby[rows, best] * apx[rows, best]
         d = np.sign(cross) * np.sqrt(dist2[rows, best])
         return s, d
 
@@ -316,19 +471,18 @@ class RouteFrame:
         segments of the answer on curved stretches; exact on straight ones.
         """
         s = np.asarray(s_guess, dtype=np.float64)
-        r = self._rows(s, rows)
-        fs, fxy = self._flat_fields["s"], self._flat_fields["xy"]
-        s_min, s_max = self.s[:, 0][r] - 50.0, self.s[:, -1][r] + 50.0
+        f = self._flat_fields
+        fs, fx, fy = f["s"], f["x"], f["y"]
+        tx_f, ty_f, k_f = self._segments
+        s_first, s_last = self._row_values(self._bounds, s.ndim, rows)
+        s_min, s_max = s_first - 50.0, s_last + 50.0
+        px, py = points[..., 0], points[..., 1]
         d = np.zeros_like(s)
         for _ in range(iterations):
-            g, _ = self.locate(s, r)
-            a = fxy[g]
-            seg = fxy[g + 1] - a
-            seg_len = np.maximum(np.sqrt(np.sum(seg * seg, -1)), 1e-9)
-            tx, ty = seg[..., 0] / seg_len, seg[..., 1] / seg_len
-            ex, ey = points[..., 0] - a[..., 0], points[..., 1] - a[..., 1]
-            along = ex * tx + ey * ty
-            s = np.clip(fs[g] + along / seg_len * (fs[g + 1] - fs[g]), s_min, s_max)
+            g, _ = self.locate(s, rows)
+            tx, ty = tx_f[g], ty_f[g]
+            ex, ey = px - fx[g], py - fy[g]
+            s = np.minimum(np.maximum(fs[g] + (ex * tx + ey * ty) * k_f[g], s_min), s_max)
             d = tx * ey - ty * ex
         return s, d
 
@@ -343,22 +497,41 @@ class RouteFrame:
         """Arc length of the nearest sample to each point within ``[s_min, s_max]``.
 
         A coarse search (every ``stride``-th sample) to seed ``project``. Either points
-        ``(B, Q, 2)`` with windows ``(B,)``, or, with ``rows (Q,)``, points ``(Q, 2)`` with
-        windows ``(Q,)``. The window keeps a looping route from capturing far-away points.
+        ``(B, Q, 2)`` with windows ``(B,)``, or, with ``rows (Q,)``, points ``(Q, ..., 2)``
+        with windows ``(Q,)``. The window keeps a looping route from capturing far-away points.
         """
         sub = slice(None, None, max(int(stride), 1))
         grid_s = self.s[:, sub]  # (B, Ns)
-        grid_xy = self.xy[:, sub]
+        gx, gy = self.xy[:, sub, 0], self.xy[:, sub, 1]
+        # argmin |p - g|^2 = argmin (|g|^2 - 2 p.g): two products per pair instead of four ops.
         if rows is not None:
-            gs, gxy = grid_s[rows], grid_xy[rows]  # (Q, Ns)
-            inside = (gs >= s_min[:, None]) & (gs <= s_max[:, None])
-            dx = points[:, None, 0] - gxy[..., 0]
-            dy = points[:, None, 1] - gxy[..., 1]
-            best = np.argmin(dx * dx + dy * dy + np.where(inside, 0.0, 1e12), axis=-1)
-            return gs[np.arange(len(rows)), best]
+            grid_s, gx, gy = grid_s[rows], gx[rows], gy[rows]  # (Q, Ns)
         inside = (grid_s >= s_min[:, None]) & (grid_s <= s_max[:, None])
-        dx = points[:, :, None, 0] - grid_xy[:, None, :, 0]
-        dy = points[:, :, None, 1] - grid_xy[:, None, :, 1]
-        dist2 = dx * dx + dy * dy + np.where(inside, 0.0, 1e12)[:, None, :]
-        best = np.argmin(dist2, axis=-1)
-        return np.take_along_axis(grid_s, best, 1)
+        count = inside.sum(-1)
+        if count.size and count.min() > 0:  # only the window's (contiguous) columns
+            width = int(count.max())
+            if width < grid_s.shape[1]:
+                cols = np.minimum(
+                    np.argmax(inside, -1)[:, None] + np.arange(width), grid_s.shape[1] - 1
+                )
+                grid_s, gx, gy, inside = (
+                    np.take_along_axis(x, cols, -1) for x in (grid_s, gx, gy, inside)
+                )
+        base = gx * gx + gy * gy + np.where(inside, 0.0, 1e12)
+        extra = points.ndim - 2  # points (Q, ..., 2) or (B, Q, ..., 2)
+        if rows is None:
+            extra -= 1
+        shape = grid_s.shape[:1] + (1,) * (extra + (rows is None)) + grid_s.shape[1:]
+        base, gx, gy = (x.reshape(shape) for x in (base, -2.0 * gx, -2.0 * gy))
+        px, py = points[..., 0, None], points[..., 1, None]
+        best = np.empty(px.shape[:-1], dtype=np.int64)
+        # In chunks of rows whose temporaries stay in the cache.
+        per_row = max(int(np.prod(px.shape[1:-1], dtype=np.int64)) * gx.shape[-1], 1)
+        chunk = max(1, 65536 // per_row)
+        for i in range(0, px.shape[0], chunk):
+            sl = slice(i, i + chunk)
+            key = px[sl] * gx[sl]
+            np.add(base[sl], key, out=key)
+            key += py[sl] * gy[sl]
+            best[sl] = np.argmin(key, axis=-1)
+        return np.take_along_axis(grid_s.reshape(shape), best[..., None], -1)[..., 0]

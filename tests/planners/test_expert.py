@@ -27,6 +27,7 @@ from dtccl.planners.expert import (
 )
 from dtccl.planners.idm import (
     IDMParams,
+    IDMRollout,
     braking_profile,
     fastest_arrival_times,
     idm_acceleration,
@@ -447,3 +448,74 @@ def test_bus_before_the_start_of_the_cropped_reference():
     assert plan.s0[0] == pytest.approx(-15.0)
     assert plan.d0[0] == pytest.approx(0.0, abs=1e-9)
     assert np.abs(plan.poses[0, :, 1]).max() < 1e-6
+
+
+def test_idm_rollout_in_parts_equals_one_run():
+    """Simulating every row a while, then continuing a few (as the expert does with the
+    proposal it picks after scoring) gives exactly the profile of one full run."""
+    rng = np.random.default_rng(7)
+    p = IDMParams()
+    g, f, j, mt, m = 4, 3, 5, 21, 120
+    v0 = rng.uniform(0.0, 12.0, (g, f))
+    a0 = rng.uniform(-1.0, 1.0, (g, f))
+    v_des = rng.uniform(3.0, 14.0, (g, f, m))
+    shape = (g, 1, j, mt)  # obstacles shared by the f rows of a group
+    o_s = rng.uniform(5.0, 80.0, shape)
+    o_ahead = o_s + rng.uniform(-10.0, 10.0, shape)
+    o_v = rng.uniform(0.0, 8.0, shape)
+    o_on = rng.uniform(size=shape) < 0.4
+    o_on[1] = False  # a group without any obstacle
+    stretch = rng.uniform(0.9, 1.1, (g, 1, m))
+    args = (v0, a0, v_des, 1.0, o_s, o_ahead, o_v, o_on, 0.5, p, 80, 0.1, FRONT, stretch)
+    full = plan_idm_profile(*args)
+    run = IDMRollout(*args)
+    run.advance(40)
+    part = run.profile()
+    np.testing.assert_array_equal(part.sigma, full.sigma[..., :41])
+    rows = np.array([0, 4, 11])  # flat (group, row) indices
+    rest = run.subset(rows)
+    rest.advance(40)
+    tail = rest.profile()
+    for name in ("sigma", "v", "a", "gap", "closing"):
+        np.testing.assert_array_equal(
+            getattr(tail, name), getattr(full, name).reshape(g * f, -1)[rows], err_msg=name
+        )
+
+
+def test_route_frame_locate_on_a_non_uniform_reference():
+    """The segment index is guessed from the spacing; where the reference is not uniformly
+    sampled the answer must still be the searched one."""
+    rng = np.random.default_rng(5)
+    sc = Scene(ref_pad=5)
+    inp = stack([sc, Scene()])
+    s = np.array(inp.ref_s, dtype=np.float64)
+    s[0, 50:120] += np.cumsum(rng.uniform(0.0, 0.6, 70))  # uneven samples in row 0
+    s[0, 120:] += s[0, 119] - inp.ref_s[0, 119]
+    frame = RouteFrame.from_arrays(
+        np.stack([s, np.zeros_like(s)], -1),
+        inp.ref_yaw,
+        s,
+        inp.ref_speed_limit,
+        inp.ref_left_clearance,
+        inp.ref_right_clearance,
+        inp.ref_valid,
+        inp.ego,
+    )
+    q = rng.uniform(frame.s[:, :1] - 20.0, frame.s[:, -1:] + 20.0, (2, 500))
+    g, frac = frame.locate(q)
+    n = frame.s.shape[1]
+    for r in range(2):
+        want = np.clip(np.searchsorted(frame.s[r], q[r], side="right") - 1, 0, n - 2)
+        np.testing.assert_array_equal(g[r] - r * n, want)
+    lo = frame.s.reshape(-1)[g]
+    np.testing.assert_allclose(lo + frac * (frame.s.reshape(-1)[g + 1] - lo), q, atol=1e-9)
+    # The coarse nearest-sample search keeps to its window.
+    pts = np.stack([q[:, :40], rng.uniform(-5.0, 5.0, (2, 40))], -1)
+    s_min, s_max = np.array([0.0, 10.0]), np.array([150.0, 90.0])
+    near = frame.nearest_s(pts, s_min, s_max, stride=3)
+    grid = frame.s[:, ::3]
+    for r in range(2):
+        ok = (grid[r] >= s_min[r]) & (grid[r] <= s_max[r])
+        dist = np.abs(pts[r, :, None, 0] - frame.xy[r, ::3, 0][None]) ** 2 + pts[r, :, None, 1] ** 2
+        want = grid[r][np.argmin(np.where(ok, dist, np.inf), -1)]
+        np.testing.assert_array_equal(near[r], want)
