@@ -73,11 +73,10 @@ class GeneratorConfig:
 def route_world(route_name: str) -> tuple[RoadMap, BusRoute, RouteReference]:
     """(map, route, full reference) of a named route, loaded once per process."""
     from dtccl.world.networks import load_network
-    from dtccl.world.routes import build_route_reference, get_route
+    from dtccl.world.routes import get_route, route_reference
 
     route = get_route(route_name)
-    road_map = load_network(route.network)
-    return road_map, route, build_route_reference(road_map, route)
+    return load_network(route.network), route, route_reference(route.name)
 
 
 # ---------------------------------------------------------------------------------------------
