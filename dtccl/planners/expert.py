@@ -1,7 +1,10 @@
 """The expert planner: a PDM-Closed style "human driver" for a 12 m bus.
 
 Everything is batched over ``B`` scenarios with numpy; the only Python loops run over the
-IDM simulation steps, the agents' prediction bins and a handful of proposal paths.
+IDM simulation steps, the agents' prediction bins and a handful of proposal paths. Agents
+enter the (scenario x path x time) tensors only as flat lists of the (scenario, agent)
+pairs that can matter (near a corridor, a collision candidate); every such prefilter is a
+conservative bound, so the result is the same as checking every pair.
 
 Per call (stateless: nothing carries over between calls but the ego state itself):
 
@@ -29,8 +32,10 @@ Per call (stateless: nothing carries over between calls but the ego state itself
       safe gap first, or arrives after they left; released once they are through. With a
       green (or a passed stop line) vehicles from the sides count only when about to enter.
 4. Proposals: IDM profiles at ``speed_fractions`` x the envelope, for every path
-   (15 by default), simulated for 8 s at 0.1 s, jerk-limited from the ego's current
-   acceleration; plus a straight emergency stop per path (the last resort).
+   (15 by default), simulated at 0.1 s, jerk-limited from the ego's current acceleration;
+   plus a straight emergency stop per path (the last resort). All are simulated over the
+   scoring horizon; only the chosen one goes on to 8 s (IDM is causal, so this is the same
+   as simulating every proposal for 8 s).
 5. Scoring over the first 4 s, nuPlan style: multipliers (at-fault collision with oriented
    boxes, drivable area from the route clearances, offset feasibility) x weighted average
    (progress, TTC, speed limit, comfort, clearance margin). The centre path wins unless an
@@ -372,11 +377,13 @@ def _build_paths(
     xy = c_xy[:, None] + d[..., None] * normal[:, None]
     # Remove the tiny start error of the Frenet round trip so the path starts at the ego.
     fade = 1.0 - _smoothstep(sigma / 8.0)
-    xy = xy + (ego[:, None, None, :2] - xy[:, :, :1]) * fade[None, None, :, None]
+    n_fade = int(np.count_nonzero(fade))  # the first metres only (0 beyond)
+    xy[:, :, :n_fade] += (ego[:, None, None, :2] - xy[:, :, :1]) * fade[None, None, :n_fade, None]
     dxy = np.gradient(xy, axis=2, edge_order=2)
     yaw = np.arctan2(dxy[..., 1], dxy[..., 0])
-    if np.any(np.abs(np.diff(yaw, axis=-1)) >= np.pi):  # unwrap is a no-op otherwise
-        yaw = np.unwrap(yaw, axis=-1)
+    jump = np.any(np.abs(np.diff(yaw, axis=-1)) >= np.pi, axis=(1, 2))
+    if jump.any():  # unwrap is a no-op on the other rows
+        yaw[jump] = np.unwrap(yaw[jump], axis=-1)
     dstep = np.diff(xy, axis=2)
     step = np.sqrt(dstep[..., 0] ** 2 + dstep[..., 1] ** 2)
     stretch = np.concatenate([step, step[..., -1:]], -1) / ds
@@ -393,15 +400,20 @@ def _build_paths(
         envelope = minimum_filter1d(envelope, size=w, axis=-1, origin=-(w // 2), mode="nearest")
 
     # Footprint corners against the route clearances, on every 2nd sample as far as the
-    # fastest proposal can get within the scoring horizon (values beyond are held).
+    # fastest proposal of each scenario can get within the scoring horizon (values beyond
+    # are held): a flat list of (scenario, sample) pairs.
     h = cfg.score_horizon
-    reach = float(v0.max(initial=0.0)) * h + 0.5 * cfg.idm.a_max * h * h + 20.0
-    n_check = min(m, int(np.ceil(reach / ds)) + 2)
-    sub = slice(0, n_check, 2)
-    # The footprint's corners (front-left, rear-left, rear-right, front-right).
-    hdx, hdy = np.cos(yaw[:, :, sub]), np.sin(yaw[:, :, sub])
-    cxf = xy[:, :, sub, 0] + vehicle.center_offset * hdx
-    cyf = xy[:, :, sub, 1] + vehicle.center_offset * hdy
+    reach = v0 * h + 0.5 * cfg.idm.a_max * h * h + 20.0
+    n_check = np.minimum(m, np.ceil(reach / ds).astype(np.int64) + 2)
+    n_sub = (n_check + 1) // 2  # samples 0, 2, 4, ... below n_check
+    mc = int(n_sub.max(initial=1))
+    qb, qj = np.nonzero(np.arange(mc) < n_sub[:, None])
+    qi = 2 * qj
+    # The footprint's corners (front-left, rear-left, rear-right, front-right), (Q, P, 4).
+    yaw_q = yaw[qb, :, qi]
+    hdx, hdy = np.cos(yaw_q), np.sin(yaw_q)
+    cxf = xy[qb, :, qi, 0] + vehicle.center_offset * hdx
+    cyf = xy[qb, :, qi, 1] + vehicle.center_offset * hdy
     hl, hw = 0.5 * vehicle.length, 0.5 * vehicle.width
     c_lon = np.array([hl, -hl, -hl, hl])
     c_lat = np.array([hw, hw, -hw, -hw])
@@ -411,21 +423,30 @@ def _build_paths(
             cyf[..., None] + c_lon * hdy[..., None] + c_lat * hdx[..., None],
         ],
         -1,
-    )  # (B, P, Mc, 4, 2)
+    )  # (Q, P, 4, 2)
     lon = np.array([vehicle.front_offset, -vehicle.rear_overhang] * 2)[[0, 1, 1, 0]]
-    s_guess = s_path[:, None, sub, None] + lon
-    s_c, d_c = frame.project(corners, s_guess, iterations=2)
+    s_guess = s_path[qb, qi][:, None, None] + lon
+    q_rows = qb[:, None, None]
+    s_c, d_c = frame.project(corners, s_guess, iterations=2, rows=q_rows)
     if guardrails:
         left, right, gl, gr = frame.sample_fields(
-            s_c, ("left_clearance", "right_clearance", "extra0", "extra1")
+            s_c, ("left_clearance", "right_clearance", "extra0", "extra1"), rows=q_rows
         )
         need_l = np.where(gl > 0.5, cfg.guardrail_margin, cfg.clearance_margin)
         need_r = np.where(gr > 0.5, cfg.guardrail_margin, cfg.clearance_margin)
     else:
-        left, right = frame.sample_fields(s_c, ("left_clearance", "right_clearance"))
+        left, right = frame.sample_fields(s_c, ("left_clearance", "right_clearance"), rows=q_rows)
         need_l = need_r = cfg.clearance_margin
-    excess = np.maximum(d_c - left, -d_c - right).max(-1)  # (B, P, Mc)
-    shortfall = np.maximum(d_c + need_l - left, -d_c + need_r - right).max(-1)
+    p_count = xy.shape[1]
+
+    def _held(x_q: FloatArray) -> FloatArray:  # (Q, P) -> (B, P, Mc), held per scenario
+        x = np.zeros((len(v0), p_count, mc))
+        x[qb, :, qj] = x_q
+        last = x[np.arange(len(v0)), :, np.maximum(n_sub - 1, 0)]  # (B, P)
+        return np.where((np.arange(mc) >= n_sub[:, None])[:, None, :], last[..., None], x)
+
+    excess = _held(np.maximum(d_c - left, -d_c - right).max(-1))
+    shortfall = _held(np.maximum(d_c + need_l - left, -d_c + need_r - right).max(-1))
 
     def _expand(x: FloatArray) -> FloatArray:
         x = np.repeat(x, 2, axis=-1)[..., :m]
@@ -683,9 +704,10 @@ def _build_obstacles(
     # Earliest arrival along each path under its speed envelope (curves included).
     t_fast = fastest_arrival_times(v0[:, None], idm.a_max, paths.envelope, cfg.path_ds)
 
-    def _pairs(qb: np.ndarray, qa: np.ndarray) -> tuple[FloatArray, ...]:
-        """Obstacles ``(Q, P, Mt)`` (s, ahead, v, on) of the agents ``(qb, qa)`` on every
-        path, whether they make a path yield ``(Q, P)`` and where its zone begins."""
+    def _pairs(qb: np.ndarray, qa: np.ndarray, follow: bool) -> tuple[FloatArray, ...]:
+        """Obstacles ``(Q, P, Mt)`` (s, ahead, v, on) of the agents ``(qb, qa)`` (all
+        followers or none) on every path, whether they make a path yield ``(Q, P)`` and where
+        its zone begins."""
         m = cfg.path_samples
         s_q, d_q = ag.s[qb, qa], ag.d[qb, qa]  # (Q, Mt)
         es_q, ed_q = ag.e_s[qb, qa], ag.e_d[qb, qa]
@@ -700,17 +722,20 @@ def _build_obstacles(
         d_p = lo_d + frac * (flat_d[idx + 1] - lo_d)  # (Q, P, Mt)
         rel_d = d_q[:, None] - d_p
         e_d = ed_q[:, None]  # (Q, 1, Mt)
-        inside = np.abs(rel_d) < e_d + half
-        # (a) followers: leaders while in the corridor, seen `anticipation` s early.
-        n_ant = round(cfg.anticipation / cfg.agent_dt)
-        seen = inside.copy()
-        for j in range(1, n_ant + 1):
-            seen[..., :-j] |= inside[..., j:]
-        fol = ag.follower[qb, qa][:, None, None]
-        f_on = seen & fol
-        f_s = (s_q - es_q - s0q)[:, None]
-        f_ahead = (s_q - s0q - vehicle.center_offset)[:, None]
-        f_v = ag.v_s[qb, qa][:, None]
+        shape = (len(qb), p_count, mt)
+        if follow:
+            # (a) followers: leaders while in the corridor, seen `anticipation` s early.
+            inside = np.abs(rel_d) < e_d + half
+            n_ant = round(cfg.anticipation / cfg.agent_dt)
+            seen = inside.copy()
+            for j in range(1, n_ant + 1):
+                seen[..., :-j] |= inside[..., j:]
+            f_s = np.broadcast_to((s_q - es_q - s0q)[:, None], shape)
+            f_ahead = np.broadcast_to((s_q - s0q - vehicle.center_offset)[:, None], shape)
+            f_v = np.broadcast_to(ag.v_s[qb, qa][:, None], shape)
+            f_on = seen & np.isfinite(f_s) & np.isfinite(f_ahead)
+            none = np.zeros(shape[:2])
+            return f_s, f_ahead, f_v, f_on, none.astype(bool), none
         # (d) crossing / oncoming agents: where (and when) their box, moving linearly between
         # bins, is inside the corridor: the part of each bin interval with |rel_d| < L.
         r0, r1 = rel_d[..., :-1], rel_d[..., 1:]
@@ -719,7 +744,7 @@ def _build_obstacles(
         a_lo, a_hi = _linear_positive(l0 - r0, (l1 - l0) - (r1 - r0))
         b_lo, b_hi = _linear_positive(l0 + r0, (l1 - l0) + (r1 - r0))
         f_in, f_out = np.maximum(a_lo, b_lo), np.minimum(a_hi, b_hi)
-        swept = (f_in < f_out) & ~fol
+        swept = f_in < f_out
         # The zone is the whole crossing; it counts if it begins within the yield horizon.
         s_a0, s_a1 = s_q[:, None, :-1], s_q[:, None, 1:]
         es = np.maximum(es_q[..., :-1], es_q[..., 1:])[:, None]
@@ -776,19 +801,24 @@ def _build_obstacles(
         y_s = (stop_pt + front + idm.min_gap)[..., None]
         y_ahead = (stop_pt + 1.0)[..., None]
         y_on = yld[..., None] & (taus < (t_out + cfg.yield_gap_after)[..., None])
-        ag_s = np.where(fol, f_s, y_s)  # (Q, P, Mt)
-        ag_ahead = np.where(fol, f_ahead, y_ahead)
-        ag_v = np.broadcast_to(np.where(fol, f_v, 0.0), ag_s.shape)
-        ag_on = np.where(fol, f_on, y_on) & np.isfinite(ag_s) & np.isfinite(ag_ahead)
-        return ag_s, ag_ahead, ag_v, ag_on, yld, s_lo
+        y_s, y_ahead = np.broadcast_to(y_s, shape), np.broadcast_to(y_ahead, shape)
+        y_on = y_on & np.isfinite(y_s) & np.isfinite(y_ahead)
+        return y_s, y_ahead, np.zeros(shape), y_on, yld, s_lo
 
     if nq:
-        # In chunks of agents whose temporaries stay in the cache.
-        chunk = max(1, 262144 // (p_count * mt))
-        parts = [_pairs(qb[i : i + chunk], qa[i : i + chunk]) for i in range(0, nq, chunk)]
-        ag_s, ag_ahead, ag_v, ag_on, yld, s_lo = (
-            np.concatenate([part[j] for part in parts]) for j in range(6)
-        )
+        # Followers and crossing agents apart (each needs only its own half of the work).
+        fol_q = ag.follower[qb, qa]
+        shape = (nq, p_count, mt)
+        ag_s, ag_ahead, ag_v = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        ag_on = np.zeros(shape, dtype=bool)
+        yld = np.zeros((nq, p_count), dtype=bool)
+        s_lo = np.zeros((nq, p_count))
+        for follow in (True, False):
+            sel = np.flatnonzero(fol_q == follow)
+            if sel.size:
+                out = _pairs(qb[sel], qa[sel], follow)
+                for arr, val in zip((ag_s, ag_ahead, ag_v, ag_on, yld, s_lo), out, strict=True):
+                    arr[sel] = val
         np.logical_or.at(yielding, qb, yld)
         if yielding.any():  # the agent with the nearest zone (the first on a tie)
             near = np.where(yld, s_lo, np.inf)

@@ -170,8 +170,9 @@ class RouteFrame:
         in_valid = idx < n_valid[:, None]
         # Unwrap (a no-op without jumps of pi or more between valid samples; the padding's
         # yaw is replaced below).
-        if np.any((np.abs(np.diff(yaw, axis=1)) >= np.pi) & in_valid[:, 1:]):
-            yaw = np.unwrap(yaw, axis=1)
+        jump = np.any((np.abs(np.diff(yaw, axis=1)) >= np.pi) & in_valid[:, 1:], axis=1)
+        if jump.any():
+            yaw[jump] = np.unwrap(yaw[jump], axis=1)
         eps = 1e-6 * idx
         s = np.where(in_valid, np.maximum.accumulate(np.where(in_valid, s - eps, -np.inf), 1), s)
         s = np.where(in_valid, s + eps, s)
@@ -294,32 +295,31 @@ class RouteFrame:
         return np.broadcast_to(np.arange(b).reshape((b,) + (1,) * (np.ndim(s) - 1)), np.shape(s))
 
     @cached_property
-    def _bounds(self) -> tuple[FloatArray, FloatArray]:
-        return self._pieces[0], self._pieces[3]
-
-    @cached_property
-    def _locate_values(self) -> tuple[FloatArray, ...]:
+    def _row_table(self) -> FloatArray:
+        """Per row ``(B, 8)``: ``s_first, s_a, s_b, s_cap, offset of the guess, samples per
+        metre`` (see ``_pieces``) and the projection's bounds ``s_first - 50, s_last + 50``."""
         p = self._pieces
-        return (p[0], p[1], p[2], p[10], p[11], p[7], p[12])
+        return np.concatenate([p[0], p[1], p[2], p[10], p[11], p[7], p[0] - 50.0, p[3] + 50.0], 1)
 
-    def _row_values(
-        self, values: tuple[FloatArray, ...], ndim: int, rows: np.ndarray | None
-    ) -> tuple[FloatArray, ...]:
-        """Per-row ``(B, 1)`` values broadcastable against queries of ``ndim`` dims."""
+    def _rows_of(self, ndim: int, rows: np.ndarray | None) -> tuple[FloatArray, np.ndarray]:
+        """``_row_table`` broadcastable against queries of ``ndim`` dims ``(..., 8)`` and
+        the flat index of each query row's last segment."""
+        n = self.s.shape[1]
         if rows is None:
             shape = (self.batch_size,) + (1,) * (ndim - 1)
-            return tuple(x.reshape(shape) for x in values)
+            last = (np.arange(self.batch_size) * n + n - 2).reshape(shape)
+            return self._row_table.reshape(shape + (8,)), last
         # The same ``rows`` array is often queried many times (projection iterations):
         # gather its per-row values once.
         cache = self._row_cache
-        key = (id(rows), id(values))
-        hit = cache.get(key)
+        hit = cache.get(id(rows))
         if hit is not None and hit[0] is rows:
-            return hit[1]
-        out = tuple(x[:, 0][np.asarray(rows)] for x in values)
+            return hit[1], hit[2]
+        r = np.asarray(rows)
+        out = (self._row_table[r], r * n + n - 2)
         if len(cache) > 8:
             cache.clear()
-        cache[key] = (rows, out)
+        cache[id(rows)] = (rows, *out)
         return out
 
     @cached_property
@@ -337,24 +337,23 @@ class RouteFrame:
         The index is guessed from the row's (piecewise) uniform spacing, checked against the
         samples and searched for only where the guess is wrong (a non-uniform reference).
         """
-        g = self._index(s, rows)
-        fs = self._flat_fields["s"]
-        lo = fs[g]
-        return g, (s - lo) / (fs[g + 1] - lo)
+        g, lo, hi = self._index(s, rows)
+        return g, (s - lo) / (hi - lo)
 
-    def _index(self, s: FloatArray, rows: np.ndarray | None) -> np.ndarray:
-        """``locate``'s flat segment index (see there)."""
+    def _index(
+        self, s: FloatArray, rows: np.ndarray | None
+    ) -> tuple[np.ndarray, FloatArray, FloatArray]:
+        """``locate``'s flat segment index and the arc lengths at its two ends."""
         s = np.asarray(s, dtype=np.float64)
         n = self.s.shape[1]
-        pieces = self._pieces
-        s_first, s_a, s_b, s_cap, off_mid, r_mid, last = self._row_values(
-            self._locate_values, s.ndim, rows
-        )
+        row, last = self._rows_of(s.ndim, rows)
+        s_first, s_a, s_b, s_cap = row[..., 0], row[..., 1], row[..., 2], row[..., 3]
         # Clamped into the reference (strictly inside its last segment).
         x = np.minimum(np.maximum(s, s_first), s_cap)
-        g = ((x - s_a) * r_mid + off_mid).astype(np.int64)  # the real samples' spacing
+        g = ((x - s_a) * row[..., 5] + row[..., 4]).astype(np.int64)  # real samples' spacing
         outside = (x < s_a) | (x >= s_b)
         if outside.any():  # before or after the real samples: the extensions' spacing
+            pieces = self._pieces
             g = np.array(np.broadcast_to(g, x.shape))
             outside = np.broadcast_to(outside, x.shape)
             r = self._rows(x, rows)[outside]
@@ -366,7 +365,8 @@ class RouteFrame:
             g[outside] = guess.astype(np.int64) + base_o
         g = np.minimum(g, last)
         fs = self._flat_fields["s"]
-        wrong = (fs[g] > x) | (x >= fs[g + 1])
+        lo, hi = fs[g], fs[g + 1]
+        wrong = (lo > x) | (x >= hi)
         if wrong.any():  # not (piecewise) uniform here: search
             g = np.array(np.broadcast_to(g, s.shape))
             wrong = np.broadcast_to(wrong, s.shape)
@@ -375,7 +375,8 @@ class RouteFrame:
             q = np.clip(s[wrong] - lo0[rw], 0.0, rng[rw]) + span * rw
             gw = np.searchsorted(flat, q, side="right") - 1
             g[wrong] = np.clip(gw, rw * n, rw * n + n - 2)
-        return g
+            lo, hi = fs[g], fs[g + 1]
+        return g, lo, hi
 
     def _gather(self, name: str, g: np.ndarray, frac: FloatArray) -> FloatArray:
         f = self._flat_fields[name]
@@ -471,18 +472,18 @@ class RouteFrame:
         segments of the answer on curved stretches; exact on straight ones.
         """
         s = np.asarray(s_guess, dtype=np.float64)
+        row, _ = self._rows_of(s.ndim, rows)
+        s_min, s_max = row[..., 6], row[..., 7]
         f = self._flat_fields
-        fs, fx, fy = f["s"], f["x"], f["y"]
+        fx, fy = f["x"], f["y"]
         tx_f, ty_f, k_f = self._segments
-        s_first, s_last = self._row_values(self._bounds, s.ndim, rows)
-        s_min, s_max = s_first - 50.0, s_last + 50.0
         px, py = points[..., 0], points[..., 1]
         d = np.zeros_like(s)
         for _ in range(iterations):
-            g, _ = self.locate(s, rows)
+            g, lo, _ = self._index(s, rows)
             tx, ty = tx_f[g], ty_f[g]
             ex, ey = px - fx[g], py - fy[g]
-            s = np.minimum(np.maximum(fs[g] + (ex * tx + ey * ty) * k_f[g], s_min), s_max)
+            s = np.minimum(np.maximum(lo + (ex * tx + ey * ty) * k_f[g], s_min), s_max)
             d = tx * ey - ty * ex
         return s, d
 
