@@ -14,6 +14,7 @@ import numpy as np
 
 from dtccl.geometry import FloatArray, interpolate_polyline, polyline_lengths
 from dtccl.vehicle import VehicleParams, footprint_corners
+from dtccl.world.map_build import map_memo
 from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, Lane, RoadMap
 from dtccl.world.route_types import (
     BUS_STOP_DEPARTURE,
@@ -131,18 +132,10 @@ def ego_box(ctx: SceneContext, s: float, margin: float) -> FloatArray:
     return centre + (corners - centre) * (1 + margin / ctx.vehicle.length * 2)
 
 
-_CROSSWALK_AXES: dict[int, tuple[RoadMap, tuple[FloatArray, FloatArray, FloatArray]]] = {}
-
-
 def _crosswalk_axes(road_map: RoadMap) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Per crosswalk: centroid ``(C, 2)``, the two ends of its long axis ``(C, 2, 2)`` and its
-    short half-width ``(C,)``. Cached per map (maps are immutable; the cache keeps the map
-    alive so its id cannot be reused)."""
-    hit = _CROSSWALK_AXES.get(id(road_map))
-    if hit is None or hit[0] is not road_map:
-        hit = (road_map, _compute_crosswalk_axes(road_map))
-        _CROSSWALK_AXES[id(road_map)] = hit
-    return hit[1]
+    short half-width ``(C,)``; computed once per map."""
+    return map_memo(road_map, "crosswalk_axes", lambda: _compute_crosswalk_axes(road_map))
 
 
 def _compute_crosswalk_axes(road_map: RoadMap) -> tuple[FloatArray, FloatArray, FloatArray]:
