@@ -102,12 +102,16 @@ def cmd_render_route(args: argparse.Namespace) -> int:
 # scenarios and closed loop
 
 
-def _make_planner(name: str):
+def _make_planner(name: str, policy: str | None = None):
     if name == "expert":
         from dtccl.planners.expert import ExpertPlanner
 
         return ExpertPlanner()
-    raise UserError(f"unknown planner {name!r}; available: expert")
+    if name == "learned":
+        from dtccl.planners.learned.planner import LearnedPlanner
+
+        return LearnedPlanner.from_checkpoint(policy)
+    raise UserError(f"unknown planner {name!r}; available: expert, learned")
 
 
 def _scenarios(args: argparse.Namespace):
@@ -206,7 +210,7 @@ def _render(report, out_dir: Path, gifs: int = 3) -> list[str]:
 def cmd_sim(args: argparse.Namespace) -> int:
     from dtccl.evaluation import evaluate_planner
 
-    planner = _make_planner(args.planner)
+    planner = _make_planner(args.planner, getattr(args, "policy", None))
     scenarios = _scenarios(args)
     t0 = time.perf_counter()
     report = evaluate_planner(
@@ -221,6 +225,103 @@ def cmd_sim(args: argparse.Namespace) -> int:
         extra["renders"] = _render(report, Path(args.render))
     doc = _report_doc(report, args, extra)
     _emit(args, doc, metric_table_text(doc))
+    return 0
+
+
+def _policy_info(path: str | None) -> dict:
+    from dtccl.planners.learned.checkpoint import checkpoint_sha256
+    from dtccl.planners.learned.planner import default_policy_path
+
+    where = Path(path) if path else default_policy_path()
+    return {"policy": str(where), "policy_sha256": checkpoint_sha256(where)}
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from dtccl.evaluation import evaluate_planner
+
+    args.planner = "learned"
+    planner = _make_planner("learned", args.policy)
+    scenarios = _scenarios(args)
+    t0 = time.perf_counter()
+    report = evaluate_planner(
+        planner, scenarios, reactive=args.reactive, keep_rollouts=bool(args.render), progress=True
+    )
+    extra: dict[str, Any] = {"seconds": round(time.perf_counter() - t0, 2)}
+    extra.update(_policy_info(args.policy))
+    text_parts = []
+    if args.compare_expert:
+        expert = evaluate_planner(
+            _make_planner("expert"), scenarios, reactive=args.reactive, progress=True
+        )
+        extra["expert"] = expert.summary()
+        text_parts.append("expert on the same scenarios:\n" + metric_table_text(extra["expert"]))
+    if args.render:
+        extra["renders"] = _render(report, Path(args.render))
+    doc = _report_doc(report, args, extra)
+    text = "\n\n".join(
+        [f"learned policy {extra['policy']}:\n" + metric_table_text(doc)] + text_parts
+    )
+    _emit(args, doc, text)
+    return 0
+
+
+def cmd_dataset_build(args: argparse.Namespace) -> int:
+    from dtccl.planners.learned.dataset import DatasetConfig, build_dataset, dataset_summary
+
+    config = DatasetConfig(
+        samples=args.samples,
+        hotspot_fraction=args.hotspot_fraction,
+        seed=args.seed,
+        frame_stride=args.frame_stride,
+        scenarios_per_shard=args.shard_scenarios,
+        routes=tuple(args.route or ()),
+    )
+    if args.route:
+        from dtccl.world.routes import get_route
+
+        for name in args.route:
+            get_route(name)  # unknown route -> a clear error before any work
+    t0 = time.perf_counter()
+    manifest = build_dataset(args.out, config, workers=args.workers, progress=True)
+    doc = {
+        "out": args.out,
+        **dataset_summary(manifest),
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+    _emit(args, doc, "\n".join(f"{k}: {v}" for k, v in doc.items()))
+    return 0
+
+
+def cmd_dataset_info(args: argparse.Namespace) -> int:
+    from dtccl.planners.learned.dataset import _read_manifest, dataset_summary
+
+    doc = {"dir": args.dir, **dataset_summary(_read_manifest(Path(args.dir)))}
+    _emit(args, doc, "\n".join(f"{k}: {v}" for k, v in doc.items()))
+    return 0
+
+
+def cmd_pretrain(args: argparse.Namespace) -> int:
+    from services.trainer.pretrain import PretrainConfig, pretrain
+
+    config = PretrainConfig(
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        max_train_samples=args.max_train_samples,
+        threads=args.threads,
+    )
+    command = "dtccl " + " ".join(sys.argv[1:]) if sys.argv[1:] else "dtccl pretrain"
+    doc = pretrain(args.data, args.out, config, resume=args.resume, progress=True, command=command)
+    last = doc["epochs"][-1] if doc["epochs"] else {}
+    text = "\n".join(
+        f"epoch {r['epoch']}: train {r['train']['loss']:.4f}  val {r['val']['loss']:.4f}  "
+        f"val ade {r['val'].get('ade', float('nan')):.2f} m  "
+        f"{r['samples_per_second']:.0f} samples/s"
+        for r in doc["epochs"]
+    )
+    doc["last"] = last
+    _emit(args, doc, text)
     return 0
 
 
@@ -267,8 +368,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from dtccl.benchmarks import bench_sim
 
         doc = bench_sim(scenarios=args.scenarios, single=args.single, seed=args.seed)
+    elif args.target == "policy":
+        from dtccl.planners.learned.bench import bench_policy
+
+        doc = bench_policy(args.policy, scenarios=args.scenarios, seed=args.seed)
     else:
-        raise UserError(f"unknown benchmark {args.target!r}; available: sim")
+        raise UserError(f"unknown benchmark {args.target!r}; available: sim, policy")
     text = "\n".join(f"{k}: {v}" for k, v in doc.items() if not isinstance(v, dict | list))
     _emit(args, doc, text)
     return 0
@@ -313,12 +418,53 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_render_route)
 
     p = sub.add_parser("sim", help="closed-loop simulation with the nuPlan-style metric table")
-    p.add_argument("--planner", default="expert")
+    p.add_argument("--planner", default="expert", help="expert or learned")
+    p.add_argument("--policy", default=None, help="checkpoint dir (learned; default: shipped)")
     _add_scenario_args(p)
     p.add_argument("--reactive", action="store_true", help="IDM agents instead of log replay")
     p.add_argument("--render", default=None, metavar="DIR", help="PNG per scenario + GIFs")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("evaluate", help="closed-loop evaluation of a learned policy")
+    p.add_argument("--policy", default=None, help="checkpoint dir (default: the base policy)")
+    _add_scenario_args(p)
+    p.add_argument("--reactive", action="store_true", help="IDM agents instead of log replay")
+    p.add_argument("--compare-expert", action="store_true", help="also run the expert")
+    p.add_argument("--render", default=None, metavar="DIR", help="PNG per scenario + GIFs")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("dataset", help="the imitation dataset")
+    dsub = p.add_subparsers(dest="dataset_command", required=True)
+    d = dsub.add_parser("build", help="drive the expert over the routes, write sharded samples")
+    d.add_argument("--out", required=True)
+    d.add_argument("--samples", type=int, default=100_000)
+    d.add_argument("--hotspot-fraction", type=float, default=0.04)
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--frame-stride", type=int, default=2)
+    d.add_argument("--shard-scenarios", type=int, default=64, help="scenarios per shard")
+    d.add_argument("--route", action="append", help="only these routes (repeatable)")
+    d.add_argument("--workers", type=int, default=1, help="processes building shards")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_dataset_build)
+    d = dsub.add_parser("info", help="summarise a built dataset")
+    d.add_argument("dir")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_dataset_info)
+
+    p = sub.add_parser("pretrain", help="imitation pretraining of the learned planner")
+    p.add_argument("--data", required=True, help="dataset dir (dtccl dataset build)")
+    p.add_argument("--out", required=True, help="run dir: last/, best/, metrics.json")
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--batch-size", type=int, default=128)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-train-samples", type=int, default=None)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_pretrain)
 
     p = sub.add_parser("scenarios", help="scenario files")
     ssub = p.add_subparsers(dest="scenarios_command", required=True)
@@ -336,7 +482,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_metrics)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
-    p.add_argument("target", choices=["sim"])
+    p.add_argument("target", choices=["sim", "policy"])
+    p.add_argument("--policy", default=None, help="policy: checkpoint dir (default: shipped)")
     p.add_argument("--scenarios", type=int, default=256)
     p.add_argument("--single", type=int, default=8, help="scenarios run one at a time")
     p.add_argument("--seed", type=int, default=0)
@@ -353,12 +500,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _user_error_types() -> tuple[type[BaseException], ...]:
-    types: list[type[BaseException]] = [UserError, FileNotFoundError, IsADirectoryError]
+    types: list[type[BaseException]] = [
+        UserError,
+        FileNotFoundError,
+        IsADirectoryError,
+        FileExistsError,
+        FloatingPointError,  # a NaN / inf loss: the run stops, the last good checkpoint stays
+    ]
     loaders: Sequence[tuple[str, str]] = (
         ("dtccl.world.serialization", "FormatError"),
         ("dtccl.world.routes", "UnknownRouteError"),
         ("dtccl.world.networks", "UnknownNetworkError"),
         ("dtccl.world.sumo_import", "NetworkImportError"),
+        ("dtccl.planners.learned.config", "ConfigError"),
+        ("dtccl.planners.learned.dataset", "DatasetError"),
+        ("dtccl.planners.learned.checkpoint", "CheckpointError"),
     )
     import importlib
 

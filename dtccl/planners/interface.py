@@ -45,6 +45,11 @@ class PlannerInput:
     - ``crosswalk_s (B, C, 2)`` [enter, exit] arc lengths of crosswalks (NaN pad)
     - ``bus_stop_s (B, S, 2)`` [start, end] of bus stops on the route (NaN pad)
     Other:
+    Map context (static prior knowledge plus the signals' current state):
+    - ``networks``, ``routes``: per scenario, the road network and the bus route names
+    - ``light_lane_ids``: per scenario, the connector lanes whose signal state is observed;
+      ``light_state (B, L)``: their ``LIGHT_*`` state now (``LIGHT_UNKNOWN`` pad)
+    Other:
     - ``time_s``: seconds since the scenario's first frame; ``vehicle``: the ego's geometry
     - ``scenario_ids``; ``future``: the scenario batch, only for ``may_see_future`` planners
     """
@@ -76,6 +81,10 @@ class PlannerInput:
     time_s: float
     vehicle: VehicleParams
     scenario_ids: tuple[str, ...]
+    networks: tuple[str, ...] = ()
+    routes: tuple[str, ...] = ()
+    light_lane_ids: tuple[tuple[str, ...], ...] = ()
+    light_state: np.ndarray | None = None
     future: Any = None
 
     @property

@@ -207,6 +207,10 @@ class Simulator:
             time_s=state.time_s,
             vehicle=self.vehicle,
             scenario_ids=b.scenario_ids,
+            networks=tuple(sc.network for sc in b.scenarios),
+            routes=tuple(sc.route for sc in b.scenarios),
+            light_lane_ids=tuple(sc.light_lane_ids for sc in b.scenarios),
+            light_state=lights_now,
             future=b if with_future else None,
         )
 

@@ -1,0 +1,1 @@
+"""Cloud services (see services/README.md); pure modules plus thin adapters."""

@@ -1,0 +1,1 @@
+"""Training of the planner: imitation pretraining now, continual fine-tuning later."""
