@@ -257,6 +257,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         text_parts.append("expert on the same scenarios:\n" + metric_table_text(extra["expert"]))
     if args.render:
         extra["renders"] = _render(report, Path(args.render))
+    if args.plot:
+        from dtccl.planners.learned.plots import plot_score_by_kind
+
+        tables = {"learned": report.summary()}
+        if "expert" in extra:
+            tables["expert"] = extra["expert"]
+        title = f"{args.split} · {len(scenarios)} scenarios" + (" · reactive" * args.reactive)
+        extra["plot"] = str(plot_score_by_kind(tables, Path(args.plot), title))
     doc = _report_doc(report, args, extra)
     text = "\n\n".join(
         [f"learned policy {extra['policy']}:\n" + metric_table_text(doc)] + text_parts
@@ -431,6 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_args(p)
     p.add_argument("--reactive", action="store_true", help="IDM agents instead of log replay")
     p.add_argument("--compare-expert", action="store_true", help="also run the expert")
+    p.add_argument("--plot", default=None, metavar="PNG", help="score per kind as bars")
     p.add_argument("--render", default=None, metavar="DIR", help="PNG per scenario + GIFs")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)

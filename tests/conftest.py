@@ -205,3 +205,28 @@ def corridor_scenarios(corridor_specs):
     from dtccl.world.generator import generate_scenarios
 
     return generate_scenarios(corridor_specs)
+
+
+# ---------------------------------------------------------------------------------------------
+# The tiny learning run: a real dataset build (the expert drives corridor scenarios) and a real
+# two-epoch pretraining, shared by the learning and CLI tests.
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    from learning_setup import TINY
+
+    from dtccl.planners.learned.dataset import build_dataset
+
+    out = tmp_path_factory.mktemp("data") / "tiny"
+    return out, build_dataset(out, TINY)
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_dataset, tmp_path_factory):
+    from learning_setup import TRAIN
+
+    from services.trainer.pretrain import pretrain
+
+    out = tmp_path_factory.mktemp("runs") / "run"
+    return out, pretrain(tiny_dataset[0], out, TRAIN)

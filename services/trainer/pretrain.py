@@ -8,6 +8,7 @@ pass and a checkpoint::
     OUT/last/              model.safetensors + config.json of the latest epoch
     OUT/best/              the epoch with the lowest validation loss
     OUT/metrics.json       per-epoch train / validation losses, timings
+    OUT/training.png       the curves
     OUT/train_state.pt     optimizer + scheduler state for ``resume``
 
 Deterministic under ``seed``: the shuffle of epoch ``e`` and its dropout draws are seeded by
@@ -35,10 +36,12 @@ from dtccl.planners.learned.checkpoint import load_checkpoint, save_checkpoint
 from dtccl.planners.learned.config import ConfigError, ModelConfig
 from dtccl.planners.learned.dataset import LoadedDataset, load_dataset
 from dtccl.planners.learned.model import PlutoModel
+from dtccl.planners.learned.plots import plot_training_curves
 from dtccl.planners.learned.tensors import to_tensors
 
 STATE_FILE = "train_state.pt"
 METRICS_FILE = "metrics.json"
+CURVES_FILE = "training.png"
 
 
 @dataclass(frozen=True)
@@ -269,4 +272,5 @@ def _train(
         tmp = out / (METRICS_FILE + ".tmp")
         tmp.write_text(json.dumps(metrics, indent=2) + "\n")
         os.replace(tmp, out / METRICS_FILE)
+        plot_training_curves(history, out / CURVES_FILE)
     return {"epochs": history, **meta, "best_val_loss": best}

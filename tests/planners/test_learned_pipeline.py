@@ -13,6 +13,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from learning_setup import TINY, TRAIN
 
 from dtccl.planners.learned import batch_keys as K
 from dtccl.planners.learned.checkpoint import CheckpointError, load_checkpoint
@@ -27,27 +28,6 @@ from dtccl.planners.learned.dataset import (
 )
 from dtccl.planners.learned.planner import LearnedPlanner
 from services.trainer.pretrain import PretrainConfig, lr_factor, pretrain
-
-ROUTE = ("corridor-main",)
-TINY = DatasetConfig(
-    samples=96, hotspot_fraction=0.25, seed=3, frame_stride=10, scenarios_per_shard=2,
-    routes=ROUTE, val_every=2,
-)  # fmt: skip
-TRAIN = PretrainConfig(epochs=2, batch_size=16, lr=2e-3, seed=5)
-
-
-@pytest.fixture(scope="session")
-def tiny_dataset(tmp_path_factory):
-    out = tmp_path_factory.mktemp("data") / "tiny"
-    manifest = build_dataset(out, TINY)
-    return out, manifest
-
-
-@pytest.fixture(scope="session")
-def tiny_run(tiny_dataset, tmp_path_factory):
-    out = tmp_path_factory.mktemp("runs") / "run"
-    doc = pretrain(tiny_dataset[0], out, TRAIN)
-    return out, doc
 
 
 def test_sample_frames_leave_full_history_and_future():
