@@ -185,7 +185,10 @@ def _train(
             optimizer, lambda step: lr_factor(step, total, warmup, min_ratio)
         )
         state = torch.load(out / STATE_FILE, map_location=device, weights_only=False)
-        if state["config"] != config.to_dict() or state["model"] != model_config.to_dict():
+        # Threads only change speed (and float summation order), not the run's identity.
+        same = {k: v for k, v in config.to_dict().items() if k != "threads"}
+        then = {k: v for k, v in state["config"].items() if k != "threads"}
+        if then != same or state["model"] != model_config.to_dict():
             raise ConfigError(f"{out / STATE_FILE}: the run was started with another config")
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
