@@ -300,6 +300,32 @@ def cmd_dataset_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_dataset_dagger(args: argparse.Namespace) -> int:
+    from dtccl.planners.learned.dagger import build_dagger_dataset
+    from dtccl.planners.learned.dataset import DatasetConfig, dataset_summary
+    from dtccl.planners.learned.planner import default_policy_path
+
+    config = DatasetConfig(
+        samples=args.samples,
+        hotspot_fraction=args.hotspot_fraction,
+        seed=args.seed,
+        frame_stride=args.frame_stride,
+        scenarios_per_shard=args.shard_scenarios,
+        routes=tuple(args.route or ()),
+    )
+    policy = args.policy or str(default_policy_path())
+    t0 = time.perf_counter()
+    manifest = build_dagger_dataset(args.out, policy, config, workers=args.workers, progress=True)
+    doc = {
+        "out": args.out,
+        "policy": policy,
+        **dataset_summary(manifest),
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+    _emit(args, doc, "\n".join(f"{k}: {v}" for k, v in doc.items()))
+    return 0
+
+
 def cmd_dataset_info(args: argparse.Namespace) -> int:
     from dtccl.planners.learned.dataset import _read_manifest, dataset_summary
 
@@ -457,13 +483,25 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--workers", type=int, default=1, help="processes building shards")
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=cmd_dataset_build)
+    d = dsub.add_parser("dagger", help="expert labels on the states a policy visits (DAgger)")
+    d.add_argument("--out", required=True)
+    d.add_argument("--policy", default=None, help="checkpoint dir (default: the base policy)")
+    d.add_argument("--samples", type=int, default=30_000)
+    d.add_argument("--hotspot-fraction", type=float, default=0.04)
+    d.add_argument("--seed", type=int, default=1)
+    d.add_argument("--frame-stride", type=int, default=3)
+    d.add_argument("--shard-scenarios", type=int, default=64, help="scenarios per shard")
+    d.add_argument("--route", action="append", help="only these routes (repeatable)")
+    d.add_argument("--workers", type=int, default=1, help="processes building shards")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_dataset_dagger)
     d = dsub.add_parser("info", help="summarise a built dataset")
     d.add_argument("dir")
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=cmd_dataset_info)
 
     p = sub.add_parser("pretrain", help="imitation pretraining of the learned planner")
-    p.add_argument("--data", required=True, help="dataset dir (dtccl dataset build)")
+    p.add_argument("--data", required=True, action="append", help="dataset dir (repeatable: union)")
     p.add_argument("--out", required=True, help="run dir: last/, best/, metrics.json")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--batch-size", type=int, default=128)

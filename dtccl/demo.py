@@ -1,6 +1,8 @@
-"""``make demo`` until the full loop exists: the expert drives a real route in closed loop.
+"""``make demo`` until the full loop exists: the expert and the shipped base policy drive a
+real route in closed loop on the same scenarios.
 
-Writes the metric tables (JSON + markdown), a render of the route and pictures of a few runs.
+Writes the metric tables (JSON + markdown), a render of the route, pictures of a few runs and
+a bar chart of the two planners' scores per scenario kind.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ def run_demo(out: Path, *, scenarios: int = 6, seed: int = 0, route: str | None 
     from dtccl.cli import metric_table_text
     from dtccl.evaluation import evaluate_planner
     from dtccl.planners.expert import ExpertPlanner
+    from dtccl.planners.learned.planner import LearnedPlanner, default_policy_path
+    from dtccl.planners.learned.plots import plot_score_by_kind
     from dtccl.render import render_scenario
     from dtccl.world.generator import generate_scenarios, split_specs
     from dtccl.world.networks import load_network
@@ -30,29 +34,38 @@ def run_demo(out: Path, *, scenarios: int = 6, seed: int = 0, route: str | None 
     render_route(road_map, chosen, out / f"route_{chosen.name}.png")
     doc: dict = {"route": chosen.name, "network": chosen.network, "splits": {}, "files": []}
     doc["files"].append(str(out / f"route_{chosen.name}.png"))
-    text = [
-        f"Expert closed loop on route {chosen.name} ({chosen.network}); map {road_map.attribution}"
-    ]
+    text = [f"Closed loop on route {chosen.name} ({chosen.network}); map {road_map.attribution}"]
+    planners = {"expert": ExpertPlanner()}
+    policy = default_policy_path()
+    if (policy / "config.json").exists():
+        planners["learned"] = LearnedPlanner.from_checkpoint(policy)
+    else:
+        text.append(f"(no base policy at {policy}: the learned planner is skipped)")
     for split in (NOMINAL, "hotspot"):
         specs = split_specs(split, scenarios, seed, [chosen.name])
         pool = generate_scenarios(specs, progress=True)
-        report = evaluate_planner(ExpertPlanner(), pool, keep_rollouts=True, progress=True)
-        summary = report.summary()
-        doc["splits"][split] = summary
-        text.append(f"\n[{split}] {len(pool)} scenarios (metrics x100)")
-        text.append(metric_table_text(summary))
-        for i in range(min(3, len(pool))):
-            r = report.rollouts[0]
-            png = out / f"{split}_{i}_{pool[i].kind}.png"
-            render_scenario(
-                road_map,
-                pool[i],
-                png,
-                ego_states=r.ego[i],
-                frame=pool[i].num_frames - 1,
-                title=f"expert · {pool[i].kind} · score {100 * report.scores[i].score:.1f}",
-            )
-            doc["files"].append(str(png))
+        doc["splits"][split] = {}
+        for name, planner in planners.items():
+            report = evaluate_planner(planner, pool, keep_rollouts=True, progress=True)
+            summary = report.summary()
+            doc["splits"][split][name] = summary
+            text.append(f"\n[{split} · {name}] {len(pool)} scenarios (metrics x100)")
+            text.append(metric_table_text(summary))
+            for i in range(min(3, len(pool))):
+                r = report.rollouts[0]
+                png = out / f"{split}_{name}_{i}_{pool[i].kind}.png"
+                render_scenario(
+                    road_map,
+                    pool[i],
+                    png,
+                    ego_states=r.ego[i],
+                    frame=pool[i].num_frames - 1,
+                    title=f"{name} · {pool[i].kind} · score {100 * report.scores[i].score:.1f}",
+                )
+                doc["files"].append(str(png))
+        bars = out / f"scores_{split}.png"
+        plot_score_by_kind(doc["splits"][split], bars, f"{split} on {chosen.name}")
+        doc["files"].append(str(bars))
     (out / "metrics.json").write_text(json.dumps(doc["splits"], indent=2))
     (out / "metrics.md").write_text("```\n" + "\n".join(text) + "\n```\n")
     doc["files"] += [str(out / "metrics.json"), str(out / "metrics.md")]

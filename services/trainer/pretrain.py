@@ -24,6 +24,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -84,6 +85,18 @@ def _subsample(data: LoadedDataset, n: int | None, seed: int) -> LoadedDataset:
     return dataclasses.replace(data, arrays={k: v[idx] for k, v in data.arrays.items()})
 
 
+def _union(dirs: list[Path], split: str) -> LoadedDataset:
+    parts = [load_dataset(d, split) for d in dirs]
+    for d, p in zip(dirs[1:], parts[1:], strict=True):
+        if p.feature_config != parts[0].feature_config or p.lon_bin_edges != parts[0].lon_bin_edges:
+            raise ConfigError(f"{d}: built with other features than {dirs[0]}")
+    if len(parts) == 1:
+        return parts[0]
+    keys = set.intersection(*(set(p.arrays) for p in parts))
+    arrays = {k: np.concatenate([p.arrays[k] for p in parts]) for k in keys}
+    return dataclasses.replace(parts[0], arrays=arrays)
+
+
 @torch.no_grad()
 def validate(model: PlutoModel, data: LoadedDataset, batch_size: int, device) -> dict[str, float]:
     """Sample-weighted mean of every loss term over ``data`` (eval mode, no dropout)."""
@@ -115,7 +128,7 @@ def _atomic_torch_save(obj: Any, path: Path) -> None:
 
 
 def pretrain(
-    data_dir: str | Path,
+    data_dir: str | Path | Sequence[str | Path],
     out_dir: str | Path,
     config: PretrainConfig = PretrainConfig(),
     model_config: ModelConfig = ModelConfig(),
@@ -126,6 +139,9 @@ def pretrain(
     command: str = "",
 ) -> dict:
     """Train (or resume training) a policy; returns the metrics document.
+
+    ``data_dir``: one dataset directory or several (their union; e.g. the expert's drives
+    plus DAgger rounds), all built with the same feature configuration.
 
     ``stop_after``: end after that many finished epochs (a preemptible worker's slice); the
     run continues with ``resume=True``.
@@ -138,15 +154,14 @@ def pretrain(
     if config.threads:
         torch.set_num_threads(config.threads)
     try:
-        return _train(
-            Path(data_dir), out, config, model_config, resume, stop_after, progress, command
-        )
+        dirs = [Path(data_dir)] if isinstance(data_dir, str | Path) else [Path(d) for d in data_dir]
+        return _train(dirs, out, config, model_config, resume, stop_after, progress, command)
     finally:
         torch.set_num_threads(prev_threads)
 
 
 def _train(
-    data_dir: Path,
+    data_dirs: list[Path],
     out: Path,
     config: PretrainConfig,
     model_config: ModelConfig,
@@ -156,12 +171,12 @@ def _train(
     command: str,
 ) -> dict:
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    train = _subsample(load_dataset(data_dir, "train"), config.max_train_samples, config.seed)
-    val = load_dataset(data_dir, "val")
+    train = _subsample(_union(data_dirs, "train"), config.max_train_samples, config.seed)
+    val = _union(data_dirs, "val")
     feature_config = train.feature_config
     if tuple(model_config.lon_bin_edges) != tuple(train.lon_bin_edges):
         raise ConfigError(
-            f"{data_dir}: targets were built with lon_bin_edges {train.lon_bin_edges}, "
+            f"{data_dirs[0]}: targets were built with lon_bin_edges {train.lon_bin_edges}, "
             f"the model config has {model_config.lon_bin_edges}"
         )
     torch.manual_seed(config.seed)
@@ -196,7 +211,7 @@ def _train(
 
     meta = {
         "command": command,
-        "dataset": str(data_dir),
+        "dataset": [str(d) for d in data_dirs],
         "train_samples": train.num_samples,
         "val_samples": val.num_samples,
         "pretrain": config.to_dict(),
