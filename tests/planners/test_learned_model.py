@@ -10,8 +10,14 @@ import torch
 from torch import nn
 
 from dtccl.planners.learned import batch_keys as bk
-from dtccl.planners.learned.config import FeatureConfig, ModelConfig
-from dtccl.planners.learned.model import INVALID_SCORE, PlanOutput, PlutoModel
+from dtccl.planners.learned.config import ConfigError, FeatureConfig, ModelConfig
+from dtccl.planners.learned.model import (
+    INVALID_SCORE,
+    PlanOutput,
+    PlutoModel,
+    _frenet_to_ego,
+    _reference_geometry,
+)
 from dtccl.planners.learned.policy_bench import (
     inference_latency,
     inference_throughput,
@@ -22,6 +28,7 @@ from dtccl.planners.learned.policy_bench import (
 FC = FeatureConfig()
 MC = ModelConfig()
 R, M, T = FC.num_refs, MC.num_lon_modes, MC.trajectory_steps
+FRAMES = ("reference", "ego")
 
 
 def _model(seed: int = 0, **model_kwargs: Any) -> PlutoModel:
@@ -34,8 +41,9 @@ def _clone(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return {key: value.clone() for key, value in batch.items()}
 
 
-def test_output_shapes_and_loss_terms() -> None:
-    model = _model().eval()
+@pytest.mark.parametrize("frame", FRAMES)
+def test_output_shapes_and_loss_terms(frame: str) -> None:
+    model = _model(trajectory_frame=frame).eval()
     batch = synthetic_batch(FC, MC, 5, seed=1)
     out = model.plan(batch)
     assert isinstance(out, PlanOutput)
@@ -77,8 +85,9 @@ def test_invalid_reference_lines_are_never_selected() -> None:
     assert torch.equal(chosen, out.trajectory)
 
 
-def test_padded_agents_polylines_and_invalid_refs_do_not_change_the_plan() -> None:
-    model = _model().eval()
+@pytest.mark.parametrize("frame", FRAMES)
+def test_padded_agents_polylines_and_invalid_refs_do_not_change_the_plan(frame: str) -> None:
+    model = _model(trajectory_frame=frame).eval()
     batch = synthetic_batch(FC, MC, 6, seed=3)
     batch[bk.AGENT_MASK][:, 5:] = False
     batch[bk.MAP_MASK][:, 25:] = False
@@ -112,8 +121,9 @@ def test_padded_agents_polylines_and_invalid_refs_do_not_change_the_plan() -> No
     assert torch.equal(model.embed(noisy), model.embed(batch))
 
 
-def test_overfitting_a_small_batch_lowers_loss_and_ade() -> None:
-    model = _model(dropout=0.0)
+@pytest.mark.parametrize("frame", FRAMES)
+def test_overfitting_a_small_batch_lowers_loss_and_ade(frame: str) -> None:
+    model = _model(dropout=0.0, trajectory_frame=frame)
     batch = synthetic_batch(FC, MC, 16, seed=4)
     optimizer = torch.optim.AdamW(model.parameters(), lr=3e-3, weight_decay=1e-4)
     model.train()
@@ -211,3 +221,102 @@ def test_bench_helpers_leave_model_and_threads_alone() -> None:
     assert torch.get_num_threads() == threads
     assert not model.training
     assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
+
+
+# ------------------------------------------------------------ reference-frame trajectories
+def _line(xy: torch.Tensor, theta: torch.Tensor | None = None) -> torch.Tensor:
+    """REF_POINTS-like ``(NR, 8)`` from points ``(NR, 2)`` and headings (default: chords)."""
+    if theta is None:
+        seg = torch.diff(xy, dim=0)
+        seg = torch.cat([seg, seg[-1:]], dim=0)
+        theta = torch.atan2(seg[:, 1], seg[:, 0])
+    points = torch.zeros(len(xy), bk.REF_CHANNELS, dtype=xy.dtype)
+    points[:, 0:2] = xy
+    points[:, 2], points[:, 3] = theta.cos(), theta.sin()
+    return points
+
+
+def _identity_heading(*shape: int) -> torch.Tensor:
+    residual = torch.zeros(*shape, 2)
+    residual[..., 0] = 1.0
+    return residual
+
+
+def test_straight_reference_line_with_zero_lateral_offset_stays_on_it() -> None:
+    model = _model(trajectory_frame="reference").eval()
+    head = model.trajectory_head[-1]
+    assert isinstance(head, nn.Linear)
+    with torch.no_grad():  # lateral channel (1) ≡ 0, whatever the query
+        head.weight.view(T, 4, -1)[:, 1] = 0.0
+        head.bias.view(T, 4)[:, 1] = 0.0
+    s = FC.ref_spacing * torch.arange(FC.ref_points, dtype=torch.float32) - FC.ref_back
+    ref = _line(torch.stack([s, torch.zeros_like(s)], dim=-1))  # the ego-frame x axis
+    traj = model.trajectories(torch.randn(5, MC.d_model), ref)
+    assert traj.shape == (5, T, 4)
+    assert torch.all(traj[..., 1] == 0.0)
+    assert torch.all(traj[..., 2] > 0.99)  # heading ≈ the line's (small initial residual)
+    assert torch.all(torch.diff(traj[..., 0], dim=-1) >= 0)  # progress is non-negative
+    assert torch.all(traj[:, 0, 0] > 0)  # starts at the rear axle's own arc length (0 m)
+
+
+@pytest.mark.parametrize("radius", [50.0, -120.0])  # left and right turns
+def test_frenet_on_a_circular_arc_matches_the_analytic_point(radius: float) -> None:
+    spacing, back = 1.0, 10.0
+    arc = spacing * torch.arange(80, dtype=torch.float64) - back  # arc length from the axle
+    theta = arc / radius
+    xy = torch.stack([radius * theta.sin(), radius * (1 - theta.cos())], dim=-1)
+    table, s0 = _reference_geometry(_line(xy, theta))
+    assert float(s0) == pytest.approx(back, abs=1e-3)  # chords vs arc
+    s = torch.linspace(-5.0, 60.0, 131, dtype=torch.float64) + back  # s on the line
+    lateral = torch.linspace(-3.25, 3.25, 131, dtype=torch.float64)
+    out = _frenet_to_ego(table, s, lateral, _identity_heading(131).double())
+    phi = (s - back) / radius
+    expected = torch.stack(
+        [
+            radius * phi.sin() - lateral * phi.sin(),
+            radius * (1 - phi.cos()) + lateral * phi.cos(),
+        ],
+        dim=-1,
+    )
+    assert torch.linalg.vector_norm(out[:, 0:2] - expected, dim=-1).max() < 0.01  # 1 cm
+    heading_err = torch.atan2(out[:, 3], out[:, 2]) - phi
+    assert heading_err.abs().max() < 0.01  # rad
+
+
+def test_padded_reference_points_give_finite_output_and_gradients() -> None:
+    # Lines end after 12 samples; padding repeats the last point (zero-length segments).
+    batch = synthetic_batch(FC, MC, 8, seed=20)
+    pts = batch[bk.REF_POINTS]
+    pts[:, :, 12:] = pts[:, :, 11:12]
+    pts[0, 1, :] = pts[0, 1, :1]  # a degenerate valid line: a single point
+    model = _model(trajectory_frame="reference", dropout=0.0)
+    loss, _ = model(batch)
+    loss.backward()
+    grads = [p.grad for p in model.parameters() if p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads)
+    traj = model.eval().plan(batch).all_trajectories
+    assert torch.isfinite(traj).all()
+    # Beyond its end, a line extrapolates along its last non-degenerate segment.
+    table, _ = _reference_geometry(pts[1, 0])
+    end, prev = pts[1, 0, 11, 0:2], pts[1, 0, 10, 0:2]
+    direction = (end - prev) / torch.linalg.vector_norm(end - prev)
+    far = table[-1, 2] + torch.tensor([0.0, 7.0, 30.0])  # arc length of the end, then beyond
+    out = _frenet_to_ego(table, far, torch.zeros(3), _identity_heading(3))
+    expected = end + torch.tensor([0.0, 7.0, 30.0])[:, None] * direction
+    torch.testing.assert_close(out[:, 0:2], expected, atol=1e-3, rtol=0)
+
+
+def test_trajectory_frame_config_and_old_configs_load_as_ego() -> None:
+    assert ModelConfig().trajectory_frame == "reference"
+    with pytest.raises(ConfigError, match="trajectory_frame"):
+        ModelConfig(trajectory_frame="frenet")
+    old = ModelConfig().to_dict()
+    del old["trajectory_frame"]  # a config written before the field existed
+    assert ModelConfig.from_dict(old).trajectory_frame == "ego"
+    for frame in FRAMES:
+        assert ModelConfig.from_dict(ModelConfig(trajectory_frame=frame).to_dict()) == (
+            ModelConfig(trajectory_frame=frame)
+        )
+    del old["d_model"]  # other fields stay required
+    with pytest.raises(ConfigError, match="missing"):
+        ModelConfig.from_dict(old)

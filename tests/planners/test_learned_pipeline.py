@@ -179,3 +179,35 @@ def test_learned_planner_drives_closed_loop(tiny_run, corridor_scenarios):
 def test_missing_policy_is_a_clear_error(tmp_path):
     with pytest.raises(CheckpointError, match="nowhere"):
         LearnedPlanner.from_checkpoint(tmp_path / "nowhere")
+
+
+def test_dagger_labels_the_policys_own_states_with_the_expert_plan(tiny_run, tmp_path):
+    from dtccl.planners.learned.checkpoint import checkpoint_sha256
+    from dtccl.planners.learned.dagger import build_dagger_dataset, dagger_frames
+
+    policy = tiny_run[0] / "best"
+    config = DatasetConfig(**{**TINY.to_dict(), "samples": 20, "frame_stride": 15})
+    manifest = build_dagger_dataset(tmp_path / "dag", policy, config)
+    frames = dagger_frames(171, 20, 15)
+    assert frames[-1] == 155  # past the last frame with a logged 80-step future (90)
+    summary = dataset_summary(manifest)
+    assert summary["samples"] == summary["scenarios"] * len(frames)
+    assert manifest["policy_sha256"] == checkpoint_sha256(policy)
+    data = load_dataset(tmp_path / "dag", "all")
+    assert np.all(np.isfinite(data.arrays[K.TARGET_TRAJECTORY]))
+    assert set(np.unique(data.arrays["frame"])) == set(frames.tolist())
+    # The same directory with another labelling policy is refused.
+    other = tmp_path / "other"
+    shutil.copytree(policy, other)
+    cfg = json.loads((other / "config.json").read_text())
+    cfg["weights_sha256"] = "0" * 64
+    (other / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises((DatasetError, CheckpointError)):
+        build_dagger_dataset(tmp_path / "dag", other, config)
+
+
+def test_pretrain_on_the_union_of_datasets(tiny_dataset, tmp_path):
+    small = PretrainConfig(**{**TRAIN.to_dict(), "epochs": 1})
+    doc = pretrain([tiny_dataset[0], tiny_dataset[0]], tmp_path / "u", small)
+    single = load_dataset(tiny_dataset[0], "train").num_samples
+    assert doc["train_samples"] == 2 * single

@@ -14,6 +14,8 @@ from typing import Any
 
 from dtccl import TRAJECTORY_STEPS
 
+TRAJECTORY_FRAMES = ("reference", "ego")  # ModelConfig.trajectory_frame
+
 
 class ConfigError(ValueError):
     """A configuration value is out of range or does not match the code."""
@@ -87,9 +89,19 @@ class ModelConfig:
     projection_dim: int = 64  # contrastive projection head on the ego token
     trajectory_steps: int = TRAJECTORY_STEPS
     cls_weight: float = 1.0  # cross-entropy over modes, relative to the smooth-L1 term
+    # Frame the trajectory head predicts in: "reference" = per query, progress increments and
+    # lateral offsets in the Frenet frame of its own reference line (converted to ego-frame
+    # x, y, cos, sin); "ego" = cumulative ego-frame displacements (checkpoints before this
+    # field existed; see ``from_dict``).
+    trajectory_frame: str = "reference"
 
     def __post_init__(self) -> None:
         _positive(self, "d_model", "num_heads", "encoder_layers", "decoder_layers", "ffn_ratio")
+        if self.trajectory_frame not in TRAJECTORY_FRAMES:
+            raise ConfigError(
+                f"ModelConfig.trajectory_frame must be one of {TRAJECTORY_FRAMES}, got "
+                f"{self.trajectory_frame!r}"
+            )
         _positive(self, "projection_dim", "trajectory_steps")
         if self.d_model % self.num_heads:
             raise ConfigError(
@@ -116,6 +128,12 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        # Configs written before ``trajectory_frame`` existed (shipped checkpoints) were
+        # trained with ego-frame trajectories: load them as "ego", not as the new default,
+        # so that their weights keep meaning what they meant. Every other field stays
+        # required.
+        if isinstance(data, dict) and "trajectory_frame" not in data:
+            data = {**data, "trajectory_frame": "ego"}
         return _from_dict(cls, data)
 
 
