@@ -345,8 +345,19 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
         max_train_samples=args.max_train_samples,
         threads=args.threads,
     )
+    from dtccl.planners.learned.config import ModelConfig
+
+    model_config = ModelConfig(trajectory_frame=args.trajectory_frame)
     command = "dtccl " + " ".join(sys.argv[1:]) if sys.argv[1:] else "dtccl pretrain"
-    doc = pretrain(args.data, args.out, config, resume=args.resume, progress=True, command=command)
+    doc = pretrain(
+        args.data,
+        args.out,
+        config,
+        model_config,
+        resume=args.resume,
+        progress=True,
+        command=command,
+    )
     last = doc["epochs"][-1] if doc["epochs"] else {}
     text = "\n".join(
         f"epoch {r['epoch']}: train {r['train']['loss']:.4f}  val {r['val']['loss']:.4f}  "
@@ -510,6 +521,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-train-samples", type=int, default=None)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument(
+        "--trajectory-frame",
+        choices=["reference", "ego"],
+        default="reference",
+        help="decode modes along their reference line (default) or in the ego frame",
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_pretrain)
 

@@ -6,7 +6,7 @@ state dropout on the ego's [a, steer] in training mode. Every epoch ends with a 
 pass and a checkpoint::
 
     OUT/last/              model.safetensors + config.json of the latest epoch
-    OUT/best/              the epoch with the lowest validation loss
+    OUT/best/              the epoch with the lowest validation ADE (see ``BEST_BY``)
     OUT/metrics.json       per-epoch train / validation losses, timings
     OUT/training.png       the curves
     OUT/train_state.pt     optimizer + scheduler state for ``resume``
@@ -43,6 +43,11 @@ from dtccl.planners.learned.tensors import to_tensors
 STATE_FILE = "train_state.pt"
 METRICS_FILE = "metrics.json"
 CURVES_FILE = "training.png"
+# ``best/`` is chosen by the validation ADE of the target mode, not the total loss: on our
+# strongly correlated samples (36 per scenario) the mode cross-entropy overfits from epoch ~3
+# while the trajectories keep improving, and the closed loop follows the trajectories (the
+# epoch-3 "lowest loss" policy scored 61.3 on 32 nominal scenarios, epoch 7 scored 68.8).
+BEST_BY = "ade"
 
 
 @dataclass(frozen=True)
@@ -264,8 +269,8 @@ def _train(
             extra=meta,
             overwrite=True,
         )
-        if val_terms["loss"] < best:
-            best = val_terms["loss"]
+        if val_terms[BEST_BY] < best:
+            best = val_terms[BEST_BY]
             save_checkpoint(
                 out / "best",
                 model,
@@ -291,4 +296,4 @@ def _train(
         tmp.write_text(json.dumps(metrics, indent=2) + "\n")
         os.replace(tmp, out / METRICS_FILE)
         plot_training_curves(history, out / CURVES_FILE)
-    return {"epochs": history, **meta, "best_val_loss": best}
+    return {"epochs": history, **meta, f"best_val_{BEST_BY}": best}
