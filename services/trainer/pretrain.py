@@ -35,7 +35,7 @@ import torch
 from dtccl.planners.learned import batch_keys as K
 from dtccl.planners.learned.checkpoint import load_checkpoint, save_checkpoint
 from dtccl.planners.learned.config import ConfigError, ModelConfig
-from dtccl.planners.learned.dataset import LoadedDataset, load_dataset
+from dtccl.planners.learned.dataset import DatasetError, LoadedDataset, load_dataset
 from dtccl.planners.learned.model import PlutoModel
 from dtccl.planners.learned.plots import plot_training_curves
 from dtccl.planners.learned.tensors import to_tensors
@@ -91,7 +91,19 @@ def _subsample(data: LoadedDataset, n: int | None, seed: int) -> LoadedDataset:
 
 
 def _union(dirs: list[Path], split: str) -> LoadedDataset:
-    parts = [load_dataset(d, split) for d in dirs]
+    """The ``split`` of every directory, concatenated; a directory too small to have a
+    validation shard contributes to training only (at least one must have one)."""
+    parts, used = [], []
+    for d in dirs:
+        try:
+            parts.append(load_dataset(d, split))
+            used.append(d)
+        except DatasetError as exc:
+            if split != "val" or "no val shards" not in str(exc):
+                raise
+    if not parts:
+        raise DatasetError(f"{dirs[0]}: none of {len(dirs)} dataset(s) has {split} shards")
+    dirs = used
     for d, p in zip(dirs[1:], parts[1:], strict=True):
         if p.feature_config != parts[0].feature_config or p.lon_bin_edges != parts[0].lon_bin_edges:
             raise ConfigError(f"{d}: built with other features than {dirs[0]}")
