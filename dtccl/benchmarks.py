@@ -21,7 +21,12 @@ def machine() -> dict:
 
 def bench_sim(*, scenarios: int = 256, single: int = 8, seed: int = 0) -> dict:
     """Closed-loop scenario-steps per second of the expert: one batch of ``scenarios`` vs
-    ``single`` scenarios run one at a time, and the expert's per-call latency."""
+    ``single`` scenarios run one at a time, and the expert's per-call latency.
+
+    Rates are wall-clock; the ``*_cpu_*`` figures divide by this process's CPU time instead,
+    which other processes on a shared machine inflate far less (on an idle machine the two
+    agree: the loop is single-threaded numpy).
+    """
     from dtccl.planners.expert import ExpertPlanner
     from dtccl.sim.simulator import Simulator
     from dtccl.world.generator import generate_scenarios, split_specs
@@ -34,20 +39,22 @@ def bench_sim(*, scenarios: int = 256, single: int = 8, seed: int = 0) -> dict:
     steps = pool[0].horizon_steps
 
     planner = ExpertPlanner()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sim.rollout(planner, pool, progress=True, desc="batched")
-    batched_s = time.perf_counter() - t0
+    batched_s, batched_cpu = time.perf_counter() - t0, time.process_time() - c0
     batched_calls = np.array(planner.call_seconds)
 
     planner1 = ExpertPlanner()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for sc in pool[:single]:
         sim.rollout(planner1, [sc])
-    single_s = time.perf_counter() - t0
+    single_s, single_cpu = time.perf_counter() - t0, time.process_time() - c0
     calls1 = np.array(planner1.call_seconds)
 
     batched_rate = len(pool) * steps / batched_s
     single_rate = single * steps / single_s
+    batched_cpu_rate = len(pool) * steps / batched_cpu
+    single_cpu_rate = single * steps / single_cpu
     return {
         "benchmark": "sim",
         "scenarios_batched": len(pool),
@@ -56,6 +63,11 @@ def bench_sim(*, scenarios: int = 256, single: int = 8, seed: int = 0) -> dict:
         "batched_scenario_steps_per_s": round(batched_rate, 1),
         "single_scenario_steps_per_s": round(single_rate, 1),
         "speedup_batched_over_single": round(batched_rate / single_rate, 2),
+        "batched_wall_s": round(batched_s, 2),
+        "batched_scenario_steps_per_cpu_s": round(batched_cpu_rate, 1),
+        "single_scenario_steps_per_cpu_s": round(single_cpu_rate, 1),
+        "speedup_batched_over_single_cpu": round(batched_cpu_rate / single_cpu_rate, 2),
+        "expert_share_of_batched_wall": round(float(batched_calls.sum()) / batched_s, 3),
         "expert_latency_ms_batch1_p50": round(1e3 * float(np.percentile(calls1, 50)), 2),
         "expert_latency_ms_batch1_p95": round(1e3 * float(np.percentile(calls1, 95)), 2),
         f"expert_latency_ms_batch{len(pool)}_p50": round(

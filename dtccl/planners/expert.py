@@ -63,7 +63,7 @@ from dtccl.planners.idm import (
     speed_envelope,
 )
 from dtccl.planners.interface import Planner, PlannerInput
-from dtccl.planners.route_frame import RouteFrame, uniform_interp
+from dtccl.planners.route_frame import RouteFrame, cos_sin, uniform_interp, uniform_interp_many
 from dtccl.vehicle import VehicleParams
 from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_UNKNOWN, LIGHT_YELLOW
 from dtccl.world.scenario import (
@@ -300,6 +300,32 @@ def _obb_overlap_dirs(
     return ~sep
 
 
+def _obb_overlap_parts(
+    ax: FloatArray,
+    ay: FloatArray,
+    ux: FloatArray,
+    uy: FloatArray,
+    la: FloatArray,
+    wa: FloatArray,
+    bx: FloatArray,
+    by: FloatArray,
+    vx: FloatArray,
+    vy: FloatArray,
+    lb: FloatArray,
+    wb: FloatArray,
+) -> np.ndarray:
+    """``_obb_overlap_dirs`` with every quantity apart: box a at ``(ax, ay)`` heading
+    ``(ux, uy)``, half length / width ``la, wa``; box b likewise."""
+    dx, dy = bx - ax, by - ay
+    cuu = np.abs(ux * vx + uy * vy)
+    cuv = np.abs(uy * vx - ux * vy)
+    sep = np.abs(dx * ux + dy * uy) >= la + lb * cuu + wb * cuv
+    sep |= np.abs(ux * dy - uy * dx) >= wa + lb * cuv + wb * cuu
+    sep |= np.abs(dx * vx + dy * vy) >= lb + la * cuu + wa * cuv
+    sep |= np.abs(vx * dy - vy * dx) >= wb + la * cuv + wa * cuu
+    return ~sep
+
+
 def box_extents_frenet(
     length: FloatArray, width: FloatArray, rel_yaw: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
@@ -332,14 +358,16 @@ class _Paths:
     """Proposal paths: ``(B, P, M)`` per sample on the uniform grid ``sigma = i ds``."""
 
     d: FloatArray  # lateral offset from the route
-    xy: FloatArray  # (B, P, M, 2) rear-axle positions
+    x: FloatArray  # rear-axle positions
+    y: FloatArray
     yaw: FloatArray
     kappa: FloatArray
     stretch: FloatArray  # d(path length) / d(sigma)
     v_limit: FloatArray  # route speed limit (B, 1, M)
     envelope: FloatArray  # look-ahead speed envelope incl. curvature cap
-    excess: FloatArray  # (B, P, M) worst corner beyond the hard limit (m, > 0 = outside)
-    shortfall: FloatArray  # (B, P, M) worst corner inside the required margin (m, > 0)
+    # On every 2nd sample (B, P, Mc), sample i at column min(i // 2, Mc - 1):
+    excess: FloatArray  # worst corner beyond the hard limit (m, > 0 = outside)
+    shortfall: FloatArray  # worst corner inside the required margin (m, > 0)
 
 
 def _build_paths(
@@ -372,25 +400,26 @@ def _build_paths(
         length[:, :, None],
     )  # (B, P, M)
     s_path = s0[:, None] + sigma[None, :]  # (B, M)
-    c_xy, c_yaw = frame.pose(s_path)
-    normal = np.stack([-np.sin(c_yaw), np.cos(c_yaw)], -1)  # (B, M, 2)
-    xy = c_xy[:, None] + d[..., None] * normal[:, None]
+    c_x, c_y, c_yaw, v_limit = frame.pose_fields(s_path, ("speed_limit",))
+    v_limit = v_limit[:, None, :]
+    # x and y apart (B, P, M): cheaper than pairs on a last axis of 2.
+    cos_c, sin_c = cos_sin(c_yaw)
+    x = c_x[:, None] + d * (-sin_c)[:, None]
+    y = c_y[:, None] + d * cos_c[:, None]
     # Remove the tiny start error of the Frenet round trip so the path starts at the ego.
     fade = 1.0 - _smoothstep(sigma / 8.0)
     n_fade = int(np.count_nonzero(fade))  # the first metres only (0 beyond)
-    xy[:, :, :n_fade] += (ego[:, None, None, :2] - xy[:, :, :1]) * fade[None, None, :n_fade, None]
-    dxy = np.gradient(xy, axis=2, edge_order=2)
-    yaw = np.arctan2(dxy[..., 1], dxy[..., 0])
+    for ch, pos in enumerate((x, y)):
+        pos[:, :, :n_fade] += (ego[:, None, None, ch] - pos[:, :, :1]) * fade[None, None, :n_fade]
+    yaw = np.arctan2(np.gradient(y, axis=2, edge_order=2), np.gradient(x, axis=2, edge_order=2))
     jump = np.any(np.abs(np.diff(yaw, axis=-1)) >= np.pi, axis=(1, 2))
     if jump.any():  # unwrap is a no-op on the other rows
         yaw[jump] = np.unwrap(yaw[jump], axis=-1)
-    dstep = np.diff(xy, axis=2)
-    step = np.sqrt(dstep[..., 0] ** 2 + dstep[..., 1] ** 2)
+    step = np.sqrt(np.diff(x, axis=2) ** 2 + np.diff(y, axis=2) ** 2)
     stretch = np.concatenate([step, step[..., -1:]], -1) / ds
     stretch = np.maximum(stretch, 0.05)
     kappa = np.gradient(yaw, axis=-1, edge_order=2) / (ds * stretch)
     kappa = uniform_filter1d(kappa, size=max(cfg.curvature_window, 1), axis=-1, mode="nearest")
-    v_limit = frame.sample(s_path, "speed_limit")[:, None, :]
     v_curve = np.sqrt(cfg.lat_accel_max / np.maximum(np.abs(kappa), 1e-4))
     v_cap = np.minimum(np.minimum(v_limit, v_curve), vehicle.max_speed)
     envelope = speed_envelope(v_cap, ds, cfg.envelope_decel)
@@ -411,19 +440,18 @@ def _build_paths(
     qi = 2 * qj
     # The footprint's corners (front-left, rear-left, rear-right, front-right), (Q, P, 4).
     yaw_q = yaw[qb, :, qi]
-    hdx, hdy = np.cos(yaw_q), np.sin(yaw_q)
-    cxf = xy[qb, :, qi, 0] + vehicle.center_offset * hdx
-    cyf = xy[qb, :, qi, 1] + vehicle.center_offset * hdy
+    hdx, hdy = cos_sin(yaw_q)
+    cxf = x[qb, :, qi] + vehicle.center_offset * hdx
+    cyf = y[qb, :, qi] + vehicle.center_offset * hdy
     hl, hw = 0.5 * vehicle.length, 0.5 * vehicle.width
     c_lon = np.array([hl, -hl, -hl, hl])
     c_lat = np.array([hw, hw, -hw, -hw])
-    corners = np.stack(
-        [
-            cxf[..., None] + c_lon * hdx[..., None] - c_lat * hdy[..., None],
-            cyf[..., None] + c_lon * hdy[..., None] + c_lat * hdx[..., None],
-        ],
-        -1,
-    )  # (Q, P, 4, 2)
+    # (Q, P, 4, 2), x and y each contiguous (a view of (2, Q, P, 4)): faster to project.
+    corners = np.empty((2, *cxf.shape, 4))
+    for c in range(4):
+        corners[0, ..., c] = cxf + c_lon[c] * hdx - c_lat[c] * hdy
+        corners[1, ..., c] = cyf + c_lon[c] * hdy + c_lat[c] * hdx
+    corners = np.moveaxis(corners, 0, -1)
     lon = np.array([vehicle.front_offset, -vehicle.rear_overhang] * 2)[[0, 1, 1, 0]]
     s_guess = s_path[qb, qi][:, None, None] + lon
     q_rows = qb[:, None, None]
@@ -437,27 +465,21 @@ def _build_paths(
     else:
         left, right = frame.sample_fields(s_c, ("left_clearance", "right_clearance"), rows=q_rows)
         need_l = need_r = cfg.clearance_margin
-    p_count = xy.shape[1]
 
-    def _held(x_q: FloatArray) -> FloatArray:  # (Q, P) -> (B, P, Mc), held per scenario
-        x = np.zeros((len(v0), p_count, mc))
-        x[qb, :, qj] = x_q
-        last = x[np.arange(len(v0)), :, np.maximum(n_sub - 1, 0)]  # (B, P)
-        return np.where((np.arange(mc) >= n_sub[:, None])[:, None, :], last[..., None], x)
+    # (Q, P) -> (B, P, Mc), held per scenario beyond its last sample: the pairs are each
+    # scenario's first n_sub samples, in order.
+    held_at = (np.cumsum(n_sub) - n_sub)[:, None] + np.minimum(np.arange(mc), n_sub[:, None] - 1)
+
+    def _held(x_q: FloatArray) -> FloatArray:
+        return x_q[held_at].transpose(0, 2, 1)
 
     excess = _held(np.maximum(d_c - left, -d_c - right).max(-1))
     shortfall = _held(np.maximum(d_c + need_l - left, -d_c + need_r - right).max(-1))
 
-    def _expand(x: FloatArray) -> FloatArray:
-        x = np.repeat(x, 2, axis=-1)[..., :m]
-        if x.shape[-1] < m:
-            x = np.concatenate([x, np.repeat(x[..., -1:], m - x.shape[-1], -1)], -1)
-        return x
-
-    excess, shortfall = _expand(excess), _expand(shortfall)
     return _Paths(
         d=d,
-        xy=xy,
+        x=x,
+        y=y,
         yaw=yaw,
         kappa=kappa,
         stretch=stretch,
@@ -519,7 +541,6 @@ def _agents_in_frame(
     b, a = valid.shape
     mt = round(cfg.agent_horizon / cfg.agent_dt) + 1
     taus = cfg.agent_dt * np.arange(mt)
-    heading = np.stack([np.cos(yaw), np.sin(yaw)], -1)
     if a == 0:
         z = np.zeros((b, 0, mt))
         z2 = np.zeros((b, 0))
@@ -550,71 +571,103 @@ def _agents_in_frame(
     follower = near_now & (same_way | reverse | standing)
     v_d0 = speed * np.sin(rel0)
 
-    # Crossing / oncoming agents: constant velocity along their heading, each bin projected
-    # afresh (an agent on a road the route leaves projects nowhere useful until it comes
-    # near); only those agents, gathered into a flat list with their scenario row.
-    s_cart = np.repeat(s_now[..., None], mt, -1)
-    d_cart = np.repeat(d_now[..., None], mt, -1)
-    # Standing ones keep their projection now (the loop only runs over moving ones).
-    rows, cols = np.nonzero(valid & ~follower & (speed >= cfg.static_speed))
-    if rows.size:
-        c_xy, c_head, c_yaw = xy[rows, cols], heading[rows, cols], yaw[rows, cols]
-        dist_q = travel(speed[rows, cols][:, None], accel[rows, cols][:, None], taus)[0]
-        pos_q = c_xy[:, None, :] + c_head[:, None, :] * dist_q[..., None]  # (Q, Mt, 2)
-        # A fresh coarse search for every bin at once (used where the agent was far).
-        fresh = frame.nearest_s(
-            pos_q[:, 1:], s_min[rows], s_max[rows], stride=4 * stride, rows=rows
-        )  # (Q, Mt - 1)
-        # Every bin projected from its fresh seed at once (what the loop below takes where
-        # the agent was far from the route the bin before); the loop then only tracks the
-        # agents that were near.
-        q_rows = rows[:, None]
-        out_s, out_d = (np.empty((rows.size, mt)) for _ in range(2))
-        out_s[:, 1:], out_d[:, 1:] = frame.project(pos_q[:, 1:], fresh, iterations=3, rows=q_rows)
-        out_s[:, 0], out_d[:, 0] = s_now[rows, cols], d_now[rows, cols]
-        r_prev = rel0[rows, cols]
-        for k in range(1, mt):
-            # Near the route: track the previous projection along the route's direction.
-            # Far from it (on a road the route leaves), search afresh: it may come near.
-            near = np.flatnonzero(np.abs(out_d[:, k - 1]) <= cfg.follow_lateral)
-            if k > 1:
-                r_prev = wrap_angle(
-                    c_yaw[near] - frame.sample(out_s[near, k - 1], "yaw", rows=rows[near])
-                )
-            else:
-                r_prev = r_prev[near]
-            if near.size:
-                step = (dist_q[near, k] - dist_q[near, k - 1]) * np.cos(r_prev)
-                out_s[near, k], out_d[near, k] = frame.project(
-                    pos_q[near, k], out_s[near, k - 1] + step, iterations=3, rows=rows[near]
-                )
-        out_r = np.empty_like(out_s)
-        out_r[:, 0] = rel0[rows, cols]
-        out_r[:, 1:] = wrap_angle(c_yaw[:, None] - frame.sample(out_s[:, 1:], "yaw", rows=q_rows))
-        s_cart[rows, cols], d_cart[rows, cols] = out_s, out_d
-    # Followers: constant velocity (or braking) in the Frenet frame, following the road.
+    # Followers: constant velocity (or braking) in the Frenet frame, following the road;
+    # the others keep their projection now, but for the moving ones (crossing, below).
     dist, spd = travel(speed[..., None], accel[..., None], taus)  # (B, A, Mt)
     rel_f = np.where(reverse, np.pi, rel0)  # oncoming traffic keeps its lane
     s_fr = s_now[..., None] + dist * np.cos(rel_f)[..., None]
     drift = np.sin(rel_f)
     d_fr = d_now[..., None] + dist * drift[..., None]
     f3 = follower[..., None]
-    s = np.where(f3, s_fr, s_cart)
-    d = np.where(f3, d_fr, d_cart)
-    # Heading relative to the route per bin: constant but for the moving crossing agents.
+    s = np.where(f3, s_fr, s_now[..., None])
+    d = np.where(f3, d_fr, d_now[..., None])
+    # Heading relative to the route per bin: constant but for the moving crossing agents;
+    # box extents along / across the route and the speed along it.
     rel_const = np.where(follower, rel_f, rel0)
-    cos_rel = np.repeat(np.cos(rel_const)[..., None], mt, -1)
-    sin_rel = np.repeat(np.sin(rel_const)[..., None], mt, -1)
+    cos_c, sin_c = np.cos(rel_const), np.sin(rel_const)
+    c_abs, s_abs = np.abs(cos_c), np.abs(sin_c)
+    e_s = np.repeat((0.5 * (size[..., 0] * c_abs + size[..., 1] * s_abs))[..., None], mt, -1)
+    e_d = np.repeat((0.5 * (size[..., 0] * s_abs + size[..., 1] * c_abs))[..., None], mt, -1)
+    v_s = spd * cos_c[..., None]
+    # Crossing / oncoming agents: constant velocity along their heading, each bin projected
+    # afresh (an agent on a road the route leaves projects nowhere useful until it comes
+    # near); only those agents, gathered into a flat list with their scenario row.
+    # Standing ones keep their projection now (only the moving ones are predicted).
+    rows, cols = np.nonzero(valid & ~follower & (speed >= cfg.static_speed))
     if rows.size:
-        cos_rel[rows, cols], sin_rel[rows, cols] = np.cos(out_r), np.sin(out_r)
-    c_abs, s_abs = np.abs(cos_rel), np.abs(sin_rel)  # box extents along / across the route
-    e_s = 0.5 * (size[..., None, 0] * c_abs + size[..., None, 1] * s_abs)
-    e_d = 0.5 * (size[..., None, 0] * s_abs + size[..., None, 1] * c_abs)
-    v_s = spd * cos_rel
+        out_s, out_d, out_r = _predict_crossing(
+            frame, rows, xy[rows, cols], yaw[rows, cols], speed[rows, cols], accel[rows, cols],
+            s_now[rows, cols], d_now[rows, cols], rel0[rows, cols], s_min[rows], s_max[rows],
+            stride, cfg,
+        )  # fmt: skip
+        s[rows, cols], d[rows, cols] = out_s, out_d
+        cos_r, sin_r = cos_sin(out_r)
+        c_abs, s_abs = np.abs(cos_r), np.abs(sin_r)
+        length, width = size[rows, cols, 0][:, None], size[rows, cols, 1][:, None]
+        e_s[rows, cols] = 0.5 * (length * c_abs + width * s_abs)
+        e_d[rows, cols] = 0.5 * (length * s_abs + width * c_abs)
+        v_s[rows, cols] = spd[rows, cols] * cos_r
     valid = valid & (np.abs(d).min(-1) < cfg.agent_lateral_range)
     return _Agents(
         valid, kind, follower, size, xy, yaw, speed, s, d, e_s, e_d, v_s, v_d0, rel_f, accel, drift
     )
+
+
+def _predict_crossing(
+    frame: RouteFrame,
+    rows: np.ndarray,
+    xy: FloatArray,
+    yaw: FloatArray,
+    speed: FloatArray,
+    accel: FloatArray,
+    s_now: FloatArray,
+    d_now: FloatArray,
+    rel_now: FloatArray,
+    s_min: FloatArray,
+    s_max: FloatArray,
+    stride: int,
+    cfg: ExpertConfig,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Route-frame ``s, d`` and heading relative to the route (not wrapped: its cosine and
+    sine are what is used) ``(Q, Mt)`` of ``Q`` agents
+    (scenario ``rows``, now at ``xy``, ``yaw``, ...) moving at constant velocity (or their
+    braking) along their heading, per prediction bin."""
+    mt = round(cfg.agent_horizon / cfg.agent_dt) + 1
+    taus = cfg.agent_dt * np.arange(mt)
+    c_yaw = yaw
+    dist_q = travel(speed[:, None], accel[:, None], taus)[0]
+    # (Q, Mt, 2), x and y each contiguous (a view of (2, Q, Mt)): faster to project.
+    pos_q = np.empty((2, *dist_q.shape))
+    pos_q[0] = xy[:, 0, None] + np.cos(yaw)[:, None] * dist_q
+    pos_q[1] = xy[:, 1, None] + np.sin(yaw)[:, None] * dist_q
+    pos_q = np.moveaxis(pos_q, 0, -1)
+    # A fresh coarse search for every bin at once (used where the agent was far).
+    fresh = frame.nearest_s(pos_q[:, 1:], s_min, s_max, stride=4 * stride, rows=rows)
+    # Every bin projected from its fresh seed at once (what the loop below takes where
+    # the agent was far from the route the bin before); the loop then only tracks the
+    # agents that were near.
+    q_rows = rows[:, None]
+    out_s, out_d = (np.empty((rows.size, mt)) for _ in range(2))
+    out_s[:, 1:], out_d[:, 1:] = frame.project(pos_q[:, 1:], fresh, iterations=3, rows=q_rows)
+    out_s[:, 0], out_d[:, 0] = s_now, d_now
+    r_prev = rel_now
+    for k in range(1, mt):
+        # Near the route: track the previous projection along the route's direction.
+        # Far from it (on a road the route leaves), search afresh: it may come near.
+        near = np.flatnonzero(np.abs(out_d[:, k - 1]) <= cfg.follow_lateral)
+        if k > 1:  # (only its cosine is used: not wrapped)
+            r_prev = c_yaw[near] - frame.sample(out_s[near, k - 1], "yaw", rows=rows[near])
+        else:
+            r_prev = r_prev[near]
+        if near.size:
+            step = (dist_q[near, k] - dist_q[near, k - 1]) * np.cos(r_prev)
+            out_s[near, k], out_d[near, k] = frame.project(
+                pos_q[near, k], out_s[near, k - 1] + step, iterations=3, rows=rows[near]
+            )
+    out_r = np.empty_like(out_s)
+    out_r[:, 0] = rel_now
+    out_r[:, 1:] = c_yaw[:, None] - frame.sample(out_s[:, 1:], "yaw", rows=q_rows)
+    return out_s, out_d, out_r
 
 
 def travel(v0: FloatArray, accel: FloatArray, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -701,8 +754,6 @@ def _build_obstacles(
         reach = ((lo < d_hi) & (hi > d_lo)).any(-1)
         qb, qa = np.nonzero(ag.valid & reach)
     nq = qb.size
-    # Earliest arrival along each path under its speed envelope (curves included).
-    t_fast = fastest_arrival_times(v0[:, None], idm.a_max, paths.envelope, cfg.path_ds)
 
     def _pairs(qb: np.ndarray, qa: np.ndarray, follow: bool) -> tuple[FloatArray, ...]:
         """Obstacles ``(Q, P, Mt)`` (s, ahead, v, on) of the agents ``(qb, qa)`` (all
@@ -784,9 +835,14 @@ def _build_obstacles(
         has &= ~cross_ok | (t_in <= cfg.cross_commit_time)
         d_arrive = s_lo - s0q - front
         d_clear = s_hi - s0q + vehicle.rear_overhang
-        # Earliest arrival along each path under its speed envelope (curves included).
-        t_clear = _time_at_rows(t_fast, qb, d_clear, v_cap0, cfg.path_ds)
-        t_arrive = _time_at_rows(t_fast, qb, d_arrive, v_cap0, cfg.path_ds)
+        # Earliest arrival along each path under its speed envelope (curves included), for
+        # the scenarios with a crossing agent only.
+        rows_u, q_u = np.unique(qb, return_inverse=True)
+        t_fast = fastest_arrival_times(
+            v0[rows_u, None], idm.a_max, paths.envelope[rows_u], cfg.path_ds
+        )
+        t_clear = _time_at_rows(t_fast, q_u, d_clear, v_cap0[rows_u], cfg.path_ds)
+        t_arrive = _time_at_rows(t_fast, q_u, d_arrive, v_cap0[rows_u], cfg.path_ds)
         # Commit to going first when the gap is ample, or when it is still acceptable and
         # stopping before the zone would take more than comfortable braking.
         hard_stop = v0[qb][:, None] ** 2 > 2.0 * cfg.yield_decel * np.maximum(
@@ -863,8 +919,7 @@ def _build_obstacles(
             vru = ag.valid & np.isin(ag.kind, (AGENT_PEDESTRIAN, AGENT_BICYCLE))
             s_a, d_a = ag.s[..., 0], ag.d[..., 0]
             corr = half_w + max(abs(o) for o in cfg.lateral_offsets) + cfg.corridor_margin
-            left = frame.sample(s_a, "left_clearance")
-            right = frame.sample(s_a, "right_clearance")
+            left, right = frame.sample_fields(s_a, ("left_clearance", "right_clearance"))
             on_road = (d_a < left + 0.3) & (d_a > -right - 0.3)
             in_band = np.abs(d_a) < corr + cfg.crosswalk_lateral
             moving = ag.speed >= cfg.static_speed
@@ -1077,6 +1132,7 @@ def _score(
         short_c = np.zeros_like(paths.shortfall[:, :1])
     rel_short = paths.shortfall - short_c
     cum_short = np.maximum.accumulate(rel_short, -1)
+    i_end = np.minimum(i_end // 2, cum_excess.shape[-1] - 1)  # the 2nd samples' column
     ex = np.take_along_axis(cum_excess, i_end, -1)  # (B, P, F)
     sh = np.take_along_axis(cum_short, i_end, -1)
     ex0 = paths.excess[..., :1] - unavoidable[..., :1]
@@ -1129,105 +1185,15 @@ def _score(
 
     # Collisions and TTC against the nearest agents: a bounding-circle test on every pair,
     # the exact oriented-box test and the at-fault rules only on the few that pass it.
+    a = ag.valid.shape[1]
     collision_mult = np.ones((b, p_count, f_count))
     first_hit = np.full((b, p_count, f_count), np.inf)
     ttc_ok = np.ones((b, p_count, f_count), dtype=bool)
-    a = ag.valid.shape[1]
     if a:
-        sel, sel_ok = _collision_candidates(s0, paths, ag, inputs, vehicle, cfg)
-        kc = sel.shape[1]
-        nk = len(ks)
-        t_s = ks * DT  # (Ks,)
-        # Samples: contact at every scoring step, then the TTC projections (every
-        # ``ttc_every``-th step, each ``tau`` ahead): step index and tau per sample.
-        every = max(cfg.ttc_every, 1)
-        sub = np.arange(every - 1, nk, every)
-        taus = np.asarray(cfg.ttc_taus, dtype=np.float64)
-        smp_k = np.concatenate([np.arange(nk), np.repeat(sub, len(taus))])
-        smp_tau = np.concatenate([np.zeros(nk), np.tile(taus, len(sub))])
-        # Only the candidates near enough (a flat list of (row, slot) pairs).
-        cb, ck = np.nonzero(sel_ok)
-        ca = sel[cb, ck]
-        axy, ayaw = _agent_boxes_flat(frame, ag, cb, ca, t_s[smp_k] + smp_tau)  # (Qc, S, .)
-        acos, asin = np.cos(ayaw), np.sin(ayaw)
-        ahalf = 0.5 * ag.size[cb, ca] + np.array([0.0, cfg.passing_margin])  # (Qc, 2)
-        # Ego poses at the scoring steps, projected at constant velocity for TTC.
-        sig_k = sig_h[..., ks].reshape(b, p_count, -1)
-        exy = uniform_interp(paths.xy, ds, sig_k).reshape(b, p_count, f_count, nk, 2)
-        eyaw = uniform_interp(paths.yaw, ds, sig_k).reshape(b, p_count, f_count, nk)
-        ev = v_h[..., ks]  # (B, P, F, Ks)
-        hx, hy = np.cos(eyaw), np.sin(eyaw)
-        cx = exy[..., 0] + vehicle.center_offset * hx
-        cy = exy[..., 1] + vehicle.center_offset * hy
-        ahead = ev[..., smp_k] * smp_tau  # (B, P, F, S)
-        hx_s, hy_s = hx[..., smp_k], hy[..., smp_k]
-        ex_s = cx[..., smp_k] + ahead * hx_s
-        ey_s = cy[..., smp_k] + ahead * hy_s
-        ehalf = np.array([0.5 * vehicle.length, 0.5 * vehicle.width])
-        # Broadphase: the agent's bounding circle against the ego's box, first against a
-        # circle around the ego's box at every speed fraction (Qc, P, S), then per fraction.
-        r_a = np.hypot(ahalf[:, 0], ahalf[:, 1])  # (Qc,)
-        fs = range(f_count)
-        cmx = 0.5 * (_reduce(np.maximum, ex_s, fs) + _reduce(np.minimum, ex_s, fs))  # (B, P, S)
-        cmy = 0.5 * (_reduce(np.maximum, ey_s, fs) + _reduce(np.minimum, ey_s, fs))
-        spread = np.sqrt(
-            _reduce(
-                np.maximum,
-                (ex_s - cmx[:, :, None]) ** 2 + (ey_s - cmy[:, :, None]) ** 2,
-                fs,
-            )
+        collision_mult, first_hit, ttc_ok = _collisions(
+            frame, s0, paths, ag, inputs, sig_h, v_h, ks, vehicle, cfg
         )
-        reach_c = spread + float(np.hypot(ehalf[0], ehalf[1])) + 1e-6
-        gx = axy[:, None, :, 0] - cmx[cb]  # (Qc, P, S)
-        gy = axy[:, None, :, 1] - cmy[cb]
-        lim_c = reach_c[cb] + r_a[:, None, None]
-        q0, p0, s0_ = np.nonzero(gx * gx + gy * gy < lim_c * lim_c)
-        b0 = cb[q0]
-        ex_t, ey_t = ex_s[b0, p0, :, s0_], ey_s[b0, p0, :, s0_]  # (T, F)
-        hx_t, hy_t = hx_s[b0, p0, :, s0_], hy_s[b0, p0, :, s0_]
-        dx = axy[q0, s0_, 0][:, None] - ex_t
-        dy = axy[q0, s0_, 1][:, None] - ey_t
-        r_t = r_a[q0][:, None]
-        near = np.abs(dx * hx_t + dy * hy_t) < ehalf[0] + r_t
-        near &= np.abs(dy * hx_t - dx * hy_t) < ehalf[1] + r_t
-        ti_, fi = np.nonzero(near)
-        qi, pi, si = q0[ti_], p0[ti_], s0_[ti_]
-        if qi.size:
-            bi, ki = cb[qi], ck[qi]
-            ti = smp_k[si]
-            hit = _obb_overlap_dirs(
-                np.stack([ex_s[bi, pi, fi, si], ey_s[bi, pi, fi, si]], -1),
-                hx[bi, pi, fi, ti],
-                hy[bi, pi, fi, ti],
-                ehalf,
-                axy[qi, si],
-                acos[qi, si],
-                asin[qi, si],
-                ahalf[qi],
-            )
-            bi, qi, pi, fi, ki, si, ti = (x[hit] for x in (bi, qi, pi, fi, ki, si, ti))
-            # nuPlan's rules: no fault while stopped, none for a hit from behind (the agent
-            # more than 150 deg off the ego's heading, seen from the ego's centre, now).
-            rx = axy[qi, ti, 0] - cx[bi, pi, fi, ti]  # sample ti = contact at step ti
-            ry = axy[qi, ti, 1] - cy[bi, pi, fi, ti]
-            along = rx * hx[bi, pi, fi, ti] + ry * hy[bi, pi, fi, ti]
-            behind = along < -np.cos(np.deg2rad(30.0)) * np.hypot(rx, ry)
-            fault = (ev[bi, pi, fi, ti] > 0.05) & ~behind
-            # Each agent's collision is judged at its first contact (as nuPlan counts each
-            # track once): a car that rear-ends the bus stays not at fault even once its
-            # constant-velocity forecast has driven through the bus.
-            contact = si < nk
-            first = np.full((b, p_count, f_count, kc), nk)
-            np.minimum.at(first, (bi[contact], pi[contact], fi[contact], ki[contact]), ti[contact])
-            col = fault & contact & (ti == first[bi, pi, fi, ki])
-            ttc = fault & ~contact & (ti <= first[bi, pi, fi, ki])
-            collided = np.zeros((b, p_count, f_count), dtype=bool)
-            collided[bi[col], pi[col], fi[col]] = True
-            # nuPlan tolerates one hit static object (x 0.5); the expert tolerates none.
-            collision_mult = np.where(collided, 0.0, 1.0)
-            np.minimum.at(first_hit, (bi[col], pi[col], fi[col]), t_s[ti[col]])
-            ttc_ok[bi[ttc], pi[ttc], fi[ttc]] = False
-        ttc_ok &= collision_mult > 0
+    ttc_ok &= collision_mult > 0
 
     multiplier = collision_mult * drivable * feasible
     w = cfg.weights
@@ -1254,6 +1220,162 @@ def _score(
         "clearance": margin_score,
     }
     return score, multiplier, progress, fallback, terms
+
+
+def _collisions(
+    frame: RouteFrame,
+    s0: FloatArray,
+    paths: _Paths,
+    ag: _Agents,
+    inputs: PlannerInput,
+    sig_h: FloatArray,
+    v_h: FloatArray,
+    ks: np.ndarray,
+    vehicle: VehicleParams,
+    cfg: ExpertConfig,
+) -> tuple[FloatArray, FloatArray, np.ndarray]:
+    """At-fault collisions ``(B, P, F)`` (multiplier), the time of the first one (inf if
+    none) and the TTC term against the nearest agents, at the scoring steps ``ks``."""
+    b, p_count, f_count, _ = sig_h.shape
+    ds = cfg.path_ds
+    collision_mult = np.ones((b, p_count, f_count))
+    first_hit = np.full((b, p_count, f_count), np.inf)
+    ttc_ok = np.ones((b, p_count, f_count), dtype=bool)
+    sel, sel_ok = _collision_candidates(s0, paths, ag, inputs, vehicle, cfg)
+    kc = sel.shape[1]
+    nk = len(ks)
+    t_s = ks * DT  # (Ks,)
+    # Samples: contact at every scoring step, then the TTC projections (every
+    # ``ttc_every``-th step, each ``tau`` ahead): step index and tau per sample.
+    every = max(cfg.ttc_every, 1)
+    sub = np.arange(every - 1, nk, every)
+    taus = np.asarray(cfg.ttc_taus, dtype=np.float64)
+    smp_k = np.concatenate([np.arange(nk), np.repeat(sub, len(taus))])
+    smp_tau = np.concatenate([np.zeros(nk), np.tile(taus, len(sub))])
+    # Only the candidates near enough (a flat list of (row, slot) pairs).
+    cb, ck = np.nonzero(sel_ok)
+    ca = sel[cb, ck]
+    axy, ayaw = _agent_boxes_flat(frame, ag, cb, ca, t_s[smp_k] + smp_tau)  # (Qc, S, .)
+    acos, asin = cos_sin(ayaw)
+    ahalf = 0.5 * ag.size[cb, ca] + np.array([0.0, cfg.passing_margin])  # (Qc, 2)
+    # Ego poses (rear axle) at the scoring steps, flat over (B, P, F, Ks).
+    sig_k = sig_h[..., ks]  # (B, P, F, Ks)
+    ex0, ey0, eyaw = (
+        v.reshape(b, p_count, f_count, nk)
+        for v in uniform_interp_many(
+            (paths.x, paths.y, paths.yaw), ds, sig_k.reshape(b, p_count, -1)
+        )
+    )
+    ev = v_h[..., ks]  # (B, P, F, Ks)
+    ehalf = np.array([0.5 * vehicle.length, 0.5 * vehicle.width])
+    # Broadphase: the agent's bounding circle against a circle around the ego's box at
+    # every speed fraction of a sample (Qc, P, S), then per fraction, then the exact
+    # test, on ever fewer pairs. The circle of a step: centred between the fractions'
+    # rear axles plus the centre offset along a reference heading (the middle fraction's),
+    # wide enough for the axles' spread, the fractions' headings' deviation from it
+    # (|h_f - h_ref| <= |yaw_f - yaw_ref|) and the half diagonal; a TTC sample moves it by
+    # tau * (mean speed) along the reference heading and widens it by tau * (the speeds'
+    # spread + mean speed * heading deviation).
+    r_a = np.hypot(ahalf[:, 0], ahalf[:, 1])  # (Qc,)
+    fs = range(f_count)
+    cmx = 0.5 * (_reduce(np.maximum, ex0, fs) + _reduce(np.minimum, ex0, fs))  # (B, P, Ks)
+    cmy = 0.5 * (_reduce(np.maximum, ey0, fs) + _reduce(np.minimum, ey0, fs))
+    spread = np.sqrt(
+        _reduce(
+            np.maximum,
+            (ex0 - cmx[:, :, None]) ** 2 + (ey0 - cmy[:, :, None]) ** 2,
+            fs,
+        )
+    )
+    yaw_ref = eyaw[:, :, f_count // 2]
+    dev = _reduce(np.maximum, np.abs(eyaw - yaw_ref[:, :, None]), fs)  # (B, P, Ks)
+    hxr, hyr = cos_sin(yaw_ref)
+    v_hi, v_lo = _reduce(np.maximum, ev, fs), _reduce(np.minimum, ev, fs)
+    v_mid = 0.5 * (v_hi + v_lo)
+    co = vehicle.center_offset
+    box_r = spread + abs(co) * dev + float(np.hypot(ehalf[0], ehalf[1])) + 1e-6
+    tau_v = v_mid[..., smp_k] * smp_tau  # (B, P, S)
+    ccx = (cmx + co * hxr)[..., smp_k] + tau_v * hxr[..., smp_k]
+    ccy = (cmy + co * hyr)[..., smp_k] + tau_v * hyr[..., smp_k]
+    reach_c = box_r[..., smp_k] + smp_tau * (v_hi - v_mid + v_mid * dev)[..., smp_k]
+    reach_c = reach_c * (1.0 + 1e-9) + 1e-6
+    gx = axy[:, None, :, 0] - ccx[cb]  # (Qc, P, S)
+    gy = axy[:, None, :, 1] - ccy[cb]
+    lim_c = reach_c[cb] + r_a[:, None, None]
+    q0, p0, s0_ = np.nonzero(gx * gx + gy * gy < lim_c * lim_c)
+    b0, k0 = cb[q0], smp_k[s0_]
+    # The pairs left, every fraction (T, F): first a circle around the rear axle wide
+    # enough for the box (centre offset, half diagonal) and its TTC projection; then, on the
+    # (sample, fraction) pairs left, a flat list: heading, box centre (at the step, for the
+    # fault rules) and its projection (at the sample), the box-aligned test and the exact
+    # one.
+    flat_k = ((b0 * p_count + p0)[:, None] * f_count + np.arange(f_count)) * nk + k0[:, None]
+    ev_t = ev.reshape(-1)[flat_k]
+    tau_t = smp_tau[s0_]
+    ax_t, ay_t = axy[q0, s0_, 0], axy[q0, s0_, 1]
+    r_t = r_a[q0]
+    reach_t = (r_t + (abs(vehicle.center_offset) + float(np.hypot(ehalf[0], ehalf[1])) + 1e-6))[
+        :, None
+    ] + tau_t[:, None] * ev_t
+    dx = ax_t[:, None] - ex0.reshape(-1)[flat_k]
+    dy = ay_t[:, None] - ey0.reshape(-1)[flat_k]
+    tt, fi = np.nonzero(dx * dx + dy * dy < reach_t * reach_t * (1.0 + 1e-9))
+    fk = flat_k[tt, fi]
+    yaw_t = eyaw.reshape(-1)[fk]
+    hx_f, hy_f = cos_sin(yaw_t)
+    cx_f = ex0.reshape(-1)[fk] + vehicle.center_offset * hx_f  # at the step (contact)
+    cy_f = ey0.reshape(-1)[fk] + vehicle.center_offset * hy_f
+    ev_f = ev_t[tt, fi]
+    ahead_f = ev_f * tau_t[tt]
+    ex_f = cx_f + ahead_f * hx_f  # at the sample (projected for TTC)
+    ey_f = cy_f + ahead_f * hy_f
+    dx = ax_t[tt] - ex_f
+    dy = ay_t[tt] - ey_f
+    r_f = r_t[tt]
+    near = np.abs(dx * hx_f + dy * hy_f) < ehalf[0] + r_f
+    near &= np.abs(dy * hx_f - dx * hy_f) < ehalf[1] + r_f
+    tf = np.flatnonzero(near)  # into the flat pairs
+    if tf.size:
+        tt, fi = tt[tf], fi[tf]
+        qi, pi, si = q0[tt], p0[tt], s0_[tt]
+        n_s = axy.shape[1]
+        ax_f, ay_f = axy[..., 0].ravel(), axy[..., 1].ravel()  # (Qc * S,)
+        qs = qi * n_s + si
+        hit = _obb_overlap_parts(
+            ex_f[tf], ey_f[tf], hx_f[tf], hy_f[tf], ehalf[0], ehalf[1],
+            ax_f[qs], ay_f[qs], acos.reshape(-1)[qs], asin.reshape(-1)[qs],
+            ahalf[:, 0][qi], ahalf[:, 1][qi],
+        )  # fmt: skip
+        keep = np.flatnonzero(hit)
+        tf, qi, pi, si, fi = (x[keep] for x in (tf, qi, pi, si, fi))
+        bi, ki = cb[qi], ck[qi]
+        ti = smp_k[si]
+        # nuPlan's rules: no fault while stopped, none for a hit from behind (the agent
+        # more than 150 deg off the ego's heading, seen from the ego's centre, now).
+        qt = qi * n_s + ti  # sample ti = contact at step ti
+        rx = ax_f[qt] - cx_f[tf]
+        ry = ay_f[qt] - cy_f[tf]
+        along = rx * hx_f[tf] + ry * hy_f[tf]
+        behind = along < -np.cos(np.deg2rad(30.0)) * np.hypot(rx, ry)
+        fault = (ev_f[tf] > 0.05) & ~behind
+        # Each agent's collision is judged at its first contact (as nuPlan counts each
+        # track once): a car that rear-ends the bus stays not at fault even once its
+        # constant-velocity forecast has driven through the bus.
+        contact = si < nk
+        key = (bi * p_count + pi) * f_count + fi  # into (B, P, F)
+        key_k = key * kc + ki
+        first = np.full(b * p_count * f_count * kc, nk)
+        np.minimum.at(first, key_k[contact], ti[contact])
+        first_k = first[key_k]
+        col = fault & contact & (ti == first_k)
+        ttc = fault & ~contact & (ti <= first_k)
+        collided = np.zeros(b * p_count * f_count, dtype=bool)
+        collided[key[col]] = True
+        # nuPlan tolerates one hit static object (x 0.5); the expert tolerates none.
+        collision_mult = np.where(collided, 0.0, 1.0).reshape(b, p_count, f_count)
+        np.minimum.at(first_hit.reshape(-1), key[col], t_s[ti[col]])
+        ttc_ok.reshape(-1)[key[ttc]] = False
+    return collision_mult, first_hit, ttc_ok
 
 
 def _reduce(op: np.ufunc, x: FloatArray, index: range) -> FloatArray:
@@ -1330,20 +1452,9 @@ def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> Exp
     ego = np.asarray(inputs.ego, dtype=np.float64)
     ego = np.where(np.isfinite(ego), ego, 0.0)
     b = ego.shape[0]
-    guard = _guardrail_flags(inputs)
-    frame = RouteFrame.from_arrays(
-        np.asarray(inputs.ref_xy, dtype=np.float64),
-        np.asarray(inputs.ref_yaw, dtype=np.float64),
-        np.asarray(inputs.ref_s, dtype=np.float64),
-        np.asarray(inputs.ref_speed_limit, dtype=np.float64),
-        np.asarray(inputs.ref_left_clearance, dtype=np.float64),
-        np.asarray(inputs.ref_right_clearance, dtype=np.float64),
-        np.asarray(inputs.ref_valid, dtype=bool),
-        ego,
-        extra=guard,
-    )
+    frame = _route_frame(inputs, ego)
     s0, d0 = frame.project_ego(ego)
-    paths = _build_paths(frame, ego, s0, d0, vehicle, cfg, guard is not None)
+    paths = _build_paths(frame, ego, s0, d0, vehicle, cfg, True)
     ag = _agents_in_frame(inputs, frame, s0, cfg)
     obs = _build_obstacles(inputs, frame, s0, paths, ag, vehicle, cfg)
 
@@ -1353,14 +1464,13 @@ def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> Exp
     v0 = np.maximum(ego[:, EGO_V], 0.0)
     a0 = np.clip(ego[:, EGO_A], -vehicle.max_decel, vehicle.max_accel)
     shape = (b, p_count, f_count)
-    v_des = fr[None, None, :, None] * paths.envelope[:, :, None, :]  # (B, P, F, M)
     # The proposals are simulated only over the scoring horizon; the chosen one (below)
     # is then continued to the full 8 s (IDM is causal: the same as simulating all 8 s).
     n_h = round(cfg.score_horizon / DT)
     run = IDMRollout(
         v0=np.broadcast_to(v0[:, None, None], shape),
         a0=np.broadcast_to(a0[:, None, None], shape),
-        v_desired=v_des,
+        v_desired=paths.envelope[:, :, None, :],  # x the speed fraction of each row
         ds=cfg.path_ds,
         obstacle_s=obs.s[:, :, None],
         obstacle_ahead_s=obs.ahead[:, :, None],
@@ -1372,6 +1482,8 @@ def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> Exp
         dt=DT,
         front_offset=vehicle.front_offset,
         stretch=paths.stretch[:, :, None, :],
+        v_scale=fr[None, None, :],
+        record_gaps=False,
     )
     run.advance(n_h)
     prof = run.profile()
@@ -1427,11 +1539,12 @@ def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> Exp
         sig[sel] = stop.sigma[sel, p_idx[sel], 0]
         spd[sel] = stop.v[sel, p_idx[sel], 0]
         acc[sel] = stop.a[sel, p_idx[sel], 0]
-    pxy = paths.xy[rows, p_idx]  # (B, M, 2)
-    pyaw = paths.yaw[rows, p_idx]
-    xy = uniform_interp(pxy, cfg.path_ds, sig[:, 1:])
-    yaw = uniform_interp(pyaw, cfg.path_ds, sig[:, 1:])
-    poses = np.concatenate([xy, wrap_angle(yaw)[..., None]], -1)
+    px, py, pyaw = uniform_interp_many(
+        (paths.x[rows, p_idx], paths.y[rows, p_idx], paths.yaw[rows, p_idx]),
+        cfg.path_ds,
+        sig[:, 1:],
+    )
+    poses = np.stack([px, py, wrap_angle(pyaw)], -1)
     return ExpertPlan(
         poses=poses,
         speed=spd,
@@ -1458,6 +1571,48 @@ def _guardrail_flags(inputs: PlannerInput) -> tuple[FloatArray, FloatArray]:
         np.asarray(inputs.ref_guardrail_left, dtype=np.float64),
         np.asarray(inputs.ref_guardrail_right, dtype=np.float64),
     )
+
+
+_ROUTE_FIELDS = (
+    "ref_xy",
+    "ref_yaw",
+    "ref_s",
+    "ref_speed_limit",
+    "ref_left_clearance",
+    "ref_right_clearance",
+    "ref_valid",
+    "ref_guardrail_left",
+    "ref_guardrail_right",
+)
+# The route reference of a batch does not change during a rollout: its cleaned frame (and
+# the frame's lookup tables, built on first use) is kept for the next call. An entry is
+# used only when every route array equals the one it was built from (a copy is kept, so
+# arrays changed in place are noticed); a few entries, most recent last.
+_FRAME_CACHE: list[tuple[tuple[np.ndarray, ...], RouteFrame]] = []
+_FRAME_CACHE_SIZE = 2
+
+
+def _route_frame(inputs: PlannerInput, ego: FloatArray) -> RouteFrame:
+    """``RouteFrame`` of ``inputs``' route reference, from the cache when it is the same."""
+    arrays = tuple(np.asarray(getattr(inputs, name)) for name in _ROUTE_FIELDS)
+    for i, (key, frame) in enumerate(_FRAME_CACHE):
+        if all(
+            a.shape == k.shape and a.dtype == k.dtype and np.array_equal(a, k)
+            for a, k in zip(arrays, key, strict=True)
+        ):
+            if i != len(_FRAME_CACHE) - 1:
+                _FRAME_CACHE.append(_FRAME_CACHE.pop(i))
+            return frame
+    frame = RouteFrame.from_arrays(
+        *(np.asarray(x, dtype=np.float64) for x in arrays[:6]),
+        np.asarray(arrays[6], dtype=bool),
+        ego,
+        extra=_guardrail_flags(inputs),
+    )
+    if not frame.fallback.any():  # fallback rows depend on the ego's pose: not kept
+        _FRAME_CACHE.append((tuple(np.array(a, copy=True) for a in arrays), frame))
+        del _FRAME_CACHE[:-_FRAME_CACHE_SIZE]
+    return frame
 
 
 class ExpertPlanner(Planner):

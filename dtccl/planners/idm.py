@@ -176,8 +176,8 @@ class IDMProfile:
     sigma: FloatArray
     v: FloatArray
     a: FloatArray
-    gap: FloatArray
-    closing: FloatArray
+    gap: FloatArray | None
+    closing: FloatArray | None
 
 
 def plan_idm_profile(
@@ -229,6 +229,11 @@ class IDMRollout:
     ``idx`` (e.g. the proposal a planner chose after scoring the first seconds) with their
     state and history; ``profile()`` returns the ``IDMProfile`` simulated so far (rows in
     the leading shape, or flat ``(R', ...)`` after ``subset``).
+
+    ``v_scale (...)``: optional per-row factor on ``v_desired`` (speed fractions of one
+    envelope: the desired speed is ``v_scale * v_desired``, exactly as if multiplied out, but
+    ``v_desired`` and ``stretch`` stay one copy per group of rows that share them).
+    ``record_gaps=False`` skips the ``gap`` / ``closing`` history (``profile`` gives None).
     """
 
     def __init__(
@@ -247,13 +252,18 @@ class IDMRollout:
         dt: float,
         front_offset: float,
         stretch: FloatArray | None = None,
+        v_scale: FloatArray | None = None,
+        record_gaps: bool = True,
     ) -> None:
         v0 = np.asarray(v0, dtype=np.float64)
         lead = np.broadcast_shapes(v0.shape, np.shape(a0))
+        if v_scale is not None:
+            lead = np.broadcast_shapes(lead, np.shape(v_scale))
         r = int(np.prod(lead, dtype=np.int64))
         self.lead = lead
         self.params, self.dt, self.ds, self.front = params, dt, ds, front_offset
         self.obstacle_dt, self.steps = obstacle_dt, steps
+        self.record_gaps = record_gaps
         j_count, mt = obstacle_s.shape[-2:]
         # Rows that share their obstacles (trailing leading axes where every obstacle array
         # has size 1, e.g. the speed fractions of one path) keep one copy: groups G x F.
@@ -293,10 +303,27 @@ class IDMRollout:
         self.o_s, self.o_ahead = _bins(obstacle_s), _bins(obstacle_ahead_s)
         self.o_v, self.o_on = _bins(obstacle_v), _bins(obstacle_on)
         self.m_samples = m = v_desired.shape[-1]
-        self.v_des = np.ascontiguousarray(np.broadcast_to(v_desired, (*lead, m)).reshape(r, m))
-        self.jac = None
+        rows = np.arange(r)
+
+        def _per_sample(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """``(..., M)`` -> its rows ``(R_x, M)`` and each row's offset into them: one row
+            per group where ``x`` is the same for all rows of a group, else one per row."""
+            x = np.asarray(x, dtype=np.float64)
+            shape = (1,) * (len(lead) + 1 - x.ndim) + x.shape
+            if all(n == 1 for n in shape[len(outer) : len(lead)]):
+                x = np.broadcast_to(x.reshape(shape[: len(outer)] + (m,)), (*outer, m))
+                return np.ascontiguousarray(x.reshape(g, m)), (rows // self.fan) * m
+            return np.ascontiguousarray(np.broadcast_to(x, (*lead, m)).reshape(r, m)), rows * m
+
+        self.v_des, self.v_base = _per_sample(v_desired)
+        self.v_scale = None
+        if v_scale is not None:
+            self.v_scale = np.ascontiguousarray(
+                np.broadcast_to(np.asarray(v_scale, dtype=np.float64), lead).reshape(r)
+            )
+        self.jac = self.j_base = None
         if stretch is not None:
-            self.jac = np.ascontiguousarray(np.broadcast_to(stretch, (*lead, m)).reshape(r, m))
+            self.jac, self.j_base = _per_sample(stretch)
         self.k = 0
         self.sigma = np.zeros(r)
         self.v = np.maximum(np.broadcast_to(v0, lead).reshape(r), 0.0)
@@ -307,21 +334,31 @@ class IDMRollout:
 
     def subset(self, idx: np.ndarray) -> IDMRollout:
         """A copy that continues only the flat rows ``idx (R',)``."""
+        idx = np.asarray(idx)
         new = object.__new__(IDMRollout)
         new.__dict__.update(self.__dict__)
         new.lead = (len(idx),)
         new.fan = 1
-        grp = np.asarray(idx) // self.fan
+        grp = idx // self.fan
         new.o_s, new.o_ahead = self.o_s[:, grp], self.o_ahead[:, grp]
         new.o_v, new.o_on = self.o_v[:, grp], self.o_on[:, grp]
-        new.v_des = self.v_des[idx]
-        new.jac = None if self.jac is None else self.jac[idx]
+        m = self.m_samples
+        rows_m = np.arange(len(idx)) * m
+        new.v_des, new.v_base = self.v_des[self.v_base[idx] // m], rows_m
+        new.v_scale = None
+        if self.v_scale is not None:  # one row each now: scaled once (the same products)
+            new.v_des = self.v_scale[idx, None] * new.v_des
+        if self.jac is not None:
+            new.jac, new.j_base = self.jac[self.j_base[idx] // m], rows_m
+
+        def _rows(hist: list[np.ndarray]) -> list[np.ndarray]:
+            return list(np.stack(hist)[:, idx]) if hist else []
+
         new.sigma, new.v, new.a = self.sigma[idx], self.v[idx], self.a[idx]
-        new.hist_s = [x[idx] for x in self.hist_s]
-        new.hist_v = [x[idx] for x in self.hist_v]
-        new.hist_a = [x[idx] for x in self.hist_a]
-        new.gaps = [x[idx] for x in self.gaps]
-        new.closes = [x[idx] for x in self.closes]
+        new.hist_s, new.hist_v, new.hist_a = (
+            _rows(h) for h in (self.hist_s, self.hist_v, self.hist_a)
+        )
+        new.gaps, new.closes = _rows(self.gaps), _rows(self.closes)
         return new
 
     def advance(self, count: int) -> None:
@@ -331,60 +368,81 @@ class IDMRollout:
         m_samples = self.m_samples
         mt = self.o_s.shape[0]
         inv_ds = 1.0 / self.ds
-        base = np.arange(r) * m_samples
+        base = self.v_base
+        scale = self.v_scale
         v_des_f = self.v_des.ravel()
         jac_f = None if self.jac is None else self.jac.ravel()
+        same_base = self.j_base is not None and np.array_equal(self.j_base, base)
         sigma, v, a_prev = self.sigma, self.v, self.a
         up = p.jerk_up * dt
         rr = np.arange(r)
-        grp = (rr // self.fan) * self.o_s.shape[2]
+        g_count, j_count = self.o_s.shape[1:]
+        grp = (rr // self.fan) * j_count
+        flat_j = rr * j_count
+        # Per bin: the change to the next bin (the obstacles move linearly in between).
+        o_s_step = self.o_s[1:] - self.o_s[:-1]
+        o_a_step = self.o_ahead[1:] - self.o_ahead[:-1]
+        down_normal, down_emergency = p.jerk_down * dt, p.jerk_emergency * dt
         for k in range(self.k, min(self.k + count, self.steps)):
             u = k * dt / self.obstacle_dt
             m = min(int(np.floor(u + 1e-9)), mt - 1)
             m1 = min(m + 1, mt - 1)
             w = min(max(u - m, 0.0), 1.0) if m1 > m else 0.0
             o_s_m, o_a_m = self.o_s[m], self.o_ahead[m]
-            o_s = o_s_m + w * (self.o_s[m1] - o_s_m) if w else o_s_m
-            o_ahead = o_a_m + w * (self.o_ahead[m1] - o_a_m) if w else o_a_m
+            o_s = o_s_m + w * o_s_step[m] if w else o_s_m
+            o_ahead = o_a_m + w * o_a_step[m] if w else o_a_m
             # Per-sample lookups at the current position (uniform grid).
             x = sigma * inv_ds
             i = np.minimum(x.astype(np.int64), m_samples - 2)
             f = x - i
             gi = base + i
+            gi1 = gi + 1
             lo = v_des_f[gi]
-            v_des = lo + f * (v_des_f[gi + 1] - lo)
+            hi = v_des_f[gi1]
+            if scale is not None:
+                lo, hi = scale * lo, scale * hi
+            v_des = lo + f * (hi - lo)
             if p.speed_preview > 0:  # IDM lags a falling desired speed: aim a little ahead
                 xa = np.minimum((sigma + v * p.speed_preview) * inv_ds, m_samples - 1.0)
                 ia = np.minimum(xa.astype(np.int64), m_samples - 2)
                 ga = base + ia
                 lo_a = v_des_f[ga]
-                v_des = np.minimum(v_des, lo_a + (xa - ia) * (v_des_f[ga + 1] - lo_a))
+                hi_a = v_des_f[ga + 1]
+                if scale is not None:
+                    lo_a, hi_a = scale * lo_a, scale * hi_a
+                v_des = np.minimum(v_des, lo_a + (xa - ia) * (hi_a - lo_a))
             if jac_f is None:
                 jac = 1.0
             else:
-                lo_j = jac_f[gi]
-                jac = lo_j + f * (jac_f[gi + 1] - lo_j)
-            g_count, j_count = o_s.shape
+                if same_base:
+                    lo_j, hi_j = jac_f[gi], jac_f[gi1]
+                else:
+                    gj = self.j_base + i
+                    lo_j, hi_j = jac_f[gj], jac_f[gj + 1]
+                jac = lo_j + f * (hi_j - lo_j)
+            # The nearest present obstacle ahead of the rear axle (the nearest in arc length
+            # is the nearest in path length: the stretch is common to all of a row's).
             sig_c = sigma.reshape(g_count, -1, 1)  # (G, F, 1)
-            on = self.o_on[m][:, None, :] & (o_ahead[:, None, :] > sig_c)
-            gap_all = np.where(on, (o_s[:, None, :] - sig_c) * np.reshape(jac, sig_c.shape), np.inf)
-            j = np.argmin(gap_all, axis=-1).reshape(r)
-            gap = gap_all.reshape(-1)[rr * j_count + j] - self.front
+            ahead = np.where(self.o_on[m], o_ahead, -np.inf)[:, None, :] > sig_c
+            cand = np.where(ahead, o_s[:, None, :], np.inf)
+            j = np.argmin(cand, axis=-1).reshape(r)
+            gap = (cand.reshape(-1)[flat_j + j] - sigma) * jac - self.front
             has = np.isfinite(gap)
             v_lead = np.where(has, self.o_v[m].reshape(-1)[grp + j], 0.0)
-            a_idm = idm_acceleration(v, v_des, np.where(has, gap, 1e6), v_lead, has, p)
+            a_idm = _idm_acceleration_rows(v, v_des, gap, v_lead, has, p)
             emergency = a_idm < -p.decel_limit
             # Normal braking: no harder than decel_limit, exponential in the last metres of a
             # stop (no jerk spike at standstill); emergencies keep IDM's value.
             soft = np.maximum(a_idm, np.maximum(-p.decel_limit, -(v / p.stop_tau) - 0.05))
             a_cmd = np.where(emergency, a_idm, soft)
-            down = np.where(emergency, p.jerk_emergency, p.jerk_down) * dt
+            down = np.where(emergency, down_emergency, down_normal)
             a_cmd = np.minimum(np.maximum(a_cmd, a_prev - down), a_prev + up)
             v_new = np.maximum(v + a_cmd * dt, 0.0)
             a_prev = (v_new - v) / dt
             sigma = sigma + 0.5 * (v + v_new) * dt / jac
-            self.gaps.append(gap)
-            self.closes.append(np.where(has, v - v_lead, 0.0))
+            if self.record_gaps:
+                self.gaps.append(gap)
+                self.closes.append(np.where(has, v - v_lead, 0.0))
             v = v_new
             self.hist_s.append(sigma)
             self.hist_v.append(v)
@@ -406,9 +464,48 @@ class IDMRollout:
             sigma=_out(self.hist_s),
             v=_out(self.hist_v),
             a=_out(self.hist_a),
-            gap=_out(self.gaps),
-            closing=_out(self.closes),
+            gap=_out(self.gaps) if self.record_gaps else None,
+            closing=_out(self.closes) if self.record_gaps else None,
         )
+
+
+def _idm_acceleration_rows(
+    v: FloatArray,
+    v_desired: FloatArray,
+    gap: FloatArray,
+    v_lead: FloatArray,
+    has_lead: np.ndarray,
+    params: IDMParams,
+) -> FloatArray:
+    """``idm_acceleration`` for 1-D arrays of equal length, the same values: the kinematic
+    relief is evaluated only where it can apply (a leader, braking beyond ``b_comf``).
+    ``gap`` must be inf where there is no leader (the interaction term is then exactly
+    zero), ``v >= 0``."""
+    p = params
+    if p.kinematic_margin <= 0 or p.delta != 4.0:
+        return idm_acceleration(v, v_desired, gap, v_lead, has_lead, p)
+    ratio = v / np.maximum(v_desired, 0.1)  # v >= 0 here
+    ratio = ratio * ratio
+    power = ratio * ratio
+    free = np.maximum(p.a_max * (1.0 - power), -p.b_comf)
+    dv = v - v_lead
+    s_star = p.min_gap + np.maximum(
+        0.0, v * p.headway + v * dv / (2.0 * np.sqrt(p.a_max * p.b_comf))
+    )
+    q = s_star / np.maximum(gap, 0.1)  # 0 without a leader (gap inf)
+    acc = free - p.a_max * (q * q)
+    idx = np.flatnonzero(has_lead & (acc < -p.b_comf) & (gap > p.min_gap))
+    if idx.size:
+        gap_i, v_lead_i, acc_i = gap[idx], v_lead[idx], acc[idx]
+        closing = np.maximum(dv[idx], 0.0)
+        a_need = -p.kinematic_margin * closing**2 / (2.0 * np.maximum(gap_i - p.min_gap, 1e-3))
+        target = p.min_gap + np.maximum(v_lead_i, 0.0) * p.headway * p.kinematic_headway
+        short = (target - gap_i) / np.maximum(target, 1e-3)
+        a_head = -p.b_comf * np.minimum(np.maximum(short, 0.0), 1.0)
+        a_req = np.minimum(a_need, a_head)
+        relief = a_req > -p.decel_limit
+        acc[idx] = np.where(relief, np.maximum(acc_i, np.minimum(free[idx], a_req)), acc_i)
+    return np.minimum(np.maximum(acc, -p.emergency_decel), p.a_max)
 
 
 def braking_profile(

@@ -60,6 +60,40 @@ def uniform_interp(values: FloatArray, ds: float, sigma: FloatArray) -> FloatArr
     return lo + frac * (hi - lo)
 
 
+def cos_sin(angle: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``cos`` and ``sin`` (float64) of float64 angles to within about 1e-7, several times
+    faster than numpy's float64 ones on large arrays: evaluated in float32 at the angle
+    rounded to float32, then corrected to first order for that rounding (so large unwrapped
+    angles keep the same absolute accuracy)."""
+    angle = np.asarray(angle, dtype=np.float64)
+    a32 = angle.astype(np.float32)
+    rest = angle - a32
+    c = np.cos(a32).astype(np.float64)
+    s = np.sin(a32).astype(np.float64)
+    return c - s * rest, s + c * rest
+
+
+def uniform_interp_many(
+    values: tuple[FloatArray, ...], ds: float, sigma: FloatArray
+) -> tuple[FloatArray, ...]:
+    """``uniform_interp`` of several scalar sample arrays ``(..., M)`` of one shape at the
+    same ``sigma (..., Q)`` (same leading axes), the index computed once."""
+    m = values[0].shape[-1]
+    u = sigma / ds
+    i = np.clip(np.floor(u).astype(np.int64), 0, m - 2)
+    frac = u - i
+    lead = values[0].shape[:-1]
+    n_lead = int(np.prod(lead, dtype=np.int64))
+    g = (np.arange(n_lead, dtype=np.int64) * m).reshape(*lead, 1) + i
+    g1 = g + 1
+    out = []
+    for v in values:
+        flat = np.ascontiguousarray(v).reshape(-1)
+        lo = flat[g]
+        out.append(lo + frac * (flat[g1] - lo))
+    return tuple(out)
+
+
 @dataclass(frozen=True)
 class RouteFrame:
     """The route reference of ``B`` scenarios as clean rows ``(B, N)``.
@@ -256,11 +290,27 @@ class RouteFrame:
         return (dx / length).ravel(), (dy / length).ravel(), (dsr / length).ravel()
 
     @cached_property
-    def _pieces(self) -> tuple[FloatArray, ...]:
-        """Per row ``(B, 1)``: the three uniformly spaced pieces of a row as ``from_arrays``
-        lays it out (straight extension before, the real samples, extension after): their
-        bounds ``s_first, s_a, s_b, s_last``, start indices and samples per metre. Used only
-        to guess a segment index, which ``locate`` checks (and searches where wrong)."""
+    def _chords(self) -> tuple[FloatArray, ...]:
+        """Per segment ``(B, N - 1)``: start ``x, y``, chord ``dx, dy`` and its length²."""
+        x, y = self.xy[..., 0], self.xy[..., 1]
+        ax, ay = x[:, :-1], y[:, :-1]
+        abx, aby = x[:, 1:] - ax, y[:, 1:] - ay
+        return ax, ay, abx, aby, np.maximum(abx * abx + aby * aby, 1e-12)
+
+    def _rows(self, s: FloatArray, rows: np.ndarray | None) -> np.ndarray:
+        if rows is not None:
+            return np.broadcast_to(rows, np.shape(s))
+        b = self.batch_size
+        return np.broadcast_to(np.arange(b).reshape((b,) + (1,) * (np.ndim(s) - 1)), np.shape(s))
+
+    @cached_property
+    def _row_table(self) -> FloatArray:
+        """Per row ``(B, 12)``, to guess a segment index from an arc length: the three
+        uniformly spaced pieces of a row as ``from_arrays`` lays it out (straight extension
+        before, the real samples, extension after) by their bounds ``s_first, s_a, s_b`` and
+        ``s_cap`` (inside the last segment); per piece its samples per metre and the flat
+        index where it starts; the projection's bounds ``s_first - 50, s_last + 50``.
+        ``_index`` checks every guess (and searches where it is wrong)."""
         b, n = self.s.shape
         rows = np.arange(b)
         ia = np.full(b, min(_PRE_SAMPLES, n - 2))
@@ -271,44 +321,31 @@ class RouteFrame:
         def rate(count: np.ndarray, width: FloatArray) -> FloatArray:
             return np.where(width > 0, count / np.where(width > 0, width, 1.0), 0.0)
 
-        out = (
+        base = (rows * n).astype(np.float64)
+        cols = (
             s_first,
             s_a,
             s_b,
-            s_last,
-            ia.astype(np.float64),
-            ib.astype(np.float64),
-            rate(ia, s_a - s_first),
-            rate(ib - ia, s_b - s_a),
-            rate(n - 1 - ib, s_last - s_b),
-            (rows * n).astype(np.int64),
-            s[:, -2] + 0.5 * (s[:, -1] - s[:, -2]),  # 10: s_cap, inside the last segment
-            ia + (rows * n).astype(np.float64),  # 11: offset of the real samples' guess
-            (rows * n + n - 2).astype(np.int64),  # 12: last segment's flat index
+            s[:, -2] + 0.5 * (s[:, -1] - s[:, -2]),  # 3: s_cap
+            rate(ia, s_a - s_first),  # 4: before the real samples
+            base,
+            rate(ib - ia, s_b - s_a),  # 6: the real samples
+            base + ia,
+            rate(n - 1 - ib, s_last - s_b),  # 8: past them
+            base + ib,
+            s_first - 50.0,  # 10, 11: the projection's bounds
+            s_last + 50.0,
         )
-        return tuple(x.reshape(b, 1) for x in out)
-
-    def _rows(self, s: FloatArray, rows: np.ndarray | None) -> np.ndarray:
-        if rows is not None:
-            return np.broadcast_to(rows, np.shape(s))
-        b = self.batch_size
-        return np.broadcast_to(np.arange(b).reshape((b,) + (1,) * (np.ndim(s) - 1)), np.shape(s))
-
-    @cached_property
-    def _row_table(self) -> FloatArray:
-        """Per row ``(B, 8)``: ``s_first, s_a, s_b, s_cap, offset of the guess, samples per
-        metre`` (see ``_pieces``) and the projection's bounds ``s_first - 50, s_last + 50``."""
-        p = self._pieces
-        return np.concatenate([p[0], p[1], p[2], p[10], p[11], p[7], p[0] - 50.0, p[3] + 50.0], 1)
+        return np.stack(cols, 1)
 
     def _rows_of(self, ndim: int, rows: np.ndarray | None) -> tuple[FloatArray, np.ndarray]:
-        """``_row_table`` broadcastable against queries of ``ndim`` dims ``(..., 8)`` and
+        """``_row_table`` broadcastable against queries of ``ndim`` dims ``(..., 12)`` and
         the flat index of each query row's last segment."""
         n = self.s.shape[1]
         if rows is None:
             shape = (self.batch_size,) + (1,) * (ndim - 1)
             last = (np.arange(self.batch_size) * n + n - 2).reshape(shape)
-            return self._row_table.reshape(shape + (8,)), last
+            return self._row_table.reshape(shape + (12,)), last
         # The same ``rows`` array is often queried many times (projection iterations):
         # gather its per-row values once.
         cache = self._row_cache
@@ -347,23 +384,14 @@ class RouteFrame:
         s = np.asarray(s, dtype=np.float64)
         n = self.s.shape[1]
         row, last = self._rows_of(s.ndim, rows)
-        s_first, s_a, s_b, s_cap = row[..., 0], row[..., 1], row[..., 2], row[..., 3]
         # Clamped into the reference (strictly inside its last segment).
-        x = np.minimum(np.maximum(s, s_first), s_cap)
-        g = ((x - s_a) * row[..., 5] + row[..., 4]).astype(np.int64)  # real samples' spacing
-        outside = (x < s_a) | (x >= s_b)
-        if outside.any():  # before or after the real samples: the extensions' spacing
-            pieces = self._pieces
-            g = np.array(np.broadcast_to(g, x.shape))
-            outside = np.broadcast_to(outside, x.shape)
-            r = self._rows(x, rows)[outside]
-            xo = x[outside]
-            s_first_o, s_a_o, s_b_o, ib_o, r_pre_o, r_post_o, base_o = (
-                pieces[i][:, 0][r] for i in (0, 1, 2, 5, 6, 8, 9)
-            )
-            guess = np.where(xo < s_a_o, (xo - s_first_o) * r_pre_o, ib_o + (xo - s_b_o) * r_post_o)
-            g[outside] = guess.astype(np.int64) + base_o
-        g = np.minimum(g, last)
+        x = np.minimum(np.maximum(s, row[..., 0]), row[..., 3])
+        # The guess of the piece x lies in (all three computed: cheaper than masking).
+        pre = (x - row[..., 0]) * row[..., 4] + row[..., 5]
+        real = (x - row[..., 1]) * row[..., 6] + row[..., 7]
+        post = (x - row[..., 2]) * row[..., 8] + row[..., 9]
+        guess = np.where(x < row[..., 1], pre, np.where(x >= row[..., 2], post, real))
+        g = np.minimum(guess.astype(np.int64), last)
         fs = self._flat_fields["s"]
         lo, hi = fs[g], fs[g + 1]
         wrong = (lo > x) | (x >= hi)
@@ -380,9 +408,15 @@ class RouteFrame:
 
     def _gather(self, name: str, g: np.ndarray, frac: FloatArray) -> FloatArray:
         f = self._flat_fields[name]
+        if f.ndim == 2:  # per channel: gathers of single values are much faster than of pairs
+            g1 = g + 1
+            out = np.empty(np.shape(frac) + (f.shape[1],))
+            for ch, name_ch in enumerate(("x", "y")):
+                fc = self._flat_fields[name_ch]
+                lo = fc[g]
+                out[..., ch] = lo + frac * (fc[g1] - lo)
+            return out
         lo, hi = f[g], f[g + 1]
-        if f.ndim == 2:
-            return lo + frac[..., None] * (hi - lo)
         return lo + frac * (hi - lo)
 
     def sample(
@@ -413,15 +447,29 @@ class RouteFrame:
         g, frac = self.locate(s, rows)
         return self._gather("xy", g, frac), self._gather("yaw", g, np.clip(frac, 0.0, 1.0))
 
+    def pose_fields(
+        self, s: FloatArray, fields: tuple[str, ...], rows: np.ndarray | None = None
+    ) -> tuple[FloatArray, ...]:
+        """``pose`` and ``sample_fields`` at the same ``s`` with one search:
+        ``(x, y, yaw, *fields)``."""
+        g, frac = self.locate(s, rows)
+        held = np.clip(frac, 0.0, 1.0)
+        return (
+            self._gather("x", g, frac),
+            self._gather("y", g, frac),
+            self._gather("yaw", g, held),
+            *(self._gather(name, g, held) for name in fields),
+        )
+
     def pose_parts(
         self, s: FloatArray, rows: np.ndarray | None = None
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-        """``pose`` as ``x, y, yaw, cos(yaw), sin(yaw)``, each ``(...)``."""
+        """``pose`` as ``x, y, yaw, cos(yaw), sin(yaw)``, each ``(...)`` (``cos_sin``'s)."""
         g, frac = self.locate(s, rows)
         x = self._gather("x", g, frac)
         y = self._gather("y", g, frac)
         yaw = self._gather("yaw", g, np.clip(frac, 0.0, 1.0))
-        return x, y, yaw, np.cos(yaw), np.sin(yaw)
+        return x, y, yaw, *cos_sin(yaw)
 
     def to_xy(
         self, s: FloatArray, d: FloatArray, rows: np.ndarray | None = None
@@ -437,12 +485,9 @@ class RouteFrame:
         Segments pointing more than 90 degrees away from the pose's heading are avoided (a
         route passing the same street twice, in opposite directions), unless all do.
         """
-        x, y = self.xy[..., 0], self.xy[..., 1]
-        ax, ay = x[:, :-1], y[:, :-1]  # (B, N-1)
-        abx, aby = x[:, 1:] - ax, y[:, 1:] - ay
+        ax, ay, abx, aby, seg_len2 = self._chords
         px, py = pose[:, 0:1], pose[:, 1:2]
         apx, apy = px - ax, py - ay
-        seg_len2 = np.maximum(abx * abx + aby * aby, 1e-12)
         t = np.clip((apx * abx + apy * aby) / seg_len2, 0.0, 1.0)
         rx, ry = apx - t * abx, apy - t * aby
         dist2 = rx * rx + ry * ry
@@ -473,7 +518,7 @@ class RouteFrame:
         """
         s = np.asarray(s_guess, dtype=np.float64)
         row, _ = self._rows_of(s.ndim, rows)
-        s_min, s_max = row[..., 6], row[..., 7]
+        s_min, s_max = row[..., 10], row[..., 11]
         f = self._flat_fields
         fx, fy = f["x"], f["y"]
         tx_f, ty_f, k_f = self._segments

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -26,7 +27,8 @@ class ScenarioBatch:
       ``log_valid (B, A, T)``; ``agent_kind (B, A)`` (padding: ``AGENT_STATIC``),
       ``agent_size (B, A, 2)``, ``agent_present (B, A)`` (False on padding)
     Reactive behaviour:
-    - ``path_xy (B, A, P, 2)`` uniform ``PATH_STEP`` spacing, ``path_len (B, A)`` points,
+    - ``path_xy (B, A, P, 2)`` uniform ``PATH_STEP`` spacing (built on first use: only
+      reactive runs read it), ``path_len (B, A)`` points,
       ``desired_speed (B, A)``, ``reactive (B, A)``, ``stop_s (B, A, K)`` (NaN pad),
       ``stop_light (B, A, K)`` (-1 pad), ``yield_s (B, A)`` (NaN = none)
     Lights: ``light_states (B, L, T)`` (``LIGHT_UNKNOWN`` pad)
@@ -50,7 +52,6 @@ class ScenarioBatch:
     log_yaw: FloatArray
     log_speed: FloatArray
     log_valid: np.ndarray
-    path_xy: FloatArray
     path_len: np.ndarray
     desired_speed: FloatArray
     reactive: np.ndarray
@@ -71,6 +72,19 @@ class ScenarioBatch:
     stop_light_route: np.ndarray
     crosswalk_s: FloatArray
     bus_stop_s: FloatArray
+
+    @cached_property
+    def path_xy(self) -> FloatArray:
+        """``(B, A, P, 2)``: each agent's path, padded by repeating its last point (an agent
+        "parks" at its end); ``P`` the longest path (at least 2 points)."""
+        be = [s.behavior for s in self.scenarios]
+        p = max(2, max(b.path_xy.shape[1] for b in be))
+        path_xy = np.zeros((len(be), self.agent_kind.shape[1], p, 2))
+        for i, b in enumerate(be):
+            if b.path_xy.shape[0]:
+                path_xy[i, : b.path_xy.shape[0], : b.path_xy.shape[1]] = b.path_xy
+                path_xy[i, : b.path_xy.shape[0], b.path_xy.shape[1] :] = b.path_xy[:, -1:]
+        return path_xy
 
     @property
     def batch_size(self) -> int:
@@ -115,7 +129,6 @@ def batch_scenarios(scenarios: Sequence[Scenario]) -> ScenarioBatch:
                 f"the batch has {t} / {h}"
             )
     a = max(1, max(s.agents.num_agents for s in scenarios))
-    p = max(2, max(s.behavior.path_xy.shape[1] for s in scenarios))
     k = max(1, max(s.behavior.stop_s.shape[1] for s in scenarios))
     n = max(len(s.reference.s) for s in scenarios)
     lights = max(1, max(len(s.light_lane_ids) for s in scenarios))
@@ -127,13 +140,6 @@ def batch_scenarios(scenarios: Sequence[Scenario]) -> ScenarioBatch:
     be = [s.behavior for s in scenarios]
     refs = [s.reference for s in scenarios]
     present = _pad([np.ones(x.num_agents, bool) for x in ag], (a,), False)
-
-    # Paths: pad each path by repeating its last point (an agent "parks" at its end).
-    path_xy = np.zeros((len(scenarios), a, p, 2))
-    for i, b in enumerate(be):
-        if b.path_xy.shape[0]:
-            path_xy[i, : b.path_xy.shape[0], : b.path_xy.shape[1]] = b.path_xy
-            path_xy[i, : b.path_xy.shape[0], b.path_xy.shape[1] :] = b.path_xy[:, -1:]
 
     stop_light_route = []
     for s in scenarios:
@@ -156,7 +162,6 @@ def batch_scenarios(scenarios: Sequence[Scenario]) -> ScenarioBatch:
         log_yaw=_pad([x.yaw.reshape(-1, t) for x in ag], (a, t), 0.0),
         log_speed=_pad([x.speed.reshape(-1, t) for x in ag], (a, t), 0.0),
         log_valid=_pad([x.valid.reshape(-1, t) for x in ag], (a, t), False),
-        path_xy=path_xy,
         path_len=_pad([b.path_len for b in be], (a,), 0),
         desired_speed=_pad([b.desired_speed for b in be], (a,), 0.0),
         reactive=_pad([b.reactive for b in be], (a,), False),

@@ -13,6 +13,8 @@ and static objects are always open loop.
 
 from __future__ import annotations
 
+import os
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
@@ -28,6 +30,39 @@ from dtccl.vehicle import BUS, VehicleParams, footprint_center
 from dtccl.world.map_types import LIGHT_UNKNOWN
 from dtccl.world.scenario import AGENT_BICYCLE, AGENT_VEHICLE, PATH_STEP, Scenario
 
+_ALLOCATOR_TUNED = False
+
+
+def keep_freed_memory() -> bool:
+    """Ask glibc's allocator to keep freed memory for reuse, once per process; True if it
+    took effect.
+
+    A batched step allocates and frees many temporaries of 0.1-30 MB (the expert's
+    ``(B, P, F, ...)`` tensors). By default glibc serves such sizes with ``mmap`` (or trims
+    the heap after them) and hands the pages back to the kernel on ``free``, so each call
+    page-faults them in afresh: about 10 % of a B = 256 rollout on the development VM (see
+    docs/BENCHMARKS.md). With a fixed mmap threshold of 32 MB and no trimming below 1 GiB
+    the pages are reused instead (the process keeps its peak heap). No-op off Linux / glibc
+    or with ``DTCCL_MALLOC_DEFAULT=1`` in the environment.
+    """
+    global _ALLOCATOR_TUNED
+    if _ALLOCATOR_TUNED:
+        return True
+    if not sys.platform.startswith("linux") or os.environ.get("DTCCL_MALLOC_DEFAULT") == "1":
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
+        ok = libc.mallopt(m_mmap_threshold, 32 << 20) == 1
+        ok &= libc.mallopt(m_trim_threshold, 1 << 30) == 1
+        ok &= libc.mallopt(m_top_pad, 64 << 20) == 1
+    except (OSError, AttributeError):
+        return False
+    _ALLOCATOR_TUNED = bool(ok)
+    return _ALLOCATOR_TUNED
+
 
 @dataclass(frozen=True)
 class SimState:
@@ -36,7 +71,7 @@ class SimState:
     - ``frame``: index into the scenarios' time axis of "now"
     - ``ego (B, 6)``, ``ego_history (B, H + 1, 6)`` (last = now)
     - ``agent_xy (B, A, 2)``, ``agent_yaw``, ``agent_speed``, ``agent_valid (B, A)``,
-      ``agent_s (B, A)`` arc length along the agent's path (reactive mode)
+      ``agent_s (B, A)`` arc length along the agent's path (reactive mode; 0 in log replay)
     - ``agent_history_xy (B, A, H + 1, 2)``, ``agent_history_yaw``, ``agent_history_valid``
     """
 
@@ -87,10 +122,7 @@ def _project_on_paths(batch: ScenarioBatch, xy: FloatArray) -> FloatArray:
     Nearest path point, then refined along the local path direction, so a run restarted from
     a logged frame continues from the exact arc length rather than a 0.5 m grid point.
     """
-    d = np.linalg.norm(batch.path_xy - xy[:, :, None, :], axis=-1)  # (B, A, P)
-    p = batch.path_xy.shape[2]
-    d = np.where(np.arange(p)[None, None] < batch.path_len[..., None], d, np.inf)
-    i = np.argmin(d, axis=-1)
+    i = _nearest_path_point(batch.path_xy, batch.path_len, xy)
     last = np.maximum(batch.path_len - 1, 1)
     best_s = i * PATH_STEP
     best_d = np.full(i.shape, np.inf)
@@ -109,6 +141,36 @@ def _project_on_paths(batch: ScenarioBatch, xy: FloatArray) -> FloatArray:
         best_d = np.where(better, dist, best_d)
     s = best_s
     return np.maximum(s, 0.0)
+
+
+def _nearest_path_point(path_xy: FloatArray, path_len: np.ndarray, xy: FloatArray) -> np.ndarray:
+    """Index ``(B, A)`` of the path point nearest to each position (0 for empty paths).
+
+    Squared distances over each path's own points only, agent by agent in chunks that stay
+    in the cache (the padded ``(B, A, P)`` tensor is mostly padding).
+    """
+    b, a = path_xy.shape[:2]
+    out = np.zeros((b, a), dtype=np.int64)
+    rb, ra = np.nonzero(path_len > 0)
+    if not rb.size:
+        return out
+    # Agents sorted by path length, so each chunk only scans as far as its longest path.
+    lens = path_len[rb, ra]
+    order = np.argsort(lens, kind="stable")
+    rb, ra, lens = rb[order], ra[order], lens[order]
+    start = 0
+    while start < rb.size:
+        stop = min(start + 256, rb.size)
+        width = int(lens[stop - 1])
+        qb, qa = rb[start:stop], ra[start:stop]
+        pts = path_xy[qb, qa, :width]  # (Q, W, 2)
+        dx = pts[..., 0] - xy[qb, qa, 0][:, None]
+        dy = pts[..., 1] - xy[qb, qa, 1][:, None]
+        d2 = dx * dx + dy * dy
+        d2[np.arange(width)[None, :] >= lens[start:stop, None]] = np.inf
+        out[qb, qa] = np.argmin(d2, axis=-1)
+        start = stop
+    return out
 
 
 @dataclass(frozen=True)
@@ -163,7 +225,8 @@ class Simulator:
             agent_yaw=batch.log_yaw[:, :, f].copy(),
             agent_speed=batch.log_speed[:, :, f].copy(),
             agent_valid=batch.log_valid[:, :, f].copy(),
-            agent_s=_project_on_paths(batch, xy),
+            # Only reactive agents move along their paths (log replay never reads it).
+            agent_s=_project_on_paths(batch, xy) if reactive else np.zeros(xy.shape[:2]),
             agent_history_xy=window(batch.log_xy, 2),
             agent_history_yaw=window(batch.log_yaw, 2),
             agent_history_valid=hist_valid,
@@ -239,7 +302,12 @@ class Simulator:
             xy, yaw, speed, valid, s = log_xy, log_yaw, log_speed, log_valid, state.agent_s
 
         def roll(hist: np.ndarray, new: np.ndarray, axis: int) -> np.ndarray:
-            return np.concatenate([np.delete(hist, 0, axis=axis), np.expand_dims(new, axis)], axis)
+            """A new history: the oldest frame dropped, ``new`` appended (one copy)."""
+            out = np.empty_like(hist, dtype=np.result_type(hist, new))
+            lead = (slice(None),) * axis
+            out[(*lead, slice(0, -1))] = hist[(*lead, slice(1, None))]
+            out[(*lead, -1)] = new
+            return out
 
         return replace(
             state,
@@ -324,6 +392,7 @@ class Simulator:
         desc: str = "closed loop",
     ) -> RolloutResult:
         """Run ``planner`` in closed loop from ``start_frame`` to the scenarios' last frame."""
+        keep_freed_memory()
         state = self.reset(scenarios, reactive=reactive, start_frame=start_frame)
         start = state.frame
         ego, axy, ayaw, aspd, aval = (

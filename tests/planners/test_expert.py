@@ -35,7 +35,7 @@ from dtccl.planners.idm import (
     speed_envelope,
     time_to_cover,
 )
-from dtccl.planners.route_frame import RouteFrame, uniform_interp
+from dtccl.planners.route_frame import RouteFrame, cos_sin, uniform_interp, uniform_interp_many
 from dtccl.vehicle import BUS
 from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_UNKNOWN, LIGHT_YELLOW
 from dtccl.world.scenario import AGENT_PEDESTRIAN, AGENT_STATIC
@@ -519,3 +519,67 @@ def test_route_frame_locate_on_a_non_uniform_reference():
         dist = np.abs(pts[r, :, None, 0] - frame.xy[r, ::3, 0][None]) ** 2 + pts[r, :, None, 1] ** 2
         want = grid[r][np.argmin(np.where(ok, dist, np.inf), -1)]
         np.testing.assert_array_equal(near[r], want)
+
+
+def test_idm_rollout_speed_fractions_equal_multiplied_out():
+    """``v_scale`` (one envelope per group, a speed fraction per row) gives exactly the
+    profile of the desired speeds multiplied out, also when continued after ``subset``."""
+    rng = np.random.default_rng(11)
+    p = IDMParams()
+    g, f, j, mt, m = 5, 4, 3, 21, 150
+    v0 = rng.uniform(0.0, 12.0, (g, 1))
+    a0 = rng.uniform(-1.0, 1.0, (g, 1))
+    env = rng.uniform(3.0, 14.0, (g, 1, m))
+    fr = np.array([0.25, 0.5, 0.75, 1.0])
+    shape = (g, 1, j, mt)
+    o_s = rng.uniform(5.0, 80.0, shape)
+    o_ahead = o_s + rng.uniform(-10.0, 10.0, shape)
+    o_v = rng.uniform(0.0, 8.0, shape)
+    o_on = rng.uniform(size=shape) < 0.5
+    stretch = rng.uniform(0.9, 1.1, (g, 1, m))
+    common = (1.0, o_s, o_ahead, o_v, o_on, 0.5, p, 80, 0.1, FRONT, stretch)
+    lead = (g, f)
+    v0b, a0b = np.broadcast_to(v0, lead), np.broadcast_to(a0, lead)
+    plain = IDMRollout(v0b, a0b, fr[None, :, None] * env, *common)
+    scaled = IDMRollout(v0b, a0b, env, *common, v_scale=fr[None, :], record_gaps=False)
+    for run in (plain, scaled):
+        run.advance(40)
+    np.testing.assert_array_equal(scaled.profile().sigma, plain.profile().sigma)
+    assert scaled.profile().gap is None
+    rows = np.array([1, 6, 19])
+    tails = [run.subset(rows) for run in (plain, scaled)]
+    for run in tails:
+        run.advance(40)
+    for name in ("sigma", "v", "a"):
+        np.testing.assert_array_equal(
+            getattr(tails[1].profile(), name), getattr(tails[0].profile(), name), err_msg=name
+        )
+
+
+def test_fast_helpers_match_numpy():
+    rng = np.random.default_rng(3)
+    angle = rng.uniform(-40.0, 40.0, 10000)
+    c, s = cos_sin(angle)
+    assert np.abs(c - np.cos(angle)).max() < 2e-7
+    assert np.abs(s - np.sin(angle)).max() < 2e-7
+    values = rng.normal(size=(3, 4, 50))
+    sigma = rng.uniform(-2.0, 60.0, (3, 4, 30))
+    many = uniform_interp_many((values, 2.0 * values), 1.0, sigma)
+    np.testing.assert_array_equal(many[0], uniform_interp(values, 1.0, sigma))
+    np.testing.assert_array_equal(many[1], uniform_interp(2.0 * values, 1.0, sigma))
+
+
+def test_route_frame_cache_notices_changed_references():
+    """The expert keeps the cleaned route frame of a batch between calls: a reference
+    changed since (even in place, the same array) must be planned on afresh."""
+    import dtccl.planners.expert as expert
+
+    inp = stack([Scene(ego_v=8.0), Scene(ego_v=8.0, radius=30.0)])
+    inp = replace(inp, ref_xy=np.array(inp.ref_xy, copy=True))
+    first = _plan(inp).poses
+    np.testing.assert_array_equal(_plan(inp).poses, first)  # from the cache
+    inp.ref_xy[..., 1] += 0.5  # in place: the cached frame is stale now
+    got = _plan(inp).poses
+    expert._FRAME_CACHE.clear()
+    np.testing.assert_array_equal(got, _plan(inp).poses)  # as built afresh
+    assert np.abs(got - first).max() > 0.1

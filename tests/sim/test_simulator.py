@@ -103,3 +103,40 @@ def test_a_learned_planner_may_not_see_the_future(sim, corridor_scenarios):
     with pytest.raises(PermissionError, match="future"):
         Peeker().compute_trajectories(sim.planner_input(state, with_future=True))
     assert sim.planner_input(state).future is None
+
+
+def test_nearest_path_point_is_the_brute_force_one():
+    from dtccl.sim.simulator import _nearest_path_point
+
+    rng = np.random.default_rng(2)
+    b, a, p = 3, 5, 40
+    path_xy = np.cumsum(rng.normal(size=(b, a, p, 2)), axis=2)
+    path_len = rng.integers(0, p + 1, (b, a))
+    xy = rng.normal(scale=5.0, size=(b, a, 2))
+    got = _nearest_path_point(path_xy, path_len, xy)
+    d = np.linalg.norm(path_xy - xy[:, :, None], axis=-1)
+    d = np.where(np.arange(p) < path_len[..., None], d, np.inf)
+    np.testing.assert_array_equal(got, np.argmin(d, axis=-1))
+
+
+def test_batch_paths_are_padded_on_first_use(corridor_scenarios):
+    from dtccl.sim.batch import batch_scenarios
+
+    batch = batch_scenarios(corridor_scenarios[:3])
+    assert "path_xy" not in vars(batch)  # log replay never builds them
+    path_xy = batch.path_xy
+    assert path_xy is batch.path_xy
+    for i, sc in enumerate(corridor_scenarios[:3]):
+        own = sc.behavior.path_xy
+        n_a, n_p = own.shape[:2]
+        np.testing.assert_array_equal(path_xy[i, :n_a, :n_p], own)
+        np.testing.assert_array_equal(
+            path_xy[i, :n_a, n_p:], np.repeat(own[:, -1:], path_xy.shape[2] - n_p, 1)
+        )
+
+
+def test_allocator_tuning_is_idempotent():
+    from dtccl.sim.simulator import keep_freed_memory
+
+    first = keep_freed_memory()
+    assert keep_freed_memory() == first  # once per process; the same answer after
