@@ -273,10 +273,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_dataset_build(args: argparse.Namespace) -> int:
-    from dtccl.planners.learned.dataset import DatasetConfig, build_dataset, dataset_summary
+def _dataset_config(args: argparse.Namespace):
+    from dtccl.planners.learned.dataset import DatasetConfig
+    from dtccl.world.routes import get_route
 
-    config = DatasetConfig(
+    for name in args.route or ():
+        get_route(name)  # unknown route -> a clear error before any work
+    return DatasetConfig(
         samples=args.samples,
         hotspot_fraction=args.hotspot_fraction,
         seed=args.seed,
@@ -284,46 +287,39 @@ def cmd_dataset_build(args: argparse.Namespace) -> int:
         scenarios_per_shard=args.shard_scenarios,
         routes=tuple(args.route or ()),
     )
-    if args.route:
-        from dtccl.world.routes import get_route
 
-        for name in args.route:
-            get_route(name)  # unknown route -> a clear error before any work
-    t0 = time.perf_counter()
-    manifest = build_dataset(args.out, config, workers=args.workers, progress=True)
+
+def _emit_dataset(args: argparse.Namespace, manifest: dict, t0: float, **extra: Any) -> int:
+    from dtccl.planners.learned.dataset import dataset_summary
+
     doc = {
         "out": args.out,
+        **extra,
         **dataset_summary(manifest),
         "seconds": round(time.perf_counter() - t0, 1),
     }
     _emit(args, doc, "\n".join(f"{k}: {v}" for k, v in doc.items()))
     return 0
+
+
+def cmd_dataset_build(args: argparse.Namespace) -> int:
+    from dtccl.planners.learned.dataset import build_dataset
+
+    config = _dataset_config(args)
+    t0 = time.perf_counter()
+    manifest = build_dataset(args.out, config, workers=args.workers, progress=True)
+    return _emit_dataset(args, manifest, t0)
 
 
 def cmd_dataset_dagger(args: argparse.Namespace) -> int:
     from dtccl.planners.learned.dagger import build_dagger_dataset
-    from dtccl.planners.learned.dataset import DatasetConfig, dataset_summary
     from dtccl.planners.learned.planner import default_policy_path
 
-    config = DatasetConfig(
-        samples=args.samples,
-        hotspot_fraction=args.hotspot_fraction,
-        seed=args.seed,
-        frame_stride=args.frame_stride,
-        scenarios_per_shard=args.shard_scenarios,
-        routes=tuple(args.route or ()),
-    )
+    config = _dataset_config(args)
     policy = args.policy or str(default_policy_path())
     t0 = time.perf_counter()
     manifest = build_dagger_dataset(args.out, policy, config, workers=args.workers, progress=True)
-    doc = {
-        "out": args.out,
-        "policy": policy,
-        **dataset_summary(manifest),
-        "seconds": round(time.perf_counter() - t0, 1),
-    }
-    _emit(args, doc, "\n".join(f"{k}: {v}" for k, v in doc.items()))
-    return 0
+    return _emit_dataset(args, manifest, t0, policy=policy)
 
 
 def cmd_dataset_info(args: argparse.Namespace) -> int:

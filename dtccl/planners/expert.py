@@ -285,19 +285,10 @@ def _obb_overlap_dirs(
     half_b: FloatArray,
 ) -> np.ndarray:
     """``obb_overlap`` with each box's heading given as a unit vector ``(x, y)``."""
-    dx, dy = cb[..., 0] - ca[..., 0], cb[..., 1] - ca[..., 1]
-    # Box a's axes u = (ax, ay), v = (-ay, ax); box b's likewise.
-    cuu = np.abs(ax * bx + ay * by)
-    cuv = np.abs(ay * bx - ax * by)
-    cvu = cuv
-    cvv = cuu
-    la, wa = half_a[..., 0], half_a[..., 1]
-    lb, wb = half_b[..., 0], half_b[..., 1]
-    sep = np.abs(dx * ax + dy * ay) >= la + lb * cuu + wb * cuv
-    sep |= np.abs(ax * dy - ay * dx) >= wa + lb * cvu + wb * cvv
-    sep |= np.abs(dx * bx + dy * by) >= lb + la * cuu + wa * cvu
-    sep |= np.abs(bx * dy - by * dx) >= wb + la * cuv + wa * cvv
-    return ~sep
+    return _obb_overlap_parts(
+        ca[..., 0], ca[..., 1], ax, ay, half_a[..., 0], half_a[..., 1],
+        cb[..., 0], cb[..., 1], bx, by, half_b[..., 0], half_b[..., 1],
+    )  # fmt: skip
 
 
 def _obb_overlap_parts(
@@ -314,8 +305,9 @@ def _obb_overlap_parts(
     lb: FloatArray,
     wb: FloatArray,
 ) -> np.ndarray:
-    """``_obb_overlap_dirs`` with every quantity apart: box a at ``(ax, ay)`` heading
-    ``(ux, uy)``, half length / width ``la, wa``; box b likewise."""
+    """Separating-axis overlap test with every quantity apart: box a at ``(ax, ay)`` heading
+    ``(ux, uy)``, half length / width ``la, wa``; box b likewise. Box a's axes are
+    u = (ux, uy), (-uy, ux); box b's likewise."""
     dx, dy = bx - ax, by - ay
     cuu = np.abs(ux * vx + uy * vy)
     cuv = np.abs(uy * vx - ux * vy)

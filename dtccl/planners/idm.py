@@ -117,12 +117,7 @@ def idm_acceleration(
         # within the gap beyond min_gap, with a margin) and to win back a too short headway
         # gently (up to b_comf); IDM's stronger braking is kept only when that need is
         # critical itself.
-        closing = np.maximum(dv, 0.0)
-        a_need = -p.kinematic_margin * closing**2 / (2.0 * np.maximum(gap - p.min_gap, 1e-3))
-        target = p.min_gap + np.maximum(v_lead, 0.0) * p.headway * p.kinematic_headway
-        short = (target - gap) / np.maximum(target, 1e-3)
-        a_head = -p.b_comf * np.minimum(np.maximum(short, 0.0), 1.0)
-        a_req = np.minimum(a_need, a_head)
+        a_req = _needed_acceleration(gap, v_lead, dv, p)
         relief = has_lead & (acc < -p.b_comf) & (gap > p.min_gap) & (a_req > -p.decel_limit)
         # Relief caps the leader's share only: never above the free-road demand.
         acc = np.where(relief, np.maximum(acc, np.minimum(free, a_req)), acc)
@@ -469,6 +464,19 @@ class IDMRollout:
         )
 
 
+def _needed_acceleration(
+    gap: FloatArray, v_lead: FloatArray, dv: FloatArray, p: IDMParams
+) -> FloatArray:
+    """The harder of ``a_need`` and ``a_head`` (see ``idm_acceleration``): what is actually
+    needed not to hit the leader and to win back a too short headway gently."""
+    closing = np.maximum(dv, 0.0)
+    a_need = -p.kinematic_margin * closing**2 / (2.0 * np.maximum(gap - p.min_gap, 1e-3))
+    target = p.min_gap + np.maximum(v_lead, 0.0) * p.headway * p.kinematic_headway
+    short = (target - gap) / np.maximum(target, 1e-3)
+    a_head = -p.b_comf * np.minimum(np.maximum(short, 0.0), 1.0)
+    return np.minimum(a_need, a_head)
+
+
 def _idm_acceleration_rows(
     v: FloatArray,
     v_desired: FloatArray,
@@ -496,13 +504,8 @@ def _idm_acceleration_rows(
     acc = free - p.a_max * (q * q)
     idx = np.flatnonzero(has_lead & (acc < -p.b_comf) & (gap > p.min_gap))
     if idx.size:
-        gap_i, v_lead_i, acc_i = gap[idx], v_lead[idx], acc[idx]
-        closing = np.maximum(dv[idx], 0.0)
-        a_need = -p.kinematic_margin * closing**2 / (2.0 * np.maximum(gap_i - p.min_gap, 1e-3))
-        target = p.min_gap + np.maximum(v_lead_i, 0.0) * p.headway * p.kinematic_headway
-        short = (target - gap_i) / np.maximum(target, 1e-3)
-        a_head = -p.b_comf * np.minimum(np.maximum(short, 0.0), 1.0)
-        a_req = np.minimum(a_need, a_head)
+        acc_i = acc[idx]
+        a_req = _needed_acceleration(gap[idx], v_lead[idx], dv[idx], p)
         relief = a_req > -p.decel_limit
         acc[idx] = np.where(relief, np.maximum(acc_i, np.minimum(free[idx], a_req)), acc_i)
     return np.minimum(np.maximum(acc, -p.emergency_decel), p.a_max)

@@ -20,7 +20,6 @@ written, so the last good checkpoint is never replaced by a broken one.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import time
@@ -35,7 +34,12 @@ import torch
 from dtccl.planners.learned import batch_keys as K
 from dtccl.planners.learned.checkpoint import load_checkpoint, save_checkpoint
 from dtccl.planners.learned.config import ConfigError, ModelConfig
-from dtccl.planners.learned.dataset import DatasetError, LoadedDataset, load_dataset
+from dtccl.planners.learned.dataset import (
+    DatasetError,
+    LoadedDataset,
+    load_dataset,
+    write_json_atomic,
+)
 from dtccl.planners.learned.model import PlutoModel
 from dtccl.planners.learned.plots import plot_training_curves
 from dtccl.planners.learned.tensors import to_tensors
@@ -196,8 +200,23 @@ def _train(
             f"{data_dirs[0]}: targets were built with lon_bin_edges {train.lon_bin_edges}, "
             f"the model config has {model_config.lon_bin_edges}"
         )
-    torch.manual_seed(config.seed)
-    model = PlutoModel(feature_config, model_config).to(device)
+    history: list[dict] = []
+    start_epoch = 0
+    best = math.inf
+    state = None
+    if resume and (out / STATE_FILE).exists():
+        state = torch.load(out / STATE_FILE, map_location=device, weights_only=False)
+        # Threads only change speed (and float summation order), not the run's identity.
+        same = {k: v for k, v in config.to_dict().items() if k != "threads"}
+        then = {k: v for k, v in state["config"].items() if k != "threads"}
+        if then != same or state["model"] != model_config.to_dict():
+            raise ConfigError(f"{out / STATE_FILE}: the run was started with another config")
+        model, _, _, _ = load_checkpoint(out / "last", map_location=device)
+        start_epoch, best, history = state["epoch"] + 1, state["best"], state["history"]
+    else:
+        torch.manual_seed(config.seed)
+        model = PlutoModel(feature_config, model_config)
+    model.to(device)
     optimizer = _adamw(model, config)
     steps_per_epoch = math.ceil(train.num_samples / config.batch_size)
     total = steps_per_epoch * config.epochs
@@ -206,25 +225,9 @@ def _train(
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda step: lr_factor(step, total, warmup, min_ratio)
     )
-    history: list[dict] = []
-    start_epoch = 0
-    best = math.inf
-    if resume and (out / STATE_FILE).exists():
-        model, _, _, _ = load_checkpoint(out / "last", map_location=device)
-        model.to(device)
-        optimizer = _adamw(model, config)
-        scheduler = torch.optim.lr_scheduler.LambdaLR(
-            optimizer, lambda step: lr_factor(step, total, warmup, min_ratio)
-        )
-        state = torch.load(out / STATE_FILE, map_location=device, weights_only=False)
-        # Threads only change speed (and float summation order), not the run's identity.
-        same = {k: v for k, v in config.to_dict().items() if k != "threads"}
-        then = {k: v for k, v in state["config"].items() if k != "threads"}
-        if then != same or state["model"] != model_config.to_dict():
-            raise ConfigError(f"{out / STATE_FILE}: the run was started with another config")
+    if state is not None:
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
-        start_epoch, best, history = state["epoch"] + 1, state["best"], state["history"]
 
     meta = {
         "command": command,
@@ -272,26 +275,15 @@ def _train(
         }
         history.append(row)
         metrics = {"epochs": history, **meta}
-        save_checkpoint(
-            out / "last",
-            model,
-            feature_config,
-            model_config,
-            metrics=row,
-            extra=meta,
-            overwrite=True,
-        )
+        targets = ["last"]
         if val_terms[BEST_BY] < best:
             best = val_terms[BEST_BY]
+            targets.append("best")
+        for name in targets:
             save_checkpoint(
-                out / "best",
-                model,
-                feature_config,
-                model_config,
-                metrics=row,
-                extra=meta,
+                out / name, model, feature_config, model_config, metrics=row, extra=meta,
                 overwrite=True,
-            )
+            )  # fmt: skip
         _atomic_torch_save(
             {
                 "epoch": epoch,
@@ -304,8 +296,6 @@ def _train(
             },
             out / STATE_FILE,
         )
-        tmp = out / (METRICS_FILE + ".tmp")
-        tmp.write_text(json.dumps(metrics, indent=2) + "\n")
-        os.replace(tmp, out / METRICS_FILE)
+        write_json_atomic(out / METRICS_FILE, metrics)
         plot_training_curves(history, out / CURVES_FILE)
     return {"epochs": history, **meta, f"best_val_{BEST_BY}": best}

@@ -22,20 +22,14 @@ from dtccl.geometry import FloatArray
 from dtccl.planners.interface import Planner, PlannerInput
 from dtccl.planners.learned.config import FeatureConfig, ModelConfig
 from dtccl.planners.learned.dataset import (
-    MANIFEST,
     DatasetConfig,
     DatasetError,
     _manifest_header,
-    _read_manifest,
-    _sha256,
-    _shard_name,
-    _sorted,
-    _storage,
-    _write_json,
-    _write_shard,
+    chunk_specs,
     plan_specs,
+    run_shards,
+    write_shard,
 )
-from dtccl.world.route_types import SCENARIO_KINDS
 
 
 class ExpertLabelledRollout(Planner):
@@ -97,22 +91,7 @@ def _dagger_shard(job: tuple) -> dict:
     )
     Simulator().rollout(recorder, scenarios, reactive=False)
     arrays = {k: np.concatenate([s[k] for s in recorder.samples]) for k in recorder.samples[0]}
-    stored = {k: _storage(k, v) for k, v in arrays.items()}
-    n_frames = len(recorder.frames)
-    kinds = np.array([SCENARIO_KINDS.index(s.kind) for s in scenarios], np.int8)
-    stored["kind"] = np.tile(kinds, n_frames)
-    stored["scenario"] = np.tile(np.arange(len(scenarios), dtype=np.int32), n_frames)
-    stored["frame"] = np.repeat(np.asarray(recorder.frames, np.int16), len(scenarios))
-    name = _shard_name(i)
-    _write_shard(out / name, stored)
-    return {
-        "file": name,
-        "samples": len(stored["kind"]),
-        "scenarios": [s.id for s in scenarios],
-        "hotspot_samples": int(np.sum(stored["kind"] != 0)),
-        "split": "val" if i % config.val_every == config.val_every - 1 else "train",
-        "sha256": _sha256(out / name),
-    }
+    return write_shard(out, i, config, scenarios, arrays, recorder.frames)
 
 
 def dagger_frames(num_frames: int, history_steps: int, stride: int) -> np.ndarray:
@@ -144,51 +123,16 @@ def build_dagger_dataset(
     gen = GeneratorConfig()
     frames = dagger_frames(gen.num_frames, gen.history_steps, config.frame_stride)
     specs = plan_specs(config, len(frames))
-    per = config.scenarios_per_shard
-    chunks = [specs[i : i + per] for i in range(0, len(specs), per)]
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    chunks = chunk_specs(specs, config)
     header = _manifest_header(config, feature_config, model_config, len(chunks))
     header["labels"] = "expert plan at states visited by the policy (DAgger)"
     header["policy_sha256"] = checkpoint_sha256(policy)
-    manifest_path = out / MANIFEST
-    shards: dict[str, dict] = {}
-    if manifest_path.exists():
-        old = _read_manifest(out)
-        if {k: old.get(k) for k in header} != header:
-            raise DatasetError(f"{manifest_path}: built with another configuration or policy")
-        shards = {s["file"]: s for s in old["shards"]}
-    todo = [
-        (i, c)
-        for i, c in enumerate(chunks)
-        if not (_shard_name(i) in shards and (out / _shard_name(i)).exists())
-    ]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(specs), desc="dagger (scenarios)", unit="scenario")
-        bar.update(len(specs) - sum(len(c) for _, c in todo))
-    jobs = [(out, i, c, config, feature_config, model_config, frames, str(policy)) for i, c in todo]
-
-    def done(entry: dict) -> None:
-        shards[entry["file"]] = entry
-        _write_json(manifest_path, {**header, "shards": _sorted(shards)})
-        if bar is not None:
-            bar.update(len(entry["scenarios"]))
-
-    if workers > 1 and len(jobs) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            for entry in pool.map(_dagger_shard, jobs):
-                done(entry)
-    else:
-        for job in jobs:
-            done(_dagger_shard(job))
-    if bar is not None:
-        bar.close()
-    doc = {**header, "shards": _sorted(shards)}
-    _write_json(manifest_path, doc)
-    return doc
+    return run_shards(
+        Path(out),
+        header,
+        chunks,
+        _dagger_shard,
+        (config, feature_config, model_config, frames, str(policy)),
+        workers=workers,
+        desc="dagger (scenarios)" if progress else None,
+    )

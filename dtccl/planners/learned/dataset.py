@@ -159,7 +159,8 @@ def _write_shard(path: Path, arrays: dict[str, np.ndarray]) -> None:
     os.replace(tmp, path)
 
 
-def _write_json(path: Path, doc: dict) -> None:
+def write_json_atomic(path: Path, doc: dict) -> None:
+    """Write ``doc`` as indented JSON via a temp file and rename: never a half-written file."""
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(doc, indent=2) + "\n")
     os.replace(tmp, path)
@@ -196,11 +197,40 @@ def build_dataset(
     gen = GeneratorConfig()
     frames = sample_frames(gen.num_frames, gen.history_steps, config.frame_stride)
     specs = plan_specs(config, len(frames))
-    per = config.scenarios_per_shard
-    chunks = [specs[i : i + per] for i in range(0, len(specs), per)]
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    chunks = chunk_specs(specs, config)
     header = _manifest_header(config, feature_config, model_config, len(chunks))
+    return run_shards(
+        Path(out),
+        header,
+        chunks,
+        _build_shard,
+        (config, feature_config, model_config, frames),
+        workers=workers,
+        desc="dataset (scenarios)" if progress else None,
+    )
+
+
+def chunk_specs(specs: list, config: DatasetConfig) -> list[list]:
+    """Specs cut into shards of ``config.scenarios_per_shard``."""
+    per = config.scenarios_per_shard
+    return [specs[i : i + per] for i in range(0, len(specs), per)]
+
+
+def run_shards(
+    out: Path,
+    header: dict,
+    chunks: list[list],
+    worker,
+    args: tuple,
+    *,
+    workers: int = 1,
+    desc: str | None = None,
+) -> dict:
+    """Build every shard of ``chunks`` not yet in ``out`` with ``worker((out, i, chunk, *args))``
+    (which writes shard ``i`` and returns its manifest entry), in ``workers`` processes, the
+    manifest rewritten after each; returns the manifest. A directory whose manifest header
+    differs from ``header`` is refused, so a resumed build never mixes configurations."""
+    out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / MANIFEST
     shards: dict[str, dict] = {}
     if manifest_path.exists():
@@ -210,41 +240,40 @@ def build_dataset(
                 f"{manifest_path}: built with another configuration; use a new directory"
             )
         shards = {s["file"]: s for s in old["shards"]}
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(specs), desc="dataset (scenarios)", unit="scenario")
     todo = [
         (i, chunk)
         for i, chunk in enumerate(chunks)
         if not (_shard_name(i) in shards and (out / _shard_name(i)).exists())
     ]
-    if bar is not None:
-        bar.update(len(specs) - sum(len(c) for _, c in todo))
-    jobs = [(out, i, chunk, config, feature_config, model_config, frames) for i, chunk in todo]
+    bar = None
+    if desc is not None:
+        from tqdm import tqdm
+
+        bar = tqdm(total=sum(len(c) for c in chunks), desc=desc, unit="scenario")
+        bar.update(bar.total - sum(len(c) for _, c in todo))
+    jobs = [(out, i, chunk, *args) for i, chunk in todo]
+
+    def done(entry: dict) -> None:
+        shards[entry["file"]] = entry
+        write_json_atomic(manifest_path, {**header, "shards": _sorted(shards)})
+        if bar is not None:
+            bar.update(len(entry["scenarios"]))
+
     if workers > 1 and len(jobs) > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
         # spawn, not fork: a forked child would inherit the parent's torch / BLAS threads.
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            for entry in pool.map(_build_shard, jobs):
-                shards[entry["file"]] = entry
-                _write_json(manifest_path, {**header, "shards": _sorted(shards)})
-                if bar is not None:
-                    bar.update(len(entry["scenarios"]))
+            for entry in pool.map(worker, jobs):
+                done(entry)
     else:
         for job in jobs:
-            entry = _build_shard(job)
-            shards[entry["file"]] = entry
-            _write_json(manifest_path, {**header, "shards": _sorted(shards)})
-            if bar is not None:
-                bar.update(len(entry["scenarios"]))
+            done(worker(job))
     if bar is not None:
         bar.close()
     doc = {**header, "shards": _sorted(shards)}
-    _write_json(manifest_path, doc)
+    write_json_atomic(manifest_path, doc)
     return doc
 
 
@@ -252,19 +281,23 @@ def _sorted(shards: dict[str, dict]) -> list[dict]:
     return [shards[k] for k in sorted(shards)]
 
 
-def _build_shard(job: tuple) -> dict:
-    """Generate one chunk of scenarios, featurize it and write its shard; the manifest entry."""
-    from dtccl.world.generator import generate_scenarios
-
-    out, i, chunk, config, feature_config, model_config, frames = job
-    name = _shard_name(i)
-    scenarios = generate_scenarios(chunk, batch_size=len(chunk))
-    arrays = featurize_scenarios(scenarios, frames, feature_config, model_config.lon_bin_edges)
+def write_shard(
+    out: Path,
+    i: int,
+    config: DatasetConfig,
+    scenarios: Sequence,
+    arrays: dict[str, np.ndarray],
+    frames: Sequence[int],
+) -> dict:
+    """Write shard ``i``: ``arrays`` frame-major (all scenarios at ``frames[0]``, then
+    ``frames[1]`` …) in storage dtypes plus the kind / scenario / frame tags; returns its
+    manifest entry."""
     stored = {k: _storage(k, v) for k, v in arrays.items()}
     kinds = np.array([SCENARIO_KINDS.index(s.kind) for s in scenarios], np.int8)
     stored["kind"] = np.tile(kinds, len(frames))
     stored["scenario"] = np.tile(np.arange(len(scenarios), dtype=np.int32), len(frames))
-    stored["frame"] = np.repeat(frames.astype(np.int16), len(scenarios))
+    stored["frame"] = np.repeat(np.asarray(frames, np.int16), len(scenarios))
+    name = _shard_name(i)
     _write_shard(out / name, stored)
     return {
         "file": name,
@@ -274,6 +307,16 @@ def _build_shard(job: tuple) -> dict:
         "split": "val" if i % config.val_every == config.val_every - 1 else "train",
         "sha256": _sha256(out / name),
     }
+
+
+def _build_shard(job: tuple) -> dict:
+    """Generate one chunk of scenarios, featurize it and write its shard; the manifest entry."""
+    from dtccl.world.generator import generate_scenarios
+
+    out, i, chunk, config, feature_config, model_config, frames = job
+    scenarios = generate_scenarios(chunk, batch_size=len(chunk))
+    arrays = featurize_scenarios(scenarios, frames, feature_config, model_config.lon_bin_edges)
+    return write_shard(out, i, config, scenarios, arrays, frames)
 
 
 def _read_manifest(directory: Path) -> dict:
