@@ -25,17 +25,20 @@ def bench_sim(*, scenarios: int = 256, single: int = 8, seed: int = 0) -> dict:
 
     Rates are wall-clock; the ``*_cpu_*`` figures divide by this process's CPU time instead,
     which other processes on a shared machine inflate far less (on an idle machine the two
-    agree: the loop is single-threaded numpy).
+    agree: the loop is single-threaded numpy). The process opts in to
+    ``keep_freed_memory()`` first (as the simulator's callers may).
     """
     from dtccl.planners.expert import ExpertPlanner
-    from dtccl.sim.simulator import Simulator
+    from dtccl.sim.simulator import Simulator, keep_freed_memory
     from dtccl.world.generator import generate_scenarios, split_specs
 
+    # The allocator keeps freed pages (process-wide; the library leaves it to programs).
+    keep_freed_memory()
     half = scenarios // 2
     specs = split_specs("nominal", scenarios - half, seed) + split_specs("hotspot", half, seed)
     print(f"generating {len(specs)} scenarios ...", file=sys.stderr)
     pool = generate_scenarios(specs, progress=True)
-    sim = Simulator()
+    sim = Simulator(tune_allocator=True)
     steps = pool[0].horizon_steps
 
     planner = ExpertPlanner()

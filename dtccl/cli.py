@@ -413,8 +413,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from dtccl.planners.learned.bench import bench_policy
 
         doc = bench_policy(args.policy, scenarios=args.scenarios, seed=args.seed)
+    elif args.target == "augment":
+        from services.augment.bench import bench_augment
+
+        doc = bench_augment(args.clips, seed=args.seed)
     else:
-        raise UserError(f"unknown benchmark {args.target!r}; available: sim, policy")
+        raise UserError(f"unknown benchmark {args.target!r}; available: sim, policy, augment")
     text = "\n".join(f"{k}: {v}" for k, v in doc.items() if not isinstance(v, dict | list))
     _emit(args, doc, text)
     return 0
@@ -426,6 +430,290 @@ def cmd_demo(args: argparse.Namespace) -> int:
     doc = run_demo(Path(args.out), scenarios=args.scenarios, seed=args.seed)
     _emit(args, doc, doc["text"])
     return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# clips (docs/CLIPS.md)
+
+
+def cmd_clips_inspect(args: argparse.Namespace) -> int:
+    from dtccl.clips import ClipError, inspect_clip
+
+    try:
+        s = inspect_clip(args.file, salvage=args.salvage)
+    except ClipError as e:
+        raise UserError(str(e)) from None  # names the file and the reason
+    m = s.metadata
+    rate = f"{1 / s.dt:.0f} Hz" if s.dt > 0 else "?"
+    lines = [
+        f"clip      {m.clip_id}  ({s.format_version}, {s.file_bytes:,} bytes, {s.chunks} chunks)",
+        f"bus       {m.bus_id}  route {m.route}  place {m.place or '-'}  ({m.scenario_kind})",
+        f"policy    {m.policy_version or '-'}  software {m.software_version}",
+        f"takeover  frame {m.takeover_frame} ({m.takeover_frame * s.dt:.1f} s), "
+        f"trigger {m.trigger_reason or '-'}",
+        f"frames    {s.frames} of {s.declared_frames} ({s.duration_s:.1f} s at {rate}), "
+        f"replay from frame {s.history_steps}",
+        "status    " + ", ".join(f"{k} {v}" for k, v in s.status_counts.items()),
+        f"triggers  {', '.join(s.triggers) or '-'}",
+        f"salvaged  {'yes: ' + (s.problem or '') if s.salvaged else 'no'}",
+        "",
+        _fmt_table(
+            [["topic", "schema", "messages"]]
+            + [[c.topic, c.schema, str(c.messages)] for c in s.channels]
+        ),
+    ]
+    _emit(args, s.as_dict(), "\n".join(lines))
+    return 0
+
+
+def cmd_clips_render(args: argparse.Namespace) -> int:
+    from dtccl.clips import ClipError, read_clip, render_clip
+    from dtccl.clips.reader import SalvagedClip
+
+    try:
+        record = read_clip(args.file, salvage=args.salvage)
+    except ClipError as e:
+        raise UserError(str(e)) from None  # names the file and the reason
+    if isinstance(record, SalvagedClip):
+        print(
+            f"salvaged: {record.num_frames} of {record.declared_frames} frames ({record.problem})",
+            file=sys.stderr,
+        )
+    frame = record.metadata.takeover_frame if args.frame is None else args.frame
+    if not 0 <= frame < record.num_frames:
+        raise UserError(f"--frame {frame} outside the clip's frames 0..{record.num_frames - 1}")
+    out = render_clip(record, args.out, frame=frame)
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
+def cmd_clips_replay(args: argparse.Namespace) -> int:
+    from dtccl.clips import ClipError, read_clip
+    from dtccl.planners.expert import ExpertPlanner
+    from dtccl.planners.learned.planner import LearnedPlanner, default_policy_path
+    from services.augment.replay_filter import ReplayConfig, replay_verdicts, unusable
+
+    if args.runs < 1:
+        raise UserError(f"--runs must be >= 1, got {args.runs}")
+    records, verdicts = [], {}
+    for path in args.files:
+        try:
+            records.append(read_clip(path))
+        except ClipError as e:  # an unreadable clip is a verdict, not a crash
+            verdicts[path] = unusable(Path(path).stem, str(e))
+    policy = Path(args.policy) if args.policy else default_policy_path()
+    planner = LearnedPlanner.from_checkpoint(policy)
+    config = ReplayConfig(runs=args.runs)
+    replayed = replay_verdicts(records, planner, ExpertPlanner(), config=config, seed=args.seed)
+    readable = [p for p in args.files if p not in verdicts]
+    verdicts.update(zip(readable, replayed, strict=True))
+    docs = [{"file": p, **verdicts[p].as_dict()} for p in args.files]
+    rows = [["clip", "verdict", "failed", "reasons"]]
+    for d in docs:
+        reasons = ", ".join(f"{k} ({v})" for k, v in d["reasons"].items()) or "-"
+        rows.append([d["clip_id"], d["verdict"], f"{d['failures']}/{d['runs']}", reasons])
+    text = _fmt_table(rows) + "".join(
+        f"\n{d['clip_id']}: {d['detail']}" for d in docs if d["verdict"] == "unusable"
+    )
+    _emit(args, {"policy": str(policy), "runs": args.runs, "seed": args.seed, "clips": docs}, text)
+    return 0
+
+
+def _add_clips_parser(sub) -> None:
+    p = sub.add_parser("clips", help="MCAP clips of disengagements (docs/CLIPS.md)")
+    csub = p.add_subparsers(dest="clips_command", required=True)
+    c = csub.add_parser("inspect", help="validate a clip and summarise it")
+    c.add_argument("file", help="CLIP.mcap")
+    c.add_argument("--salvage", action="store_true", help="keep the complete frames if damaged")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_clips_inspect)
+    c = csub.add_parser("render", help="draw a clip's scene (default: at the takeover) to a PNG")
+    c.add_argument("file", help="CLIP.mcap")
+    c.add_argument("out", help="OUT.png")
+    c.add_argument("--frame", type=int, default=None, help="clip frame (default: the takeover)")
+    c.add_argument("--salvage", action="store_true", help="keep the complete frames if damaged")
+    c.set_defaults(func=cmd_clips_render)
+    c = csub.add_parser("replay", help="replay clips with the policy: planner failure or casual?")
+    c.add_argument("files", nargs="+", help="CLIP.mcap ...")
+    c.add_argument("--policy", default=None, help="the deployed policy (default: base policy)")
+    c.add_argument("--runs", type=int, default=5, help="perturbed replays per clip")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_clips_replay)
+
+
+# ---------------------------------------------------------------------------------------------
+# fleet (fake buses, the safety driver, disengagement mining; docs/FLEET.md)
+
+
+def cmd_fleet_drive(args: argparse.Namespace) -> int:
+    from dtccl.clips.writer import write_clip
+    from dtccl.fleet.fleet import FleetConfig, clip_path, drive_fleet, policy_version
+    from dtccl.planners.expert import ExpertPlanner
+    from dtccl.planners.learned.planner import LearnedPlanner, default_policy_path
+    from dtccl.world.routes import get_route
+
+    if args.buses < 1:
+        raise UserError(f"--buses must be >= 1, got {args.buses}")
+    if not args.km > 0:
+        raise UserError(f"--km must be > 0, got {args.km}")
+    routes = tuple(get_route(r).name for r in args.route or ())
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    policy = Path(args.policy) if args.policy else default_policy_path()
+    planner = LearnedPlanner.from_checkpoint(policy)
+    version = policy_version(policy)
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    report = drive_fleet(
+        planner,
+        ExpertPlanner(),
+        version,
+        FleetConfig(buses=args.buses, km=args.km, seed=args.seed, routes=routes),
+        lambda record: str(write_clip(record, clip_path(out, record))),
+        progress=True,
+    )
+    doc = {
+        "policy": str(policy),
+        "policy_version": version,
+        "seed": args.seed,
+        "km_per_bus": args.km,
+        "rounds": report.rounds,
+        "out": str(out),
+        "totals": report.totals(),
+        "buses": report.buses,
+        "clips": list(report.clips),
+        "seconds": round(time.perf_counter() - t0, 2),
+    }
+    from dtccl.planners.learned.dataset import write_json_atomic
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "fleet-report.json", doc)
+    rows = [["bus", "route", "km", "takeovers", "events", "km / event"]]
+    for bus_id, b in report.buses.items():
+        c = b["policies"][version]
+        per = c["km_per_disengagement"]
+        rows.append(
+            [
+                bus_id,
+                b["route"],
+                f"{c['km']:.2f}",
+                str(c["takeovers"]),
+                str(c["events"]),
+                "-" if per is None else f"{per:.2f}",
+            ]
+        )
+    tot = doc["totals"]
+    text = (
+        f"policy {version}: {tot['km']:.2f} km, {tot['takeovers']} takeovers, "
+        f"{tot['events']} events, {len(report.clips)} clips in {out}\n" + _fmt_table(rows)
+    )
+    _emit(args, doc, text)
+    return 0
+
+
+def _add_fleet_parser(sub) -> None:
+    p = sub.add_parser("fleet", help="fake buses driving their routes (docs/FLEET.md)")
+    fsub = p.add_subparsers(dest="fleet_command", required=True)
+    d = fsub.add_parser("drive", help="drive N fake buses, mine disengagements, write clips")
+    d.add_argument("--buses", type=int, default=2)
+    d.add_argument("--km", type=float, default=1.0, help="km each bus drives")
+    d.add_argument("--policy", default=None, help="checkpoint dir (default: the base policy)")
+    d.add_argument("--out", required=True, help="clips go to OUT/<bus>/<clip>.mcap")
+    d.add_argument("--route", action="append", help="only these routes (repeatable)")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_fleet_drive)
+
+
+# ---------------------------------------------------------------------------------------------
+# augment (disengagement-triggered augmentation: triplets from a clip; docs/AUGMENT.md)
+
+
+def cmd_augment(args: argparse.Namespace) -> int:
+    from services.augment.pipeline import AugmentConfig, augment_clip_file, config_for_policy
+
+    if args.seed < 0:
+        raise UserError(f"--seed must be >= 0, got {args.seed}")
+    if args.stride < 1:
+        raise UserError(f"--stride must be >= 1, got {args.stride}")
+    if args.policy:
+        config = config_for_policy(args.policy, stride=args.stride)
+    else:
+        config = AugmentConfig(stride=args.stride)
+    t0 = time.perf_counter()
+    result = augment_clip_file(args.clip, config, seed=args.seed)
+    seconds = time.perf_counter() - t0
+    clip = result.clips[0]
+    doc: dict[str, Any] = {
+        "clip": str(args.clip),
+        **clip.summary(),
+        "seed": args.seed,
+        "stride": args.stride,
+        "seconds": round(seconds, 3),
+        "shard": None,
+        "variants": None,
+        "render": None,
+    }
+    if args.out and clip.triplets:
+        from services.augment.triplets import save_variants, write_shard
+
+        out = Path(args.out)
+        doc["shard"] = str(write_shard(result.batch, out / f"{clip.clip_id}.triplets.safetensors"))
+        save_variants(clip.triplets, out / clip.clip_id)
+        doc["variants"] = str(out / clip.clip_id)
+    if args.render:
+        if not clip.triplets:
+            print(f"nothing to render: {clip.verdict}", file=sys.stderr)
+        else:
+            from services.augment.render import render_triplet
+
+            chosen = clip.triplets[0]
+            if args.frame is not None:
+                hits = [t for t in clip.triplets if t.frame == args.frame]
+                if not hits:
+                    frames = ", ".join(str(t.frame) for t in clip.triplets)
+                    raise UserError(f"--frame {args.frame} has no triplet; frames: {frames}")
+                chosen = hits[0]
+            doc["render"] = str(render_triplet(chosen, args.render))
+            print(f"wrote {doc['render']}", file=sys.stderr)
+    rows = [["frame", "positive", "tries", "negative", "tries", "negative check"]]
+    for t in clip.triplets:
+        rows.append(
+            [
+                str(t.frame),
+                t.positive.operator,
+                str(t.positive.tries),
+                t.negative.operator,
+                str(t.negative.tries),
+                "+".join(t.negative.check.get("failed", [])) or "pass (cue removed)",
+            ]
+        )
+    head = f"clip {clip.clip_id}: {clip.verdict}, {len(clip.triplets)} triplets in {seconds:.2f} s"
+    lines = [head]
+    if clip.triplets:
+        lines.append(_fmt_table(rows))
+    lines += [f"skipped frame {s.frame}: {s.reason}" for s in clip.skipped]
+    _emit(args, doc, "\n".join(lines))
+    return 0 if clip.verdict.usable else 1
+
+
+def _add_augment_parser(sub) -> None:
+    p = sub.add_parser(
+        "augment", help="triplets (anchor, positive, negative) from a clip (docs/AUGMENT.md)"
+    )
+    p.add_argument("clip", help="CLIP.mcap")
+    p.add_argument("--render", default=None, help="OUT.png: anchor | positive | negative")
+    p.add_argument("--frame", type=int, default=None, help="clip frame to render (default: first)")
+    p.add_argument("--out", default=None, help="DIR: the triplet shard and the variant scenes")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--stride", type=int, default=5, help="use every N-th pre-takeover frame")
+    p.add_argument("--policy", default=None, help="checkpoint dir whose features to build")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_augment)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -542,10 +830,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_metrics)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
-    p.add_argument("target", choices=["sim", "policy"])
+    p.add_argument("target", choices=["sim", "policy", "augment"])
     p.add_argument("--policy", default=None, help="policy: checkpoint dir (default: shipped)")
     p.add_argument("--scenarios", type=int, default=256)
     p.add_argument("--single", type=int, default=8, help="scenarios run one at a time")
+    p.add_argument("--clips", default=None, help="augment: clip folder (made by a drive if empty)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
@@ -556,6 +845,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_demo)
+
+    _add_clips_parser(sub)
+    _add_fleet_parser(sub)
+    _add_augment_parser(sub)
     return parser
 
 
@@ -589,6 +882,11 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # The command line is a process of its own: let its rollouts reuse freed memory
+    # (``keep_freed_memory``; a library user opts in with ``Simulator(tune_allocator=True)``).
+    from dtccl.sim.simulator import keep_freed_memory
+
+    keep_freed_memory()
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         return func(args)

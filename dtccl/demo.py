@@ -1,8 +1,10 @@
 """``make demo`` until the full loop exists: the expert and the shipped base policy drive a
-real route in closed loop on the same scenarios.
+real route in closed loop on the same scenarios, then two fake buses drive it with the base
+policy under the safety driver and write their disengagements as MCAP clips.
 
-Writes the metric tables (JSON + markdown), a render of the route, pictures of a few runs and
-a bar chart of the two planners' scores per scenario kind.
+Writes the metric tables (JSON + markdown), a render of the route, pictures of a few runs, a
+bar chart of the two planners' scores per scenario kind, the fleet report, the clips and a
+picture of the first clip's takeover.
 """
 
 from __future__ import annotations
@@ -66,6 +68,10 @@ def run_demo(out: Path, *, scenarios: int = 6, seed: int = 0, route: str | None 
         bars = out / f"scores_{split}.png"
         plot_score_by_kind(doc["splits"][split], bars, f"{split} on {chosen.name}")
         doc["files"].append(str(bars))
+    if "learned" in planners:
+        doc["fleet"] = _fleet(out / "fleet", planners["learned"], policy, chosen.name, seed)
+        text.append(doc["fleet"].pop("text"))
+        doc["files"] += doc["fleet"]["files"]
     (out / "metrics.json").write_text(json.dumps(doc["splits"], indent=2))
     (out / "metrics.md").write_text("```\n" + "\n".join(text) + "\n```\n")
     doc["files"] += [str(out / "metrics.json"), str(out / "metrics.md")]
@@ -73,3 +79,36 @@ def run_demo(out: Path, *, scenarios: int = 6, seed: int = 0, route: str | None 
     doc["text"] = "\n".join(text)
     print(f"demo written to {out}", file=sys.stderr)
     return doc
+
+
+def _fleet(out: Path, planner, policy: Path, route: str, seed: int, km: float = 0.4) -> dict:
+    """Two fake buses drive ``route`` with the base policy; clips, report and one picture."""
+    from dtccl.clips import read_clip, render_clip, write_clip
+    from dtccl.fleet.fleet import FleetConfig, clip_path, drive_fleet, policy_version
+    from dtccl.planners.expert import ExpertPlanner
+    from dtccl.planners.learned.dataset import write_json_atomic
+
+    out.mkdir(parents=True, exist_ok=True)
+    version = policy_version(policy)
+    report = drive_fleet(
+        planner,
+        ExpertPlanner(),
+        version,
+        FleetConfig(buses=2, km=km, seed=seed, routes=(route,)),
+        lambda record: str(write_clip(record, clip_path(out, record))),
+        progress=True,
+    )
+    totals = report.totals()
+    doc = {"policy_version": version, "totals": totals, "buses": report.buses}
+    write_json_atomic(out / "fleet-report.json", doc)
+    files = [str(out / "fleet-report.json"), *report.clips]
+    per = totals["km_per_disengagement"]
+    text = (
+        f"\n[fleet] 2 buses on {route} with {version}: {totals['km']:.2f} km, "
+        f"{totals['takeovers']} takeovers, {totals['events']} disengagement events "
+        f"({'no event' if per is None else f'{per:.2f} km per event'}), clips in {out}"
+    )
+    if report.clips:
+        png = render_clip(read_clip(report.clips[0]), out / "first_clip_takeover.png")
+        files.append(str(png))
+    return {**doc, "files": files, "text": text}

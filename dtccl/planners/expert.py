@@ -51,7 +51,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.ndimage import minimum_filter1d, uniform_filter1d
+from scipy.ndimage import uniform_filter1d
 
 from dtccl import DT, TRAJECTORY_STEPS
 from dtccl.geometry import FloatArray, wrap_angle
@@ -418,7 +418,7 @@ def _build_paths(
     # IDM closes on a lower desired speed only asymptotically: look a little ahead.
     w = 2 * round(cfg.speed_lookahead / (2 * ds)) + 1
     if w > 1:
-        envelope = minimum_filter1d(envelope, size=w, axis=-1, origin=-(w // 2), mode="nearest")
+        envelope = _forward_min(envelope, w)
 
     # Footprint corners against the route clearances, on every 2nd sample as far as the
     # fastest proposal of each scenario can get within the scoring horizon (values beyond
@@ -447,15 +447,17 @@ def _build_paths(
     lon = np.array([vehicle.front_offset, -vehicle.rear_overhang] * 2)[[0, 1, 1, 0]]
     s_guess = s_path[qb, qi][:, None, None] + lon
     q_rows = qb[:, None, None]
-    s_c, d_c = frame.project(corners, s_guess, iterations=2, rows=q_rows)
+    s_c, d_c, g_c = frame.project_segments(corners, s_guess, 2, rows=q_rows)
     if guardrails:
-        left, right, gl, gr = frame.sample_fields(
-            s_c, ("left_clearance", "right_clearance", "extra0", "extra1"), rows=q_rows
+        left, right, gl, gr = frame.sample_segments(
+            s_c, g_c, ("left_clearance", "right_clearance", "extra0", "extra1"), rows=q_rows
         )
         need_l = np.where(gl > 0.5, cfg.guardrail_margin, cfg.clearance_margin)
         need_r = np.where(gr > 0.5, cfg.guardrail_margin, cfg.clearance_margin)
     else:
-        left, right = frame.sample_fields(s_c, ("left_clearance", "right_clearance"), rows=q_rows)
+        left, right = frame.sample_segments(
+            s_c, g_c, ("left_clearance", "right_clearance"), rows=q_rows
+        )
         need_l = need_r = cfg.clearance_margin
 
     # (Q, P) -> (B, P, Mc), held per scenario beyond its last sample: the pairs are each
@@ -480,6 +482,21 @@ def _build_paths(
         excess=excess,
         shortfall=shortfall,
     )
+
+
+def _forward_min(x: FloatArray, w: int) -> FloatArray:
+    """Minimum over the window ``[i, i + w - 1]`` along the last axis, the last value held
+    beyond the end (``minimum_filter1d(x, w, origin=-(w // 2), mode="nearest")``), by
+    doubling windows (a minimum is exact: the same values)."""
+    n = x.shape[-1]
+    out = np.concatenate([x, np.repeat(x[..., -1:], w - 1, -1)], -1)
+    span = 1
+    while 2 * span <= w:
+        out = np.minimum(out[..., :-span], out[..., span:])
+        span *= 2
+    if w > span:
+        out = np.minimum(out[..., : -(w - span)], out[..., w - span :])
+    return out[..., :n]
 
 
 def _smoothstep(u: FloatArray) -> FloatArray:
@@ -544,9 +561,9 @@ def _agents_in_frame(
     s_min = s0 - 40.0
     s_max = s0 + cfg.path_samples * cfg.path_ds + 20.0
     stride = max(round(2.0 / max(float(np.median(np.diff(frame.s[0]))), 1e-3)), 1)
-    guess0 = frame.nearest_s(xy, s_min, s_max, stride=stride)
-    s_now, d_now = frame.project(xy, guess0, iterations=3)
-    _, ry = frame.pose(s_now)
+    guess0, seg0 = frame.nearest_segments(xy, s_min, s_max, stride=stride)
+    s_now, d_now, seg_now = frame.project_segments(xy, guess0, 3, guess_segment=seg0)
+    (ry,) = frame.sample_segments(s_now, seg_now, ("yaw",))
     rel0 = wrap_angle(yaw - ry)
     standing = speed < cfg.static_speed
     # Followers: near the route now and moving along it, either way (or standing): they
@@ -589,8 +606,8 @@ def _agents_in_frame(
     if rows.size:
         out_s, out_d, out_r = _predict_crossing(
             frame, rows, xy[rows, cols], yaw[rows, cols], speed[rows, cols], accel[rows, cols],
-            s_now[rows, cols], d_now[rows, cols], rel0[rows, cols], s_min[rows], s_max[rows],
-            stride, cfg,
+            s_now[rows, cols], d_now[rows, cols], seg_now[rows, cols], rel0[rows, cols],
+            s_min, s_max, stride, cfg,
         )  # fmt: skip
         s[rows, cols], d[rows, cols] = out_s, out_d
         cos_r, sin_r = cos_sin(out_r)
@@ -614,6 +631,7 @@ def _predict_crossing(
     accel: FloatArray,
     s_now: FloatArray,
     d_now: FloatArray,
+    seg_now: np.ndarray,
     rel_now: FloatArray,
     s_min: FloatArray,
     s_max: FloatArray,
@@ -622,8 +640,9 @@ def _predict_crossing(
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Route-frame ``s, d`` and heading relative to the route (not wrapped: its cosine and
     sine are what is used) ``(Q, Mt)`` of ``Q`` agents
-    (scenario ``rows``, now at ``xy``, ``yaw``, ...) moving at constant velocity (or their
-    braking) along their heading, per prediction bin."""
+    (scenario ``rows``, now at ``xy``, ``yaw``, ...; ``seg_now`` the route segment of
+    ``s_now``, -1 if not known) moving at constant velocity (or their braking) along their
+    heading, per prediction bin; ``s_min, s_max (B,)`` the search window per scenario."""
     mt = round(cfg.agent_horizon / cfg.agent_dt) + 1
     taus = cfg.agent_dt * np.arange(mt)
     c_yaw = yaw
@@ -634,31 +653,59 @@ def _predict_crossing(
     pos_q[1] = xy[:, 1, None] + np.sin(yaw)[:, None] * dist_q
     pos_q = np.moveaxis(pos_q, 0, -1)
     # A fresh coarse search for every bin at once (used where the agent was far).
-    fresh = frame.nearest_s(pos_q[:, 1:], s_min, s_max, stride=4 * stride, rows=rows)
+    fresh, fresh_seg = frame.nearest_segments(
+        pos_q[:, 1:], s_min, s_max, stride=4 * stride, rows=rows, row_windows=True
+    )
     # Every bin projected from its fresh seed at once (what the loop below takes where
     # the agent was far from the route the bin before); the loop then only tracks the
-    # agents that were near.
+    # agents that were near. The segment of each answer is kept (-1: not known) for the
+    # heading lookups.
     q_rows = rows[:, None]
     out_s, out_d = (np.empty((rows.size, mt)) for _ in range(2))
-    out_s[:, 1:], out_d[:, 1:] = frame.project(pos_q[:, 1:], fresh, iterations=3, rows=q_rows)
-    out_s[:, 0], out_d[:, 0] = s_now, d_now
-    r_prev = rel_now
-    for k in range(1, mt):
-        # Near the route: track the previous projection along the route's direction.
-        # Far from it (on a road the route leaves), search afresh: it may come near.
-        near = np.flatnonzero(np.abs(out_d[:, k - 1]) <= cfg.follow_lateral)
-        if k > 1:  # (only its cosine is used: not wrapped)
-            r_prev = c_yaw[near] - frame.sample(out_s[near, k - 1], "yaw", rows=rows[near])
-        else:
-            r_prev = r_prev[near]
-        if near.size:
-            step = (dist_q[near, k] - dist_q[near, k - 1]) * np.cos(r_prev)
-            out_s[near, k], out_d[near, k] = frame.project(
-                pos_q[near, k], out_s[near, k - 1] + step, iterations=3, rows=rows[near]
+    seg = np.empty((rows.size, mt), dtype=np.int64)
+    out_s[:, 1:], out_d[:, 1:], seg[:, 1:] = frame.project_segments(
+        pos_q[:, 1:], fresh, 3, rows=q_rows, guess_segment=fresh_seg
+    )
+    out_s[:, 0], out_d[:, 0], seg[:, 0] = s_now, d_now, seg_now
+    # Bin by bin, an agent that was near the route the bin before is tracked: projected
+    # from the previous projection moved along the route's direction; one that was far
+    # keeps the fresh projection. Solved for all bins at once: every tracked bin is
+    # recomputed from its predecessor's current value, then again only the bins whose
+    # predecessor changed, until none did (after pass k bins <= k are final, so this is
+    # exactly the bin-by-bin result, in a few passes).
+    fresh_s, fresh_d, fresh_seg = out_s[:, 1:].copy(), out_d[:, 1:].copy(), seg[:, 1:].copy()
+    qq, kk = np.nonzero(np.abs(out_d[:, :-1]) <= cfg.follow_lateral)
+    work = qq * mt + kk + 1  # flat (agent, bin) indices, bin >= 1
+    flat_s, flat_d, flat_seg = out_s.reshape(-1), out_d.reshape(-1), seg.reshape(-1)
+    flat_dist = dist_q.reshape(-1)
+    while work.size:
+        q, k = np.divmod(work, mt)
+        near = np.abs(flat_d[work - 1]) <= cfg.follow_lateral
+        new_s, new_d = fresh_s[q, k - 1], fresh_d[q, k - 1]
+        new_seg = fresh_seg[q, k - 1]
+        tn = np.flatnonzero(near)
+        if tn.size:
+            wn, qn, kn = work[tn], q[tn], k[tn]
+            r_prev = rel_now[qn]
+            later = np.flatnonzero(kn > 1)
+            if later.size:  # (only its cosine is used: not wrapped)
+                (yaw_prev,) = frame.sample_segments(
+                    flat_s[wn[later] - 1], flat_seg[wn[later] - 1], ("yaw",), rows=rows[qn[later]]
+                )
+                r_prev[later] = c_yaw[qn[later]] - yaw_prev
+            step = (flat_dist[wn] - flat_dist[wn - 1]) * np.cos(r_prev)
+            new_s[tn], new_d[tn], new_seg[tn] = frame.project_segments(
+                pos_q[qn, kn], flat_s[wn - 1] + step, 3, rows=rows[qn]
             )
+        changed = (new_s != flat_s[work]) | (new_d != flat_d[work])
+        flat_seg[work] = new_seg
+        work = work[changed]
+        flat_s[work], flat_d[work] = new_s[changed], new_d[changed]
+        work = work[(work + 1) % mt != 0] + 1  # their successors
     out_r = np.empty_like(out_s)
     out_r[:, 0] = rel_now
-    out_r[:, 1:] = c_yaw[:, None] - frame.sample(out_s[:, 1:], "yaw", rows=q_rows)
+    (yaw_r,) = frame.sample_segments(out_s[:, 1:], seg[:, 1:], ("yaw",), rows=q_rows)
+    out_r[:, 1:] = c_yaw[:, None] - yaw_r
     return out_s, out_d, out_r
 
 
@@ -976,36 +1023,44 @@ def _build_obstacles(
         order = np.broadcast_to(np.arange(total), (b, p_count, total))
     is_ag = order < slots
     si = np.clip(order - slots, 0, max(n_static - 1, 0))
-    if n_static:
-        o_s = np.take_along_axis(
-            np.broadcast_to(sv_s[:, None], keys.shape[:2] + (n_static,)), si, -1
+    # Each slot gathers one row (its Mt values, 0 where absent) of a table: the agent pairs
+    # per path, then the stop lines and crosswalks (constant in time), then an empty row.
+    n_ag = nq * p_count
+    tables = []
+    ag_rows = (
+        (ag_s, ag_ahead, ag_v, ag_on)
+        if nq
+        else tuple(np.zeros((0, p_count, mt), dtype=t) for t in (float, float, float, bool))
+    )
+    st_on = sv_on.reshape(-1, 1)
+    for ag_x, st_x in zip(ag_rows[:3], (sv_s, sv_ahead, None), strict=True):
+        st = np.zeros((b * n_static, mt)) if st_x is None else st_x.reshape(-1, 1)
+        tables.append(
+            np.concatenate(
+                [
+                    np.where(ag_rows[3], ag_x, 0.0).reshape(n_ag, mt),
+                    np.broadcast_to(np.where(st_on, st, 0.0), (b * n_static, mt)),
+                    np.zeros((1, mt)),
+                ]
+            )
         )
-        o_ahead = np.take_along_axis(
-            np.broadcast_to(sv_ahead[:, None], keys.shape[:2] + (n_static,)), si, -1
+    tables.append(
+        np.concatenate(
+            [
+                ag_rows[3].reshape(n_ag, mt),
+                np.broadcast_to(st_on, (b * n_static, mt)),
+                np.zeros((1, mt), dtype=bool),
+            ]
         )
-        o_on = np.take_along_axis(
-            np.broadcast_to(sv_on[:, None], keys.shape[:2] + (n_static,)), si, -1
-        )
-    else:
-        o_s = o_ahead = np.zeros(order.shape)
-        o_on = np.zeros(order.shape, dtype=bool)
-    shape = order.shape + (mt,)
-    o_s, o_ahead = (np.broadcast_to(x[..., None], shape) for x in (o_s, o_ahead))
-    o_on = np.broadcast_to(o_on[..., None], shape)
-    o_v = np.zeros(shape)
+    )
+    row = n_ag + np.arange(b)[:, None, None] * n_static + si  # the stop line / crosswalk
     if nq:
-        rows = np.arange(b)[:, None, None]
-        pid = np.where(is_ag, pair[rows, np.minimum(order, slots - 1)], -1)
-        pp = np.arange(p_count)[None, :, None]
-        q_idx = np.maximum(pid, 0)
-        use = (pid >= 0)[..., None]
-        o_s = np.where(is_ag[..., None], ag_s[q_idx, pp], o_s)
-        o_ahead = np.where(is_ag[..., None], ag_ahead[q_idx, pp], o_ahead)
-        o_v = np.where(is_ag[..., None], ag_v[q_idx, pp], o_v)
-        o_on = np.where(is_ag[..., None], ag_on[q_idx, pp] & use, o_on)
-    o_s = np.where(o_on, o_s, 0.0)
-    o_ahead = np.where(o_on, o_ahead, 0.0)
-    o_v = np.where(o_on, o_v, 0.0)
+        pid = pair[np.arange(b)[:, None, None], np.minimum(order, slots - 1)]
+        pid_row = np.where(
+            pid >= 0, pid * p_count + np.arange(p_count)[:, None], len(tables[0]) - 1
+        )
+        row = np.where(is_ag, pid_row, row)
+    o_s, o_ahead, o_v, o_on = (t[row] for t in tables)
     return _Obstacles(o_s, o_ahead, o_v, o_on, stop_light, stop_cw, yielding, yield_agent)
 
 
@@ -1069,12 +1124,22 @@ def _agent_boxes_flat(
     yaw, speed, rel = ag.yaw[qb, qa], ag.speed[qb, qa], ag.rel_yaw0[qb, qa]
     fol = ag.follower[qb, qa]
     dist, _ = travel(speed[:, None], ag.accel[qb, qa][:, None], times)  # (Q, T)
-    cart = xy[:, None, :] + dist[..., None] * np.stack([np.cos(yaw), np.sin(yaw)], -1)[:, None]
-    s_f = ag.s[qb, qa, 0][:, None] + dist * np.cos(rel)[:, None]
-    d_f = ag.d[qb, qa, 0][:, None] + dist * ag.drift[qb, qa][:, None]
-    fxy, fyaw = frame.to_xy(s_f, d_f, rows=qb[:, None])
-    out_xy = np.where(fol[:, None, None], fxy, cart)
-    out_yaw = np.where(fol[:, None], fyaw + rel[:, None], yaw[:, None] + 0.0 * times)
+    out_xy = np.empty(dist.shape + (2,))
+    out_yaw = np.empty(dist.shape)
+    c = np.flatnonzero(~fol)  # along their heading
+    if c.size:
+        yc = yaw[c]
+        heading = np.stack([np.cos(yc), np.sin(yc)], -1)[:, None]
+        out_xy[c] = xy[c][:, None, :] + dist[c][..., None] * heading
+        out_yaw[c] = yc[:, None] + 0.0 * times
+    f = np.flatnonzero(fol)  # in the route frame
+    if f.size:
+        bf, af, rf = qb[f], qa[f], rel[f]
+        s_f = ag.s[bf, af, 0][:, None] + dist[f] * np.cos(rf)[:, None]
+        d_f = ag.d[bf, af, 0][:, None] + dist[f] * ag.drift[bf, af][:, None]
+        fxy, fyaw = frame.to_xy(s_f, d_f, rows=bf[:, None])
+        out_xy[f] = fxy
+        out_yaw[f] = fyaw + rf[:, None]
     return out_xy, out_yaw
 
 
@@ -1143,9 +1208,12 @@ def _score(
     beyond = reach_bp > ds * (m - 1)  # extrapolated past the grid: no bound
     i_bp = np.minimum(np.floor(reach_bp / ds).astype(np.int64) + 1, m - 1)
     v_bp = v_h.max(axis=(2, 3))
-    rows_b = np.arange(b)
     i_b = i_bp.max(1)
-    low = np.minimum.accumulate(paths.v_limit[:, 0], -1)[rows_b, i_b]
+    # The lowest limit / largest curvature up to a reach: reductions over the first
+    # columns only (exact: the same minimum and maximum).
+    n_in = int(i_b.max(initial=0)) + 1
+    upto = np.arange(n_in) <= i_b[:, None]  # (B, n_in)
+    low = np.min(paths.v_limit[:, 0, :n_in], axis=-1, where=upto, initial=np.inf)
     exact = np.flatnonzero((v_bp.max(1) > low) | beyond.any(1))
     over = np.zeros((b, p_count, f_count))
     if exact.size:
@@ -1161,9 +1229,8 @@ def _score(
         & (a_h.max(-1) < cl.max_lon_accel)
         & (np.abs(jerk).max(-1) < cl.max_abs_lon_jerk)
     )
-    k_max = np.take_along_axis(np.maximum.accumulate(np.abs(paths.kappa), -1), i_bp[..., None], -1)[
-        ..., 0
-    ]
+    upto = np.arange(n_in) <= i_bp[..., None]  # (B, P, n_in)
+    k_max = np.max(np.abs(paths.kappa[..., :n_in]), axis=-1, where=upto, initial=0.0)
     settled = ~beyond & (v_bp**2 * k_max < cl.max_abs_lat_accel)
     settled &= v_bp * k_max < cl.max_abs_yaw_rate
     exact = np.flatnonzero(~settled.all(1))
@@ -1304,20 +1371,25 @@ def _collisions(
     flat_k = ((b0 * p_count + p0)[:, None] * f_count + np.arange(f_count)) * nk + k0[:, None]
     ev_t = ev.reshape(-1)[flat_k]
     tau_t = smp_tau[s0_]
-    ax_t, ay_t = axy[q0, s0_, 0], axy[q0, s0_, 1]
+    n_s = axy.shape[1]
+    ax_f, ay_f = axy[..., 0].ravel(), axy[..., 1].ravel()  # (Qc * S,)
+    qs0 = q0 * n_s + s0_
+    ax_t, ay_t = ax_f[qs0], ay_f[qs0]
     r_t = r_a[q0]
     reach_t = (r_t + (abs(vehicle.center_offset) + float(np.hypot(ehalf[0], ehalf[1])) + 1e-6))[
         :, None
     ] + tau_t[:, None] * ev_t
-    dx = ax_t[:, None] - ex0.reshape(-1)[flat_k]
-    dy = ay_t[:, None] - ey0.reshape(-1)[flat_k]
-    tt, fi = np.nonzero(dx * dx + dy * dy < reach_t * reach_t * (1.0 + 1e-9))
-    fk = flat_k[tt, fi]
+    ex0_f, ey0_f = ex0.reshape(-1), ey0.reshape(-1)
+    dx = ax_t[:, None] - ex0_f[flat_k]
+    dy = ay_t[:, None] - ey0_f[flat_k]
+    t_flat = np.flatnonzero(dx * dx + dy * dy < reach_t * reach_t * (1.0 + 1e-9))
+    tt, fi = np.divmod(t_flat, f_count)
+    fk = flat_k.reshape(-1)[t_flat]
     yaw_t = eyaw.reshape(-1)[fk]
     hx_f, hy_f = cos_sin(yaw_t)
-    cx_f = ex0.reshape(-1)[fk] + vehicle.center_offset * hx_f  # at the step (contact)
-    cy_f = ey0.reshape(-1)[fk] + vehicle.center_offset * hy_f
-    ev_f = ev_t[tt, fi]
+    cx_f = ex0_f[fk] + vehicle.center_offset * hx_f  # at the step (contact)
+    cy_f = ey0_f[fk] + vehicle.center_offset * hy_f
+    ev_f = ev_t.reshape(-1)[t_flat]
     ahead_f = ev_f * tau_t[tt]
     ex_f = cx_f + ahead_f * hx_f  # at the sample (projected for TTC)
     ey_f = cy_f + ahead_f * hy_f
@@ -1330,9 +1402,7 @@ def _collisions(
     if tf.size:
         tt, fi = tt[tf], fi[tf]
         qi, pi, si = q0[tt], p0[tt], s0_[tt]
-        n_s = axy.shape[1]
-        ax_f, ay_f = axy[..., 0].ravel(), axy[..., 1].ravel()  # (Qc * S,)
-        qs = qi * n_s + si
+        qs = qs0[tt]
         hit = _obb_overlap_parts(
             ex_f[tf], ey_f[tf], hx_f[tf], hy_f[tf], ehalf[0], ehalf[1],
             ax_f[qs], ay_f[qs], acos.reshape(-1)[qs], asin.reshape(-1)[qs],

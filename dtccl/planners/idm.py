@@ -158,7 +158,8 @@ def fastest_arrival_times(v0: FloatArray, a: float, v_max: FloatArray, ds: float
     pos = ds * np.arange(v_max.shape[-1], dtype=np.float64)
     v0 = np.maximum(np.asarray(v0, dtype=np.float64), 0.0)[..., None]
     v = np.maximum(np.minimum(v_max, np.sqrt(v0**2 + 2.0 * a * pos)), 0.05)
-    dt = ds * 0.5 * (1.0 / v[..., 1:] + 1.0 / v[..., :-1])
+    inv = 1.0 / v  # (each sample's reciprocal once: the same values)
+    dt = ds * 0.5 * (inv[..., 1:] + inv[..., :-1])
     return np.concatenate([np.zeros_like(v[..., :1]), np.cumsum(dt, axis=-1)], axis=-1)
 
 
@@ -366,6 +367,7 @@ class IDMRollout:
         base = self.v_base
         scale = self.v_scale
         v_des_f = self.v_des.ravel()
+        v_des_f1 = v_des_f[1:]  # [g] = v_des_f[g + 1]
         jac_f = None if self.jac is None else self.jac.ravel()
         same_base = self.j_base is not None and np.array_equal(self.j_base, base)
         sigma, v, a_prev = self.sigma, self.v, self.a
@@ -374,65 +376,72 @@ class IDMRollout:
         g_count, j_count = self.o_s.shape[1:]
         grp = (rr // self.fan) * j_count
         flat_j = rr * j_count
-        # Per bin: the change to the next bin (the obstacles move linearly in between).
+        # Per bin: the change to the next bin (the obstacles move linearly in between); the
+        # look-ahead bound of absent obstacles is -inf (never ahead; -inf + w * step stays
+        # -inf or nan, never ahead either).
         o_s_step = self.o_s[1:] - self.o_s[:-1]
         o_a_step = self.o_ahead[1:] - self.o_ahead[:-1]
+        o_a_on = np.where(self.o_on, self.o_ahead, -np.inf)
         down_normal, down_emergency = p.jerk_down * dt, p.jerk_emergency * dt
+        # Scalar bounds as arrays: numpy's maximum / minimum against a scalar take a slower,
+        # buffered path (the same values).
+        c = _Consts(r)
+        last_i, last_x = c.full(m_samples - 2.0), c.full(m_samples - 1.0)
+        zero = c.full(0.0)
+        soft_min = c.full(-p.decel_limit)
         for k in range(self.k, min(self.k + count, self.steps)):
             u = k * dt / self.obstacle_dt
             m = min(int(np.floor(u + 1e-9)), mt - 1)
             m1 = min(m + 1, mt - 1)
             w = min(max(u - m, 0.0), 1.0) if m1 > m else 0.0
-            o_s_m, o_a_m = self.o_s[m], self.o_ahead[m]
+            o_s_m = self.o_s[m]
             o_s = o_s_m + w * o_s_step[m] if w else o_s_m
-            o_ahead = o_a_m + w * o_a_step[m] if w else o_a_m
-            # Per-sample lookups at the current position (uniform grid).
+            o_ahead = o_a_on[m] + w * o_a_step[m] if w else o_a_on[m]
+            # Per-sample lookups at the current position (uniform grid; sigma >= 0, so the
+            # floor is the integer part).
             x = sigma * inv_ds
-            i = np.minimum(x.astype(np.int64), m_samples - 2)
-            f = x - i
+            i_f = np.minimum(np.floor(x), last_i)
+            f = x - i_f
+            i = i_f.astype(np.int64)
             gi = base + i
-            gi1 = gi + 1
             lo = v_des_f[gi]
-            hi = v_des_f[gi1]
+            hi = v_des_f1[gi]
             if scale is not None:
                 lo, hi = scale * lo, scale * hi
             v_des = lo + f * (hi - lo)
             if p.speed_preview > 0:  # IDM lags a falling desired speed: aim a little ahead
-                xa = np.minimum((sigma + v * p.speed_preview) * inv_ds, m_samples - 1.0)
-                ia = np.minimum(xa.astype(np.int64), m_samples - 2)
-                ga = base + ia
+                xa = np.minimum((sigma + v * p.speed_preview) * inv_ds, last_x)
+                ia_f = np.minimum(np.floor(xa), last_i)
+                ga = base + ia_f.astype(np.int64)
                 lo_a = v_des_f[ga]
-                hi_a = v_des_f[ga + 1]
+                hi_a = v_des_f1[ga]
                 if scale is not None:
                     lo_a, hi_a = scale * lo_a, scale * hi_a
-                v_des = np.minimum(v_des, lo_a + (xa - ia) * (hi_a - lo_a))
+                v_des = np.minimum(v_des, lo_a + (xa - ia_f) * (hi_a - lo_a))
             if jac_f is None:
                 jac = 1.0
             else:
-                if same_base:
-                    lo_j, hi_j = jac_f[gi], jac_f[gi1]
-                else:
-                    gj = self.j_base + i
-                    lo_j, hi_j = jac_f[gj], jac_f[gj + 1]
-                jac = lo_j + f * (hi_j - lo_j)
+                gj = gi if same_base else self.j_base + i
+                lo_j = jac_f[gj]
+                jac = lo_j + f * (jac_f[gj + 1] - lo_j)
             # The nearest present obstacle ahead of the rear axle (the nearest in arc length
             # is the nearest in path length: the stretch is common to all of a row's).
             sig_c = sigma.reshape(g_count, -1, 1)  # (G, F, 1)
-            ahead = np.where(self.o_on[m], o_ahead, -np.inf)[:, None, :] > sig_c
+            ahead = o_ahead[:, None, :] > sig_c
             cand = np.where(ahead, o_s[:, None, :], np.inf)
             j = np.argmin(cand, axis=-1).reshape(r)
             gap = (cand.reshape(-1)[flat_j + j] - sigma) * jac - self.front
             has = np.isfinite(gap)
             v_lead = np.where(has, self.o_v[m].reshape(-1)[grp + j], 0.0)
-            a_idm = _idm_acceleration_rows(v, v_des, gap, v_lead, has, p)
+            a_idm = _idm_acceleration_rows(v, v_des, gap, v_lead, has, p, c)
             emergency = a_idm < -p.decel_limit
             # Normal braking: no harder than decel_limit, exponential in the last metres of a
             # stop (no jerk spike at standstill); emergencies keep IDM's value.
-            soft = np.maximum(a_idm, np.maximum(-p.decel_limit, -(v / p.stop_tau) - 0.05))
+            soft = np.maximum(a_idm, np.maximum(soft_min, -(v / p.stop_tau) - 0.05))
             a_cmd = np.where(emergency, a_idm, soft)
             down = np.where(emergency, down_emergency, down_normal)
             a_cmd = np.minimum(np.maximum(a_cmd, a_prev - down), a_prev + up)
-            v_new = np.maximum(v + a_cmd * dt, 0.0)
+            v_new = np.maximum(v + a_cmd * dt, zero)
             a_prev = (v_new - v) / dt
             sigma = sigma + 0.5 * (v + v_new) * dt / jac
             if self.record_gaps:
@@ -477,6 +486,20 @@ def _needed_acceleration(
     return np.minimum(a_need, a_head)
 
 
+class _Consts:
+    """Constant arrays of one length, made once (``full(value)``)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self._made: dict[float, np.ndarray] = {}
+
+    def full(self, value: float) -> np.ndarray:
+        out = self._made.get(value)
+        if out is None:
+            out = self._made[value] = np.full(self.n, value)
+        return out
+
+
 def _idm_acceleration_rows(
     v: FloatArray,
     v_desired: FloatArray,
@@ -484,23 +507,25 @@ def _idm_acceleration_rows(
     v_lead: FloatArray,
     has_lead: np.ndarray,
     params: IDMParams,
+    consts: _Consts | None = None,
 ) -> FloatArray:
     """``idm_acceleration`` for 1-D arrays of equal length, the same values: the kinematic
     relief is evaluated only where it can apply (a leader, braking beyond ``b_comf``).
     ``gap`` must be inf where there is no leader (the interaction term is then exactly
-    zero), ``v >= 0``."""
+    zero), ``v >= 0``. ``consts``: constant arrays of that length (the scalar bounds)."""
     p = params
     if p.kinematic_margin <= 0 or p.delta != 4.0:
         return idm_acceleration(v, v_desired, gap, v_lead, has_lead, p)
-    ratio = v / np.maximum(v_desired, 0.1)  # v >= 0 here
+    c = consts or _Consts(v.shape[0])
+    ratio = v / np.maximum(v_desired, c.full(0.1))  # v >= 0 here
     ratio = ratio * ratio
     power = ratio * ratio
-    free = np.maximum(p.a_max * (1.0 - power), -p.b_comf)
+    free = np.maximum(p.a_max * (1.0 - power), c.full(-p.b_comf))
     dv = v - v_lead
     s_star = p.min_gap + np.maximum(
-        0.0, v * p.headway + v * dv / (2.0 * np.sqrt(p.a_max * p.b_comf))
+        c.full(0.0), v * p.headway + v * dv / (2.0 * np.sqrt(p.a_max * p.b_comf))
     )
-    q = s_star / np.maximum(gap, 0.1)  # 0 without a leader (gap inf)
+    q = s_star / np.maximum(gap, c.full(0.1))  # 0 without a leader (gap inf)
     acc = free - p.a_max * (q * q)
     idx = np.flatnonzero(has_lead & (acc < -p.b_comf) & (gap > p.min_gap))
     if idx.size:
@@ -508,7 +533,7 @@ def _idm_acceleration_rows(
         a_req = _needed_acceleration(gap[idx], v_lead[idx], dv[idx], p)
         relief = a_req > -p.decel_limit
         acc[idx] = np.where(relief, np.maximum(acc_i, np.minimum(free[idx], a_req)), acc_i)
-    return np.minimum(np.maximum(acc, -p.emergency_decel), p.a_max)
+    return np.minimum(np.maximum(acc, c.full(-p.emergency_decel)), c.full(p.a_max))
 
 
 def braking_profile(

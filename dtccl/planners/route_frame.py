@@ -338,31 +338,6 @@ class RouteFrame:
         )
         return np.stack(cols, 1)
 
-    def _rows_of(self, ndim: int, rows: np.ndarray | None) -> tuple[FloatArray, np.ndarray]:
-        """``_row_table`` broadcastable against queries of ``ndim`` dims ``(..., 12)`` and
-        the flat index of each query row's last segment."""
-        n = self.s.shape[1]
-        if rows is None:
-            shape = (self.batch_size,) + (1,) * (ndim - 1)
-            last = (np.arange(self.batch_size) * n + n - 2).reshape(shape)
-            return self._row_table.reshape(shape + (12,)), last
-        # The same ``rows`` array is often queried many times (projection iterations):
-        # gather its per-row values once.
-        cache = self._row_cache
-        hit = cache.get(id(rows))
-        if hit is not None and hit[0] is rows:
-            return hit[1], hit[2]
-        r = np.asarray(rows)
-        out = (self._row_table[r], r * n + n - 2)
-        if len(cache) > 8:
-            cache.clear()
-        cache[id(rows)] = (rows, *out)
-        return out
-
-    @cached_property
-    def _row_cache(self) -> dict:
-        return {}
-
     def locate(
         self, s: FloatArray, rows: np.ndarray | None = None
     ) -> tuple[np.ndarray, FloatArray]:
@@ -377,28 +352,93 @@ class RouteFrame:
         g, lo, hi = self._index(s, rows)
         return g, (s - lo) / (hi - lo)
 
+    @cached_property
+    def _row_params(self) -> tuple[np.ndarray, ...]:
+        """Per row ``(B,)``, contiguous (cheap to gather per query): ``s_first``, ``s_cap``
+        (the clamp of ``_index``), the real samples' guess ``index ~ s * rate + offset``,
+        the row's first and last flat segment, and the projection's bounds."""
+        t = self._row_table
+        b, n = self.s.shape
+        start = np.arange(b, dtype=np.int64) * n
+        return (
+            np.ascontiguousarray(t[:, 0]),
+            np.ascontiguousarray(t[:, 3]),
+            np.ascontiguousarray(t[:, 6]),
+            t[:, 7] - t[:, 1] * t[:, 6],
+            start,
+            start + (n - 2),
+            np.ascontiguousarray(t[:, 10]),
+            np.ascontiguousarray(t[:, 11]),
+        )
+
+    def _flat_rows(self, shape: tuple[int, ...], rows: np.ndarray | None) -> np.ndarray:
+        """The row of every query of ``shape`` (flat, C order): ``rows`` broadcast, or the
+        leading axis where ``rows`` is None."""
+        if rows is None:
+            inner = int(np.prod(shape[1:], dtype=np.int64))
+            return np.repeat(np.arange(self.batch_size, dtype=np.int64), inner)
+        return np.broadcast_to(np.asarray(rows), shape).reshape(-1)
+
     def _index(
         self, s: FloatArray, rows: np.ndarray | None
     ) -> tuple[np.ndarray, FloatArray, FloatArray]:
         """``locate``'s flat segment index and the arc lengths at its two ends."""
         s = np.asarray(s, dtype=np.float64)
+        pr = self._row_params
+        if rows is None:  # the row's values broadcast along the query axes
+            shape = s.shape
+            lead = (self.batch_size,) + (1,) * (s.ndim - 1)
+            par = tuple(x.reshape(lead) for x in pr[:6])
+            s_f = s
+        else:
+            shape = np.broadcast_shapes(s.shape, np.shape(rows))
+            r = self._flat_rows(shape, rows)
+            s_f = np.broadcast_to(s, shape).reshape(-1)
+            par = tuple(x[r] for x in pr[:6])
+        g, lo, hi = self._index_flat(s_f, None if rows is None else r, par)
+        return g.reshape(shape), lo.reshape(shape), hi.reshape(shape)
+
+    def _index_flat(
+        self, s: FloatArray, r: np.ndarray | None, par: tuple[np.ndarray, ...]
+    ) -> tuple[np.ndarray, FloatArray, FloatArray]:
+        """``_index`` of queries ``s``: flat ``(Q,)`` of rows ``r (Q,)``, or ``(B, ...)``
+        with ``r`` None; ``par`` the first six ``_row_params`` of each query (broadcast).
+        The guess from the real samples' spacing, checked; where wrong (the straight
+        extensions, a non-uniform reference) the per-piece guess, checked, and a search
+        where that is wrong too."""
+        s_first, s_cap, rate, offset, start, last = par
+        fs = self._flat_fields["s"]
+        x = np.minimum(np.maximum(s, s_first), s_cap)
+        g = np.maximum((x * rate + offset).astype(np.int64), start)
+        np.minimum(g, last, out=g)
+        lo, hi = fs[g], fs[g + 1]
+        wrong = np.flatnonzero((lo > x) | (x >= hi))
+        if wrong.size:
+            # The row of each (flat) wrong query.
+            r_w = wrong // max(s.size // self.batch_size, 1) if r is None else r[wrong]
+            g_f, lo_f, hi_f = g.reshape(-1), lo.reshape(-1), hi.reshape(-1)
+            g_w, lo_w, hi_w = self._index_pieces(s.reshape(-1)[wrong], x.reshape(-1)[wrong], r_w)
+            g_f[wrong], lo_f[wrong], hi_f[wrong] = g_w, lo_w, hi_w
+        return g, lo, hi
+
+    def _index_pieces(
+        self, s: FloatArray, x: FloatArray, r: np.ndarray
+    ) -> tuple[np.ndarray, FloatArray, FloatArray]:
+        """``_index_flat`` for its wrong guesses: ``s``, its clamp ``x`` and rows ``r``
+        (all ``(Q,)``)."""
         n = self.s.shape[1]
-        row, last = self._rows_of(s.ndim, rows)
-        # Clamped into the reference (strictly inside its last segment).
-        x = np.minimum(np.maximum(s, row[..., 0]), row[..., 3])
-        # The guess of the piece x lies in (all three computed: cheaper than masking).
-        pre = (x - row[..., 0]) * row[..., 4] + row[..., 5]
-        real = (x - row[..., 1]) * row[..., 6] + row[..., 7]
-        post = (x - row[..., 2]) * row[..., 8] + row[..., 9]
-        guess = np.where(x < row[..., 1], pre, np.where(x >= row[..., 2], post, real))
-        g = np.minimum(guess.astype(np.int64), last)
+        t = self._row_table
+        c = [t[:, i][r] for i in range(10)]
+        pre = (x - c[0]) * c[4] + c[5]
+        real = (x - c[1]) * c[6] + c[7]
+        post = (x - c[2]) * c[8] + c[9]
+        guess = np.where(x < c[1], pre, np.where(x >= c[2], post, real))
+        g = np.minimum(guess.astype(np.int64), r * n + (n - 2))
         fs = self._flat_fields["s"]
         lo, hi = fs[g], fs[g + 1]
         wrong = (lo > x) | (x >= hi)
         if wrong.any():  # not (piecewise) uniform here: search
-            g = np.array(np.broadcast_to(g, s.shape))
-            wrong = np.broadcast_to(wrong, s.shape)
-            rw = self._rows(s, rows)[wrong]
+            rw = r[wrong]
             flat, lo0, rng, span = self._search
             q = np.clip(s[wrong] - lo0[rw], 0.0, rng[rw]) + span * rw
             gw = np.searchsorted(flat, q, side="right") - 1
@@ -502,6 +542,19 @@ class RouteFrame:
         d = np.sign(cross) * np.sqrt(dist2[rows, best])
         return s, d
 
+    @cached_property
+    def _segment_bounds(self) -> tuple[FloatArray, FloatArray]:
+        """Per flat segment start ``g``: the arc lengths ``[lo, hi)`` that ``_index`` puts in
+        segment ``g``: ``[s_g, s_g+1)``, open below for a row's first segment and above for
+        its last (``_index`` clamps into the reference)."""
+        lo = self.s.copy()
+        hi = np.empty_like(lo)
+        hi[:, :-1] = self.s[:, 1:]
+        hi[:, -1] = np.inf
+        lo[:, 0] = -np.inf
+        hi[:, -2] = np.inf
+        return lo.reshape(-1), hi.reshape(-1)
+
     def project(
         self,
         points: FloatArray,
@@ -516,21 +569,99 @@ class RouteFrame:
         exact projection onto that segment's line), so the guess must be within a few
         segments of the answer on curved stretches; exact on straight ones.
         """
-        s = np.asarray(s_guess, dtype=np.float64)
-        row, _ = self._rows_of(s.ndim, rows)
-        s_min, s_max = row[..., 10], row[..., 11]
-        f = self._flat_fields
-        fx, fy = f["x"], f["y"]
-        tx_f, ty_f, k_f = self._segments
-        px, py = points[..., 0], points[..., 1]
-        d = np.zeros_like(s)
-        for _ in range(iterations):
-            g, lo, _ = self._index(s, rows)
-            tx, ty = tx_f[g], ty_f[g]
-            ex, ey = px - fx[g], py - fy[g]
-            s = np.minimum(np.maximum(lo + (ex * tx + ey * ty) * k_f[g], s_min), s_max)
-            d = tx * ey - ty * ex
+        s, d, _ = self.project_segments(points, s_guess, iterations, rows)
         return s, d
+
+    def project_segments(
+        self,
+        points: FloatArray,
+        s_guess: FloatArray,
+        iterations: int = 3,
+        rows: np.ndarray | None = None,
+        guess_segment: np.ndarray | None = None,
+    ) -> tuple[FloatArray, FloatArray, np.ndarray]:
+        """``project``, plus the flat segment index of each answer's arc length (what
+        ``locate`` finds for it; -1 where not known: a point still moving at the last step).
+        ``guess_segment``: the segment of ``s_guess`` when known (``nearest_segments``'s),
+        which saves the first search.
+
+        The same numbers as ``project`` step by step, on flat copies of the queries; a step
+        that ends in the segment it started from is a fixed point (the next step would
+        compute the same), so such points leave the iteration early.
+        """
+        s0 = np.asarray(s_guess, dtype=np.float64)
+        px, py = points[..., 0], points[..., 1]
+        shape = np.broadcast_shapes(s0.shape, px.shape)
+        if iterations <= 0:
+            return np.array(np.broadcast_to(s0, shape)), np.zeros(shape), np.full(shape, -1)
+        f = self._flat_fields
+        fs, fx, fy = f["s"], f["x"], f["y"]
+        tx_f, ty_f, k_f = self._segments
+        lo_b, hi_b = self._segment_bounds
+        pr = self._row_params
+        if guess_segment is None:  # the first step's segments, on the guesses' own shape
+            r0 = self._flat_rows(s0.shape, rows)
+            g0 = self._index_flat(s0.reshape(-1), r0, tuple(x[r0] for x in pr[:6]))[0]
+            g0 = g0.reshape(s0.shape)
+        else:
+            g0 = guess_segment
+        r = self._flat_rows(shape, rows)
+        g = np.array(np.broadcast_to(g0, shape)).reshape(-1)
+        px = np.array(np.broadcast_to(px, shape)).reshape(-1)
+        py = np.array(np.broadcast_to(py, shape)).reshape(-1)
+        s_lo, s_hi = pr[6][r], pr[7][r]
+        tx, ty = tx_f[g], ty_f[g]
+        ex, ey = px - fx[g], py - fy[g]
+        s = np.minimum(np.maximum(fs[g] + (ex * tx + ey * ty) * k_f[g], s_lo), s_hi)
+        d = tx * ey - ty * ex
+        # The points whose step left its segment go on (flat indices).
+        active = np.flatnonzero((lo_b[g] > s) | (s >= hi_b[g]))
+        par = None
+        for _ in range(iterations - 1):
+            if not active.size:
+                break
+            if 2 * active.size > s.size:  # most still move: a step for all
+                if par is None:
+                    par = tuple(x[r] for x in pr[:6])
+                g, lo, _ = self._index_flat(s, r, par)
+                tx, ty = tx_f[g], ty_f[g]
+                ex, ey = px - fx[g], py - fy[g]
+                s = np.minimum(np.maximum(lo + (ex * tx + ey * ty) * k_f[g], s_lo), s_hi)
+                d = tx * ey - ty * ex
+                active = np.flatnonzero((lo_b[g] > s) | (s >= hi_b[g]))
+                continue
+            r_a = r[active]
+            par_a = tuple(x[r_a] for x in pr[:6]) if par is None else tuple(x[active] for x in par)
+            g_a, lo, _ = self._index_flat(s[active], r_a, par_a)
+            tx, ty = tx_f[g_a], ty_f[g_a]
+            ex, ey = px[active] - fx[g_a], py[active] - fy[g_a]
+            s_a = lo + (ex * tx + ey * ty) * k_f[g_a]
+            s_a = np.minimum(np.maximum(s_a, s_lo[active]), s_hi[active])
+            s[active] = s_a
+            d[active] = tx * ey - ty * ex
+            g[active] = g_a
+            active = active[(lo_b[g_a] > s_a) | (s_a >= hi_b[g_a])]
+        g[active] = -1
+        return s.reshape(shape), d.reshape(shape), g.reshape(shape)
+
+    def sample_segments(
+        self,
+        s: FloatArray,
+        segments: np.ndarray,
+        fields: tuple[str, ...],
+        rows: np.ndarray | None = None,
+    ) -> tuple[FloatArray, ...]:
+        """``sample_fields`` at ``s`` whose flat segment index is known (``segments``, as
+        ``project_segments`` gives them; -1 where not: those are searched)."""
+        s = np.asarray(s, dtype=np.float64)
+        g = np.array(np.broadcast_to(segments, s.shape))
+        unknown = g < 0
+        if unknown.any():
+            g[unknown] = self._index(s[unknown], self._rows(s, rows)[unknown])[0]
+        fs = self._flat_fields["s"]
+        lo = fs[g]
+        frac = np.clip((s - lo) / (fs[g + 1] - lo), 0.0, 1.0)
+        return tuple(self._gather(name, g, frac) for name in fields)
 
     def nearest_s(
         self,
@@ -546,14 +677,35 @@ class RouteFrame:
         ``(B, Q, 2)`` with windows ``(B,)``, or, with ``rows (Q,)``, points ``(Q, ..., 2)``
         with windows ``(Q,)``. The window keeps a looping route from capturing far-away points.
         """
-        sub = slice(None, None, max(int(stride), 1))
+        return self.nearest_segments(points, s_min, s_max, stride, rows)[0]
+
+    def nearest_segments(
+        self,
+        points: FloatArray,
+        s_min: FloatArray,
+        s_max: FloatArray,
+        stride: int = 1,
+        rows: np.ndarray | None = None,
+        row_windows: bool = False,
+    ) -> tuple[FloatArray, np.ndarray]:
+        """``nearest_s`` and the flat segment index of each answer (what ``locate`` finds
+        for it), for ``project_segments``'s ``guess_segment``. ``row_windows``: with
+        ``rows``, the windows are given per frame row ``(B,)`` instead of per point (the
+        same answer; the window is found once per row)."""
+        stride = max(int(stride), 1)
+        sub = slice(None, None, stride)
+        n = self.s.shape[1]
         grid_s = self.s[:, sub]  # (B, Ns)
         gx, gy = self.xy[:, sub, 0], self.xy[:, sub, 1]
         # argmin |p - g|^2 = argmin (|g|^2 - 2 p.g): two products per pair instead of four ops.
-        if rows is not None:
+        per_row = rows is not None and row_windows
+        if rows is not None and not per_row:
             grid_s, gx, gy = grid_s[rows], gx[rows], gy[rows]  # (Q, Ns)
         inside = (grid_s >= s_min[:, None]) & (grid_s <= s_max[:, None])
         count = inside.sum(-1)
+        if per_row:  # the windows of the rows that are queried
+            count = count[np.unique(rows)]
+        cols = None
         if count.size and count.min() > 0:  # only the window's (contiguous) columns
             width = int(count.max())
             if width < grid_s.shape[1]:
@@ -564,20 +716,35 @@ class RouteFrame:
                     np.take_along_axis(x, cols, -1) for x in (grid_s, gx, gy, inside)
                 )
         base = gx * gx + gy * gy + np.where(inside, 0.0, 1e12)
+        gx, gy = -2.0 * gx, -2.0 * gy  # (R, W)
+        if per_row:  # per point now
+            grid_s, gx, gy, base = grid_s[rows], gx[rows], gy[rows], base[rows]
+            if cols is not None:
+                cols = cols[rows]
         extra = points.ndim - 2  # points (Q, ..., 2) or (B, Q, ..., 2)
         if rows is None:
             extra -= 1
         shape = grid_s.shape[:1] + (1,) * (extra + (rows is None)) + grid_s.shape[1:]
-        base, gx, gy = (x.reshape(shape) for x in (base, -2.0 * gx, -2.0 * gy))
-        px, py = points[..., 0, None], points[..., 1, None]
-        best = np.empty(px.shape[:-1], dtype=np.int64)
-        # In chunks of rows whose temporaries stay in the cache.
-        per_row = max(int(np.prod(px.shape[1:-1], dtype=np.int64)) * gx.shape[-1], 1)
+        base = base.reshape(shape)
+        px, py = points[..., 0], points[..., 1]  # (R, ...)
+        best = np.empty(px.shape, dtype=np.int64)
+        # In chunks of rows whose temporaries stay in the cache. The outer products by
+        # einsum (the same single products, without broadcasting's buffered copies).
+        per_row = max(int(np.prod(px.shape[1:], dtype=np.int64)) * gx.shape[-1], 1)
         chunk = max(1, 65536 // per_row)
         for i in range(0, px.shape[0], chunk):
             sl = slice(i, i + chunk)
-            key = px[sl] * gx[sl]
+            key = np.einsum("r...,rw->r...w", px[sl], gx[sl])
             np.add(base[sl], key, out=key)
-            key += py[sl] * gy[sl]
+            key += np.einsum("r...,rw->r...w", py[sl], gy[sl])
             best[sl] = np.argmin(key, axis=-1)
-        return np.take_along_axis(grid_s.reshape(shape), best[..., None], -1)[..., 0]
+        s = np.take_along_axis(grid_s.reshape(shape), best[..., None], -1)[..., 0]
+        # The sample's flat index; the last sample of a row is in its last segment.
+        col = (
+            best
+            if cols is None
+            else np.take_along_axis(cols.reshape(shape), best[..., None], -1)[..., 0]
+        )
+        row = np.arange(self.batch_size) if rows is None else np.asarray(rows)
+        row = row.reshape(row.shape + (1,) * (col.ndim - row.ndim)) * n
+        return s, np.minimum(row + stride * col, row + (n - 2))

@@ -42,8 +42,12 @@ def keep_freed_memory() -> bool:
     the heap after them) and hands the pages back to the kernel on ``free``, so each call
     page-faults them in afresh: about 10 % of a B = 256 rollout on the development VM (see
     docs/BENCHMARKS.md). With a fixed mmap threshold of 32 MB and no trimming below 1 GiB
-    the pages are reused instead (the process keeps its peak heap). No-op off Linux / glibc
-    or with ``DTCCL_MALLOC_DEFAULT=1`` in the environment.
+    the pages are reused instead (the process keeps its peak heap).
+
+    This changes the malloc settings of the whole process, so nothing in the library calls
+    it unasked: programs opt in (``dtccl bench`` does; ``Simulator(tune_allocator=True)``
+    calls it before each rollout). No-op off Linux / glibc or with ``DTCCL_MALLOC_DEFAULT=1``
+    in the environment.
     """
     global _ALLOCATOR_TUNED
     if _ALLOCATOR_TUNED:
@@ -180,6 +184,8 @@ class Simulator:
     vehicle: VehicleParams = BUS
     idm: IDMParams = field(default_factory=IDMParams)
     ego_preview_s: tuple[float, ...] = (1.0, 2.0)  # s: predicted bus poses traffic yields to
+    # Opt in to ``keep_freed_memory()`` (process-wide malloc settings) before each rollout.
+    tune_allocator: bool = False
     dynamics: KinematicBicycle = field(init=False, repr=False, compare=False)
     tracker: LQRTracker = field(init=False, repr=False, compare=False)
 
@@ -392,7 +398,8 @@ class Simulator:
         desc: str = "closed loop",
     ) -> RolloutResult:
         """Run ``planner`` in closed loop from ``start_frame`` to the scenarios' last frame."""
-        keep_freed_memory()
+        if self.tune_allocator:
+            keep_freed_memory()
         state = self.reset(scenarios, reactive=reactive, start_frame=start_frame)
         start = state.frame
         ego, axy, ayaw, aspd, aval = (

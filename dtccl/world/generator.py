@@ -4,8 +4,15 @@ A ``ScenarioSpec`` (route, kind, place, seed) becomes a ``Scenario`` in three st
 
 1. the template builds the initial scene (bus, traffic, pedestrians, light wishes) from the
    spec's seed alone (``dtccl.world.templates``);
-2. the light programs get offsets (random, or searched so that a template's wish holds);
-3. the expert ("human driver") drives the bus through the scene in the reactive simulator,
+2. the light programs get offsets (random, searched so that a template's wish holds, or
+   pinned by the template);
+3. a hotspot whose decisive cue must happen at a given point of the bus's approach (a light
+   turning yellow where stopping takes 2.3-2.8 m/s^2, a cut-in at < 1 s headway) carries a
+   ``cue``: the expert first drives the scene without it (the *probe*, at most
+   ``cue_frames`` frames, stopped as soon as every cue is placed: the expert cannot see the
+   future, so up to the cue this is how the bus approaches, unless an agent that the cue
+   adds is already visible before it), and the template places the cue against that drive;
+4. the expert ("human driver") drives the bus through the scene in the reactive simulator,
    from frame 0 (2 s before "now") to the end; what everybody did is the scenario's log.
 
 Everything is seeded: the same specs give the same scenarios. Many specs run in one batched
@@ -17,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,6 +43,9 @@ from dtccl.world.scenario import (
     Scenario,
 )
 from dtccl.world.templates import TEMPLATES, LightWish, Scene, SceneContext, trim_agents
+
+if TYPE_CHECKING:
+    from dtccl.sim.simulator import Simulator
 
 
 @dataclass(frozen=True)
@@ -144,6 +155,11 @@ def _choose_light_offsets(
     offsets = {g: float(rng.uniform(0.0, road_map.lights[g].cycle)) for g in groups}
     t = np.arange(config.num_frames) * config.dt
     for wish in wishes:
+        if wish.offset is not None:  # pinned by the template (an exact phase boundary)
+            link = road_map.lane(wish.lane_id).traffic_light
+            if link is not None:
+                offsets[link.group_id] = wish.offset
+            continue
         link = road_map.lane(wish.lane_id).traffic_light
         if link is None:
             continue
@@ -295,6 +311,50 @@ class HoldThenPlan(Planner):
         return traj
 
 
+def place_cues(
+    planner: Planner,
+    sim: Simulator,
+    scenarios: Sequence[Scenario],
+    holds: Sequence[int],
+    scenes: Sequence[Scene],
+    dt: float,
+    check_every: int = 5,
+) -> list[Scene]:
+    """The probe: ``planner`` drives ``scenarios`` (the cue-less ``scenes``, assembled) from
+    frame 0 in the reactive simulator, batched; every ``check_every`` frames each scene's
+    ``cue`` gets the ego states so far and either returns the final scene or None (drive on),
+    and by frame ``cue_frames`` it must return one. Stops as soon as every cue is placed.
+
+    The same steps as the final rollout, so a cue placed against this drive finds the bus
+    where it will be up to the cue (the expert cannot see the future)."""
+    driver = HoldThenPlan(planner, np.asarray(holds), dt)
+    state = sim.reset(scenarios, reactive=True, start_frame=0)
+    egos = [state.ego]
+    finals: list[Scene | None] = [None] * len(scenes)
+    last = max(sc.cue_frames for sc in scenes)
+    for f in range(1, last + 1):
+        inputs = sim.planner_input(state, with_future=driver.may_see_future)
+        state = sim.step(state, driver.compute_trajectories(inputs))
+        egos.append(state.ego)
+        due = [
+            j
+            for j, sc in enumerate(scenes)
+            if finals[j] is None and (f % check_every == 0 or f == sc.cue_frames)
+        ]
+        if not due:
+            continue
+        drive = np.stack(egos, 1)
+        for j in due:
+            cue = scenes[j].cue
+            assert cue is not None
+            finals[j] = cue(drive[j, : min(f, scenes[j].cue_frames) + 1])
+            if finals[j] is None and f >= scenes[j].cue_frames:
+                raise RuntimeError(f"scene {j}: its cue placed nothing by frame {f}")
+        if all(x is not None for x in finals):
+            break
+    return [x for x in finals if x is not None]
+
+
 def generate_scenarios(
     specs: Sequence[ScenarioSpec],
     *,
@@ -317,7 +377,7 @@ def generate_scenarios(
 
         bar = tqdm(total=len(specs), desc="generating scenarios", unit="scenario")
     for chunk in chunks:
-        provisional, holds = [], []
+        provisional, holds, pending = [], [], []
         for spec in chunk:
             road_map, route, reference = route_world(spec.route)
             place = next((p for p in route.places if p.name == spec.place), None)
@@ -338,8 +398,29 @@ def generate_scenarios(
             )
             scene = TEMPLATES[spec.kind](ctx, rng)
             trim_agents(ctx, scene)
+            rng_state = rng.bit_generator.state  # the final scene gets the same light offsets
             provisional.append(assemble(spec, scene, road_map, route, reference, config, rng))
             holds.append(scene.hold_frames)
+            if scene.cue is not None:
+                pending.append((len(provisional) - 1, spec, ctx, scene, rng_state))
+        if pending:
+            # The probe: the expert drives the cue-less scenes; each template then places its
+            # cue against where the bus actually is.
+            finals = place_cues(
+                planner,
+                sim,
+                [provisional[p[0]] for p in pending],
+                [holds[p[0]] for p in pending],
+                [p[3] for p in pending],
+                config.dt,
+            )
+            for (i, spec, ctx, _, rng_state), final in zip(pending, finals, strict=True):
+                trim_agents(ctx, final)
+                rng = np.random.default_rng(spec.seed)
+                rng.bit_generator.state = rng_state
+                road_map, route, reference = route_world(spec.route)
+                provisional[i] = assemble(spec, final, road_map, route, reference, config, rng)
+                holds[i] = final.hold_frames
         # Same-length batches keep padding small; each chunk is one batched rollout.
         driver = HoldThenPlan(planner, np.asarray(holds), config.dt)
         result = sim.rollout(driver, provisional, reactive=True, start_frame=0)

@@ -140,3 +140,18 @@ def test_allocator_tuning_is_idempotent():
 
     first = keep_freed_memory()
     assert keep_freed_memory() == first  # once per process; the same answer after
+
+
+def test_allocator_tuning_is_opt_in(corridor_scenarios, monkeypatch):
+    """A library rollout leaves the process's malloc settings alone unless asked."""
+    import dtccl.sim.simulator as simulator
+
+    calls = []
+    monkeypatch.setattr(simulator, "keep_freed_memory", lambda: calls.append(1) or True)
+    start = corridor_scenarios[0].num_frames - 3
+    Simulator().rollout(ExpertPlanner(), corridor_scenarios[:1], start_frame=start)
+    assert not calls
+    Simulator(tune_allocator=True).rollout(
+        ExpertPlanner(), corridor_scenarios[:1], start_frame=start
+    )
+    assert calls

@@ -8,7 +8,7 @@ import pytest
 from dtccl.geometry import box_corners, boxes_overlap
 from dtccl.vehicle import BUS, footprint_corners
 from dtccl.world.generator import ScenarioSpec, generate_scenarios, split_specs
-from dtccl.world.map_types import LIGHT_RED
+from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
 from dtccl.world.route_types import HOTSPOT_KINDS, NOMINAL, SCENARIO_KINDS
 from dtccl.world.scenario import AGENT_PEDESTRIAN
 
@@ -66,14 +66,22 @@ def test_nothing_starts_on_the_bus(corridor_scenarios):
         assert not boxes_overlap(bus[None], boxes).any(), sc.id
 
 
-def test_red_light_template_has_only_the_signal_as_cue(corridor_scenarios):
+def test_red_light_template_turns_the_signal_after_now(corridor_scenarios):
     sc = by_kind(corridor_scenarios)["red_light"]
     ref = sc.reference
     h = sc.history_steps
-    # The route's signal ahead of the bus is red from shortly after "now" to the end ...
+    # The route's signal ahead is green at "now", turns yellow after it and red to the end
+    # (the exact moment, the bus's stopping distance, is tested in test_templates.py) ...
     ahead = [k for k, s in enumerate(ref.stop_s) if s > ref.s[0] + 25 and ref.stop_light_lane[k]]
     rows = [sc.light_lane_ids.index(ref.stop_light_lane[k]) for k in ahead]
-    assert any((sc.light_states[r, h + 15 :] == LIGHT_RED).all() for r in rows)
+    turned = [
+        r
+        for r in rows
+        if (sc.light_states[r, : h + 1] == LIGHT_GREEN).all()
+        and (sc.light_states[r, -40:] == LIGHT_RED).all()
+        and (sc.light_states[r] == LIGHT_YELLOW).any()
+    ]
+    assert turned
     # ... and the expert stops for it: the bus ends at rest, before the line.
     assert sc.ego_log[-1, 3] < 0.2
 
@@ -97,4 +105,5 @@ def test_bus_stop_departure_stands_still_through_the_history(corridor_scenarios)
     sc = by_kind(corridor_scenarios)["bus_stop_departure"]
     h = sc.history_steps
     assert np.all(sc.ego_log[: h + 1, 3] == 0.0)
-    assert sc.ego_log[-1, 3] > 1.0  # and then it leaves
+    # ... and then it leaves (behind the car that pulled in, which slows to 0-2 m/s).
+    assert np.linalg.norm(sc.ego_log[-1, :2] - sc.ego_log[h, :2]) > 5.0
