@@ -717,6 +717,69 @@ def _add_augment_parser(sub) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
+# finetune (continual fine-tuning on disengagement triplets; docs/LEARNING.md)
+
+
+def cmd_finetune(args: argparse.Namespace) -> int:
+    from services.augment.triplets import ShardError
+    from services.trainer.finetune import FinetuneConfig, FinetuneError, finetune
+
+    kw: dict[str, Any] = {"method": args.method, "steps": args.steps, "seed": args.seed}
+    for name in ("w1", "w2", "w3", "tau", "replay_ratio", "stab_l2", "batch_size", "lr"):
+        if getattr(args, name) is not None:
+            kw[name] = getattr(args, name)
+    if args.threads:
+        kw["threads"] = args.threads
+    config = FinetuneConfig(**kw)
+    try:
+        result = finetune(
+            args.policy, args.triplets, args.replay or [], args.out, config,
+            command=" ".join(sys.argv),
+        )  # fmt: skip
+    except (FinetuneError, ShardError) as exc:
+        raise UserError(str(exc)) from exc
+    m = result.metrics
+    doc = {
+        "candidate": str(result.candidate),
+        "metrics": str(result.metrics_path),
+        **{k: v for k, v in m.items() if k != "steps"},
+    }
+    final = ", ".join(f"{k} {v:.4g}" for k, v in m["final"].items() if k not in ("lr",))
+    text = (
+        f"{m['method']}: {config.steps} steps of {m['triplets_per_step']} triplets "
+        f"+ {m['replay_per_step']} replay samples in {m['seconds']:.1f} s\n"
+        f"final (mean of the last steps): {final}\n"
+        f"candidate: {result.candidate}"
+    )
+    _emit(args, doc, text)
+    return 0
+
+
+def _add_finetune_parser(sub) -> None:
+    p = sub.add_parser(
+        "finetune", help="fine-tune a policy on disengagement triplets (docs/LEARNING.md)"
+    )
+    p.add_argument("--policy", required=True, help="checkpoint dir of pi_t")
+    p.add_argument("--triplets", action="append", required=True, help="triplet shard, repeatable")
+    p.add_argument("--replay", action="append", default=None, help="pretraining DATA_DIR")
+    p.add_argument("--method", choices=("direct-il", "augmented-il", "dtccl"), default="dtccl")
+    p.add_argument("--steps", type=int, default=200, help="the budget, same for every method")
+    p.add_argument("--out", required=True, help="DIR: candidate/ checkpoint + metrics.json")
+    p.add_argument("--batch-size", dest="batch_size", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--w1", type=float, default=None, help="imitation weight (dtccl)")
+    p.add_argument("--w2", type=float, default=None, help="contrastive weight (dtccl)")
+    p.add_argument("--w3", type=float, default=None, help="stability weight (dtccl)")
+    p.add_argument("--tau", type=float, default=None, help="InfoNCE temperature")
+    p.add_argument("--replay-ratio", dest="replay_ratio", type=float, default=None)
+    p.add_argument("--stab-l2", dest="stab_l2", type=float, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_finetune)
+
+
+# ---------------------------------------------------------------------------------------------
 # parser
 
 
@@ -849,6 +912,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_clips_parser(sub)
     _add_fleet_parser(sub)
     _add_augment_parser(sub)
+    _add_finetune_parser(sub)
     return parser
 
 
@@ -890,6 +954,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         return func(args)
+    except BrokenPipeError:
+        # The reader went away (`dtccl ... | head`): not an error. Point stdout at /dev/null
+        # so that the interpreter's final flush does not raise again.
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except _user_error_types() as exc:
         msg = str(exc)
         if isinstance(exc, FileNotFoundError) and exc.filename:

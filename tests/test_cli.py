@@ -115,3 +115,21 @@ def test_help_lists_the_subcommands():
     assert proc.returncode == 0
     for sub in ("routes", "render-route", "sim", "metrics", "bench", "demo", "scenarios"):
         assert sub in proc.stdout
+
+
+def test_a_reader_that_stops_early_is_not_an_error():
+    """``dtccl routes --json | head -c 0``: no BrokenPipeError traceback, exit 0. The pipe is
+    closed before the command (still importing) writes anything, so its write must fail."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dtccl.cli", "routes", "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # the reader goes away before the document is written
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 0
+    assert "Traceback" not in err and "BrokenPipeError" not in err
