@@ -94,7 +94,7 @@ def _subsample(data: LoadedDataset, n: int | None, seed: int) -> LoadedDataset:
     return dataclasses.replace(data, arrays={k: v[idx] for k, v in data.arrays.items()})
 
 
-def _union(dirs: list[Path], split: str) -> LoadedDataset:
+def union_datasets(dirs: list[Path], split: str) -> LoadedDataset:
     """The ``split`` of every directory, concatenated; a directory too small to have a
     validation shard contributes to training only (at least one must have one)."""
     parts, used = [], []
@@ -135,11 +135,10 @@ def validate(model: PlutoModel, data: LoadedDataset, batch_size: int, device) ->
     return {k: v / n for k, v in sums.items()}
 
 
-def _adamw(model: torch.nn.Module, config: PretrainConfig) -> torch.optim.AdamW:
+def adamw(model: torch.nn.Module, lr: float, weight_decay: float) -> torch.optim.AdamW:
+    """AdamW over every parameter (pretraining and fine-tuning share it)."""
     # The fused kernel (CPU and CUDA) saves ~1.5 ms per step here; same update rule.
-    return torch.optim.AdamW(
-        model.parameters(), lr=config.lr, weight_decay=config.weight_decay, fused=True
-    )
+    return torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay, fused=True)
 
 
 def _atomic_torch_save(obj: Any, path: Path) -> None:
@@ -192,8 +191,8 @@ def _train(
     command: str,
 ) -> dict:
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    train = _subsample(_union(data_dirs, "train"), config.max_train_samples, config.seed)
-    val = _union(data_dirs, "val")
+    train = _subsample(union_datasets(data_dirs, "train"), config.max_train_samples, config.seed)
+    val = union_datasets(data_dirs, "val")
     feature_config = train.feature_config
     if tuple(model_config.lon_bin_edges) != tuple(train.lon_bin_edges):
         raise ConfigError(
@@ -217,7 +216,7 @@ def _train(
         torch.manual_seed(config.seed)
         model = PlutoModel(feature_config, model_config)
     model.to(device)
-    optimizer = _adamw(model, config)
+    optimizer = adamw(model, config.lr, config.weight_decay)
     steps_per_epoch = math.ceil(train.num_samples / config.batch_size)
     total = steps_per_epoch * config.epochs
     warmup = int(config.warmup_fraction * total)
