@@ -203,7 +203,7 @@ def augment_clips(
     if builder.config != cfg.feature_config:
         raise ValueError("augment_clips: the builder's feature config is not config.feature_config")
     if not records:
-        return AugmentResult((), TripletBatch.empty(cfg.feature_config))
+        return AugmentResult((), TripletBatch.empty(cfg.feature_config, cfg.lon_bin_edges))
     try:
         return _augment(records, cfg, int(seed), builder)
     except Exception:  # a bug or a clip no check foresaw: isolate it, keep the others
@@ -236,7 +236,7 @@ def augment_clip_file(
         record = read_clip(path)
     except (ClipError, OSError) as exc:
         clip = ClipAugmentation(Path(path).stem, Verdict(False, f"unreadable clip: {exc}"))
-        return AugmentResult((clip,), TripletBatch.empty(cfg.feature_config))
+        return AugmentResult((clip,), TripletBatch.empty(cfg.feature_config, cfg.lon_bin_edges))
     return augment_clips([record], cfg, seed)
 
 
@@ -253,7 +253,7 @@ def _unusable_result(record: Any, cfg: AugmentConfig, why: str) -> AugmentResult
     exc = sys.exc_info()[1]
     reason = f"{why}: {type(exc).__name__}: {exc}" if exc is not None else why
     clip = ClipAugmentation(_clip_id(record), Verdict(False, reason))
-    return AugmentResult((clip,), TripletBatch.empty(cfg.feature_config))
+    return AugmentResult((clip,), TripletBatch.empty(cfg.feature_config, cfg.lon_bin_edges))
 
 
 def _merge(parts: Sequence[AugmentResult], cfg: AugmentConfig) -> AugmentResult:
@@ -270,7 +270,7 @@ def _merge(parts: Sequence[AugmentResult], cfg: AugmentConfig) -> AugmentResult:
     batch = (
         TripletBatch.concat([p.batch for p in parts])
         if parts
-        else TripletBatch.empty(cfg.feature_config)
+        else TripletBatch.empty(cfg.feature_config, cfg.lon_bin_edges)
     )
     return AugmentResult(tuple(clips), batch)
 
@@ -715,7 +715,7 @@ def _assemble(
     """Features of all 3N variants in one build, targets of anchors and positives."""
     n = len(items)
     if n == 0:
-        return TripletBatch.empty(cfg.feature_config), []
+        return TripletBatch.empty(cfg.feature_config, cfg.lon_bin_edges), []
     anchors = [
         Variant(ANCHOR, ANCHOR_OPERATOR, it.anchor, it.plan, it.anchor_check or {}) for it in items
     ]
@@ -732,6 +732,7 @@ def _assemble(
         targets.append(build_targets(plans, ego[i * n : (i + 1) * n], parts[i], cfg.lon_bin_edges))
     batch = TripletBatch(
         feature_config=cfg.feature_config,
+        lon_bin_edges=tuple(cfg.lon_bin_edges),
         anchor=parts[0],
         positive=parts[1],
         negative=parts[2],

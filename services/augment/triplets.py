@@ -55,8 +55,10 @@ from dtccl.planners.learned.batch_keys import (
     TARGET_REF,
     TARGET_TRAJECTORY,
 )
-from dtccl.planners.learned.config import FeatureConfig
+from dtccl.planners.learned.config import FeatureConfig, ModelConfig
 from dtccl.world.scenario import Scenario
+
+_DEFAULT_LON_EDGES = ModelConfig().lon_bin_edges  # the shipped policy's mode bins
 
 ANCHOR, POSITIVE, NEGATIVE = "anchor", "positive", "negative"
 ROLES = (ANCHOR, POSITIVE, NEGATIVE)
@@ -158,7 +160,8 @@ class TripletBatch:
     """``N`` triplets as the trainer reads them (see the module docstring for shapes).
 
     The dicts are not copied: treat them as read-only. ``feature_config`` is the config the
-    features were built with (a trainer must refuse a batch built for another model).
+    features were built with and ``lon_bin_edges`` the longitudinal mode bins of the targets
+    (a trainer must refuse a batch built for another model).
     """
 
     feature_config: FeatureConfig
@@ -171,6 +174,7 @@ class TripletBatch:
     clip_ids: tuple[str, ...]
     positive_ops: tuple[str, ...]
     negative_ops: tuple[str, ...]
+    lon_bin_edges: tuple[float, ...] = _DEFAULT_LON_EDGES
 
     def __post_init__(self) -> None:
         n = len(self.clip_ids)
@@ -194,10 +198,13 @@ class TripletBatch:
         return getattr(self, role)
 
     @classmethod
-    def empty(cls, feature_config: FeatureConfig) -> TripletBatch:
+    def empty(
+        cls, feature_config: FeatureConfig, lon_bin_edges: tuple[float, ...] = _DEFAULT_LON_EDGES
+    ) -> TripletBatch:
         feats = feature_shapes(feature_config)
         return cls(
             feature_config=feature_config,
+            lon_bin_edges=tuple(lon_bin_edges),
             anchor=empty_arrays(feats),
             positive=empty_arrays(feats),
             negative=empty_arrays(feats),
@@ -217,6 +224,9 @@ class TripletBatch:
         cfg = batches[0].feature_config
         if any(b.feature_config != cfg for b in batches):
             raise ValueError("TripletBatch.concat: batches built with different feature configs")
+        edges = batches[0].lon_bin_edges
+        if any(tuple(b.lon_bin_edges) != tuple(edges) for b in batches):
+            raise ValueError("TripletBatch.concat: batches built with different lon_bin_edges")
 
         def cat(role: str) -> dict[str, np.ndarray]:
             first = getattr(batches[0], role)
@@ -224,6 +234,7 @@ class TripletBatch:
 
         return cls(
             feature_config=cfg,
+            lon_bin_edges=tuple(edges),
             anchor=cat(ANCHOR),
             positive=cat(POSITIVE),
             negative=cat(NEGATIVE),
@@ -285,6 +296,7 @@ def write_shard(batch: TripletBatch, path: str | os.PathLike[str]) -> Path:
         "format": SHARD_FORMAT,
         "format_version": str(SHARD_VERSION),
         "feature_config": json.dumps(batch.feature_config.to_dict(), sort_keys=True),
+        "lon_bin_edges": json.dumps([float(x) for x in batch.lon_bin_edges]),
         "clip_ids": json.dumps(list(batch.clip_ids)),
         "positive_ops": json.dumps(list(batch.positive_ops)),
         "negative_ops": json.dumps(list(batch.negative_ops)),
@@ -321,13 +333,20 @@ def read_shard(path: str | os.PathLike[str]) -> TripletBatch:
         raise ShardError(f"{source}: format version {meta.get('format_version')!r} unsupported")
     try:
         cfg = FeatureConfig.from_dict(json.loads(meta["feature_config"]))
+        edges = tuple(float(x) for x in json.loads(meta["lon_bin_edges"]))
         strings = {
             k: tuple(json.loads(meta[k])) for k in ("clip_ids", "positive_ops", "negative_ops")
         }
         groups = {
             group: {key: tensors[f"{group}/{key}"] for key in keys} for group, keys in _groups()
         }
-        return TripletBatch(feature_config=cfg, frames=tensors["frames"], **groups, **strings)
+        return TripletBatch(
+            feature_config=cfg,
+            lon_bin_edges=edges,
+            frames=tensors["frames"],
+            **groups,
+            **strings,
+        )
     except (KeyError, ValueError, TypeError) as exc:
         raise ShardError(f"{source}: inconsistent shard: {exc}") from exc
 

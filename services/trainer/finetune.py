@@ -130,8 +130,13 @@ class FinetuneResult:
 # Inputs
 
 
-def load_triplets(shards: Sequence[str | Path], policy_features) -> TripletBatch:
-    """All shards as one ``TripletBatch``; ``FinetuneError`` for none / a foreign config."""
+def load_triplets(
+    shards: Sequence[str | Path],
+    policy_features,
+    policy_lon_bin_edges: Sequence[float] | None = None,
+) -> TripletBatch:
+    """All shards as one ``TripletBatch``; ``FinetuneError`` for none / a foreign config or
+    other mode bins than the policy's."""
     if not shards:
         raise FinetuneError("finetune: no triplet shards given")
     batches = []
@@ -144,6 +149,13 @@ def load_triplets(shards: Sequence[str | Path], policy_features) -> TripletBatch
             raise FinetuneError(
                 f"{path}: triplets built with {batch.feature_config}, the policy reads "
                 f"{policy_features} (augment with --policy)"
+            )
+        if policy_lon_bin_edges is not None and tuple(batch.lon_bin_edges) != tuple(
+            policy_lon_bin_edges
+        ):
+            raise FinetuneError(
+                f"{path}: targets use lon_bin_edges {tuple(batch.lon_bin_edges)}, the policy "
+                f"{tuple(policy_lon_bin_edges)} (augment with --policy)"
             )
         batches.append(batch)
     return TripletBatch.concat(batches)
@@ -331,7 +343,7 @@ def _finetune(
     teacher.eval().requires_grad_(False)
     reference = {n: p.detach().clone() for n, p in teacher.named_parameters()}
 
-    triplets = load_triplets(triplet_shards, feature_config)
+    triplets = load_triplets(triplet_shards, feature_config, model_config.lon_bin_edges)
     n_trip = len(triplets)
     if n_trip < config.min_triplets:
         raise FinetuneError(

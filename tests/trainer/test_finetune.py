@@ -85,6 +85,21 @@ def test_nan_loss_stops_without_checkpoint(
     assert checkpoint_sha256(policy_dir) == before
 
 
+def test_triplets_with_other_mode_bins_are_refused(policy_dir, triplet_shard, tmp_path):
+    import dataclasses
+
+    from services.augment.triplets import read_shard, write_shard
+
+    batch = triplet_shard[1]
+    edges = tuple(float(x) + 1.0 for x in batch.lon_bin_edges)
+    path = write_shard(dataclasses.replace(batch, lon_bin_edges=edges), tmp_path / "b.safetensors")
+    assert read_shard(path).lon_bin_edges == edges  # the bins travel with the shard
+    with pytest.raises(FinetuneError, match="lon_bin_edges"):
+        finetune(policy_dir, [path], [], tmp_path / "ft",
+                 FinetuneConfig(method="direct-il", **{**FAST, "replay_ratio": 0.0}))  # fmt: skip
+    assert not (tmp_path / "ft").exists()
+
+
 def test_nan_targets_are_refused(policy_dir, triplet_shard, tmp_path):
     import dataclasses
 
