@@ -547,8 +547,7 @@ def _add_clips_parser(sub) -> None:
 
 
 def cmd_fleet_drive(args: argparse.Namespace) -> int:
-    from dtccl.clips.writer import write_clip
-    from dtccl.fleet.fleet import FleetConfig, clip_path, drive_fleet, policy_version
+    from dtccl.fleet.fleet import FleetConfig, clip_sink, drive_fleet, policy_version
     from dtccl.planners.expert import ExpertPlanner
     from dtccl.planners.learned.planner import LearnedPlanner, default_policy_path
     from dtccl.world.routes import get_route
@@ -572,7 +571,7 @@ def cmd_fleet_drive(args: argparse.Namespace) -> int:
         ExpertPlanner(),
         version,
         FleetConfig(buses=args.buses, km=args.km, seed=args.seed, routes=routes),
-        lambda record: str(write_clip(record, clip_path(out, record))),
+        clip_sink(out),
         progress=True,
     )
     doc = {

@@ -83,8 +83,8 @@ def run_demo(out: Path, *, scenarios: int = 6, seed: int = 0, route: str | None 
 
 def _fleet(out: Path, planner, policy: Path, route: str, seed: int, km: float = 0.4) -> dict:
     """Two fake buses drive ``route`` with the base policy; clips, report and one picture."""
-    from dtccl.clips import read_clip, render_clip, write_clip
-    from dtccl.fleet.fleet import FleetConfig, clip_path, drive_fleet, policy_version
+    from dtccl.clips import read_clip, render_clip
+    from dtccl.fleet.fleet import FleetConfig, clip_sink, drive_fleet, policy_version
     from dtccl.planners.expert import ExpertPlanner
     from dtccl.planners.learned.dataset import write_json_atomic
 
@@ -95,7 +95,7 @@ def _fleet(out: Path, planner, policy: Path, route: str, seed: int, km: float = 
         ExpertPlanner(),
         version,
         FleetConfig(buses=2, km=km, seed=seed, routes=(route,)),
-        lambda record: str(write_clip(record, clip_path(out, record))),
+        clip_sink(out),
         progress=True,
     )
     totals = report.totals()

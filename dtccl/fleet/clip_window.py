@@ -113,11 +113,6 @@ def cut_clip(
     return record
 
 
-def replay_start_frame(record: ClipRecord) -> int:
-    """The clip frame where a closed-loop replay starts (the event segment's first)."""
-    return int(record.scenario.history_steps)
-
-
 def segment_status(record: ClipRecord, rule: MiningRule | None = None) -> np.ndarray:
     """The event's 50-frame status segment as recorded."""
     rule = rule or MiningRule()
@@ -131,7 +126,6 @@ __all__ = [
     "HISTORY_FRAMES",
     "clip_window",
     "cut_clip",
-    "replay_start_frame",
     "segment_status",
     "trigger_reason",
 ]

@@ -66,7 +66,7 @@ class FleetConfig:
     safety: SafetyDriverConfig = field(default_factory=SafetyDriverConfig)
     mining: MiningRule = field(default_factory=MiningRule)
     start_time_ns: int = DEFAULT_START_NS
-    max_scenes: int = 10_000  # per bus: a stop for a fleet that makes no progress
+    max_scenes: int = 10_000  # rounds of scenes: a stop for a fleet that makes no progress
 
     def __post_init__(self) -> None:
         if self.buses < 1:
@@ -234,6 +234,13 @@ def clip_path(out_dir: str | Path, record: ClipRecord) -> Path:
     return Path(out_dir) / record.metadata.bus_id / f"{record.metadata.clip_id}.mcap"
 
 
+def clip_sink(out_dir: str | Path) -> ClipSink:
+    """A sink that writes each clip as an MCAP file at ``clip_path(out_dir, record)``."""
+    from dtccl.clips.writer import write_clip
+
+    return lambda record: str(write_clip(record, clip_path(out_dir, record)))
+
+
 __all__ = [
     "DEFAULT_START_NS",
     "FakeBus",
@@ -241,6 +248,7 @@ __all__ = [
     "FleetReport",
     "PolicyCounters",
     "clip_path",
+    "clip_sink",
     "drive_fleet",
     "policy_version",
 ]

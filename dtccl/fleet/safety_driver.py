@@ -205,6 +205,22 @@ def predicted_collision(
     return hit
 
 
+def _turn_rate(
+    inputs: PlannerInput, rows: np.ndarray, cols: np.ndarray, config: SafetyDriverConfig
+) -> FloatArray:
+    """``(Q,)`` turn rate of agents ``(rows, cols)`` over the last ``turn_rate_window_s`` of
+    history (0 without that history), clipped to ``max_turn_rate``."""
+    w = config.frames(config.turn_rate_window_s)
+    hist_yaw = inputs.agent_history_yaw[rows, cols]  # (Q, H + 1)
+    if hist_yaw.shape[1] <= w:
+        return np.zeros(rows.size)
+    hist_ok = inputs.agent_history_valid[rows, cols]
+    ok = hist_ok[:, -1] & hist_ok[:, -1 - w]
+    turned = np.angle(np.exp(1j * (hist_yaw[:, -1] - hist_yaw[:, -1 - w])))
+    rate = np.where(ok, turned / (w * config.dt), 0.0)
+    return np.clip(np.nan_to_num(rate), -config.max_turn_rate, config.max_turn_rate)
+
+
 def _predict_agents(
     inputs: PlannerInput,
     rows: np.ndarray,
@@ -220,17 +236,7 @@ def _predict_agents(
     speed = np.nan_to_num(inputs.agent_speed[rows, cols])
     speed = np.where(inputs.agent_kind[rows, cols] == AGENT_STATIC, 0.0, speed)
     yaw0 = inputs.agent_yaw[rows, cols]
-    w = config.frames(config.turn_rate_window_s)
-    hist_yaw = inputs.agent_history_yaw[rows, cols]  # (Q, H + 1)
-    hist_ok = inputs.agent_history_valid[rows, cols]
-    ok = hist_ok[:, -1] & hist_ok[:, -1 - w] if hist_yaw.shape[1] > w else np.zeros(rows.size, bool)
-    rate = np.zeros(rows.size)
-    if hist_yaw.shape[1] > w:
-        turned = np.angle(np.exp(1j * (hist_yaw[:, -1] - hist_yaw[:, -1 - w])))
-        rate = np.where(ok, turned / (w * config.dt), 0.0)
-    rate = np.clip(np.nan_to_num(rate), -config.max_turn_rate, config.max_turn_rate)
-    if not turn:
-        rate = np.zeros_like(rate)
+    rate = _turn_rate(inputs, rows, cols, config) if turn else np.zeros(rows.size)
     t = config.dt * np.arange(k + 1)
     yaw = yaw0[:, None] + rate[:, None] * t  # (Q, K + 1)
     # Integrate the heading over each step (midpoint rule: exact enough over a second).
@@ -241,24 +247,6 @@ def _predict_agents(
     x = inputs.agent_xy[rows, cols, 0][:, None] + step * dx
     y = inputs.agent_xy[rows, cols, 1][:, None] + step * dy
     return x, y, yaw
-
-
-def route_frame_of(inputs: PlannerInput) -> RouteFrame:
-    """The route frame of ``inputs`` (it does not change during a scene: callers keep it)."""
-    return RouteFrame.from_arrays(
-        np.asarray(inputs.ref_xy, dtype=np.float64),
-        np.asarray(inputs.ref_yaw, dtype=np.float64),
-        np.asarray(inputs.ref_s, dtype=np.float64),
-        np.asarray(inputs.ref_speed_limit, dtype=np.float64),
-        np.asarray(inputs.ref_left_clearance, dtype=np.float64),
-        np.asarray(inputs.ref_right_clearance, dtype=np.float64),
-        np.asarray(inputs.ref_valid, dtype=bool),
-        inputs.ego,
-        extra=(
-            np.asarray(inputs.ref_guardrail_left, dtype=np.float64),
-            np.asarray(inputs.ref_guardrail_right, dtype=np.float64),
-        ),
-    )
 
 
 def _plan_arc_length(frame: RouteFrame, inputs: PlannerInput, poses: FloatArray) -> FloatArray:
@@ -353,7 +341,7 @@ def assess(
     ``frame``: the route frame of ``inputs`` (built here if not given; it does not change
     during a scene, so callers may keep it).
     """
-    frame = frame or route_frame_of(inputs)
+    frame = frame or RouteFrame.from_input(inputs)
     bits = np.zeros(inputs.batch_size, dtype=np.uint8)
     bits |= np.where(predicted_collision(inputs, planner_plan, config), TRIGGER_TTC, 0).astype(
         np.uint8
@@ -475,5 +463,4 @@ __all__ = [
     "plan_progress",
     "predicted_collision",
     "red_light_violation",
-    "route_frame_of",
 ]

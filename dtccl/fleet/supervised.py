@@ -10,7 +10,7 @@ Everything is recorded per frame, so an event can be cut out and replayed exactl
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -22,7 +22,6 @@ from dtccl.fleet.safety_driver import (
     advance,
     assess,
     draw_discretionary,
-    route_frame_of,
 )
 from dtccl.geometry import FloatArray
 from dtccl.planners.interface import Planner, PlannerInput
@@ -65,7 +64,10 @@ class SupervisedRun:
 class SafetyDriven(Planner):
     """The bus's driving seat as a planner: every call the planner and the expert plan, the
     safety driver decides, and the plan of whoever drives is returned. Records per frame
-    ``status``, ``trigger`` and both plans into ``(B, T, ...)`` arrays."""
+    ``status``, ``trigger`` and both plans into ``(B, T, ...)`` arrays.
+
+    With ``take_over=False`` the driver only watches (the cloud's replays): the triggers are
+    still assessed and recorded, the stall still timed, but the planner drives on."""
 
     name = "safety-driven"
 
@@ -78,9 +80,11 @@ class SafetyDriven(Planner):
         num_frames: int,
         dt: float,
         seed: int,
+        take_over: bool = True,
     ) -> None:
         super().__init__()
         self.planner, self.expert, self.config, self.dt = planner, expert, config, dt
+        self.take_over = take_over
         b, t = batch_size, num_frames
         self.status = np.full((b, t), STATUS_OFF, dtype=np.uint8)  # the log: the expert drove
         self.trigger = np.zeros((b, t), dtype=np.uint8)
@@ -92,12 +96,15 @@ class SafetyDriven(Planner):
 
     def compute_planner_trajectories(self, inputs: PlannerInput) -> FloatArray:
         f = round(inputs.time_s / self.dt)
-        self.frame = self.frame or route_frame_of(inputs)
+        self.frame = self.frame or RouteFrame.from_input(inputs)
         p = self.planner.compute_trajectories(inputs)
         e = self.expert.compute_trajectories(inputs)
         bits, stalled = assess(inputs, p, e, self.config, self.frame)
         whim = draw_discretionary(self.rng, inputs.ego[:, 3], self.config)
         self.driver, bits = advance(self.driver, bits, stalled, inputs.ego[:, 3], self.config, whim)
+        if not self.take_over:  # back to cruising every frame, the stall count carried on
+            stall = self.driver.stall_frames
+            self.driver = replace(DriverState.cruising(len(bits)), stall_frames=stall)
         self.status[:, f], self.trigger[:, f] = self.driver.status, bits
         self.planner_plans[:, f], self.human_plans[:, f] = p, e
         return np.where(self.driver.off[:, None, None], e, p)

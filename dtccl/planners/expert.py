@@ -1627,14 +1627,6 @@ def plan_expert(inputs: PlannerInput, config: ExpertConfig | None = None) -> Exp
     )
 
 
-def _guardrail_flags(inputs: PlannerInput) -> tuple[FloatArray, FloatArray]:
-    """``ref_guardrail_left/right (B, N)`` as floats (1 where that side ends at a guardrail)."""
-    return (
-        np.asarray(inputs.ref_guardrail_left, dtype=np.float64),
-        np.asarray(inputs.ref_guardrail_right, dtype=np.float64),
-    )
-
-
 _ROUTE_FIELDS = (
     "ref_xy",
     "ref_yaw",
@@ -1665,12 +1657,7 @@ def _route_frame(inputs: PlannerInput, ego: FloatArray) -> RouteFrame:
             if i != len(_FRAME_CACHE) - 1:
                 _FRAME_CACHE.append(_FRAME_CACHE.pop(i))
             return frame
-    frame = RouteFrame.from_arrays(
-        *(np.asarray(x, dtype=np.float64) for x in arrays[:6]),
-        np.asarray(arrays[6], dtype=bool),
-        ego,
-        extra=_guardrail_flags(inputs),
-    )
+    frame = RouteFrame.from_input(inputs, ego)
     if not frame.fallback.any():  # fallback rows depend on the ego's pose: not kept
         _FRAME_CACHE.append((tuple(np.array(a, copy=True) for a in arrays), frame))
         del _FRAME_CACHE[:-_FRAME_CACHE_SIZE]

@@ -13,10 +13,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from dtccl.geometry import FloatArray
+
+if TYPE_CHECKING:
+    from dtccl.planners.interface import PlannerInput
 
 _EXTENSION_STEP = 5.0  # m between the synthetic samples that replace the padding
 _PRE_SAMPLES = 8  # synthetic samples (40 m) before the first real one
@@ -116,6 +120,26 @@ class RouteFrame:
     n_valid: np.ndarray
     fallback: np.ndarray
     extra: tuple[FloatArray, ...] = ()
+
+    @classmethod
+    def from_input(cls, inputs: PlannerInput, ego_pose: FloatArray | None = None) -> RouteFrame:
+        """The frame of a ``PlannerInput``'s route reference, with the guardrail flags carried
+        as ``extra0`` (left) and ``extra1`` (right); ``ego_pose`` (default: ``inputs.ego``)
+        places the synthetic road of rows without a usable reference."""
+        return cls.from_arrays(
+            np.asarray(inputs.ref_xy, dtype=np.float64),
+            np.asarray(inputs.ref_yaw, dtype=np.float64),
+            np.asarray(inputs.ref_s, dtype=np.float64),
+            np.asarray(inputs.ref_speed_limit, dtype=np.float64),
+            np.asarray(inputs.ref_left_clearance, dtype=np.float64),
+            np.asarray(inputs.ref_right_clearance, dtype=np.float64),
+            np.asarray(inputs.ref_valid, dtype=bool),
+            inputs.ego if ego_pose is None else ego_pose,
+            extra=(
+                np.asarray(inputs.ref_guardrail_left, dtype=np.float64),
+                np.asarray(inputs.ref_guardrail_right, dtype=np.float64),
+            ),
+        )
 
     @classmethod
     def from_arrays(

@@ -23,41 +23,17 @@ from typing import Any
 
 import numpy as np
 
-from dtccl import TRAJECTORY_STEPS
-from dtccl.planners.interface import TRAJECTORY_TIMES, Planner, PlannerInput
+from dtccl.planners.keep_heading import KeepHeadingPlanner
 from services.augment.pipeline import AugmentConfig, augment_clips
 
 BENCH_ROUTE = "corridor-main"
-
-
-class BlindPlanner(Planner):
-    """Keeps its speed (at least ``min_speed``) and heading: the safety driver's work."""
-
-    name = "blind"
-
-    def __init__(self, min_speed: float = 6.0) -> None:
-        super().__init__()
-        self.min_speed = min_speed
-
-    def compute_planner_trajectories(self, inputs: PlannerInput) -> np.ndarray:
-        ego = inputs.ego
-        dist = np.maximum(ego[:, 3:4], self.min_speed) * TRAJECTORY_TIMES[None]
-        return np.stack(
-            [
-                ego[:, 0:1] + dist * np.cos(ego[:, 2:3]),
-                ego[:, 1:2] + dist * np.sin(ego[:, 2:3]),
-                np.repeat(ego[:, 2:3], TRAJECTORY_STEPS, 1),
-            ],
-            -1,
-        )
 
 
 def make_clips(out_dir: str | os.PathLike[str], *, buses: int, km: float, seed: int) -> list[Path]:
     """Drive ``buses`` blind buses ``km`` each on the corridor; the clips they write."""
     from dataclasses import replace
 
-    from dtccl.clips.writer import write_clip
-    from dtccl.fleet.fleet import FleetConfig, clip_path, drive_fleet
+    from dtccl.fleet.fleet import FleetConfig, clip_sink, drive_fleet
     from dtccl.fleet.safety_driver import SafetyDriverConfig
     from dtccl.planners.expert import ExpertPlanner
 
@@ -65,11 +41,11 @@ def make_clips(out_dir: str | os.PathLike[str], *, buses: int, km: float, seed: 
     # Triggered takeovers only: discretionary ones are the replay filter's business.
     config = replace(config, safety=replace(SafetyDriverConfig(), discretionary_per_km=0.0))
     report = drive_fleet(
-        BlindPlanner(),
+        KeepHeadingPlanner(),
         ExpertPlanner(),
         "blind@bench",
         config,
-        lambda record: str(write_clip(record, clip_path(out_dir, record))),
+        clip_sink(out_dir),
     )
     return [Path(p) for p in report.clips]
 
@@ -157,4 +133,4 @@ def _load() -> list[float] | None:
         return None
 
 
-__all__ = ["BlindPlanner", "bench_augment", "make_clips"]
+__all__ = ["bench_augment", "make_clips"]

@@ -327,13 +327,12 @@ class _Observed:
 def _observe(scenes: Sequence[Scenario], steps: int, frame: RouteFrame | None = None) -> _Observed:
     """Reset the simulator on ``scenes``; ``frame``: their route frame when known (a
     variant's route is its anchor's: ``_frame_rows`` of the anchors' frame), else built."""
-    from dtccl.fleet.safety_driver import route_frame_of
 
     sim = Simulator()
     state = sim.reset(list(scenes))
     inputs = sim.planner_input(state)
     futures = AgentFutures.from_batch(state.batch, state.frame, steps)
-    return _Observed(state.batch, inputs, futures, frame or route_frame_of(inputs))
+    return _Observed(state.batch, inputs, futures, frame or RouteFrame.from_input(inputs))
 
 
 def _frame_rows(frame: RouteFrame, rows: Sequence[int]) -> RouteFrame | None:

@@ -31,15 +31,9 @@ import numpy as np
 
 from dtccl.clips.record import STATUS_CRUISE, STATUS_OFF, TRIGGER_NAMES, ClipRecord
 from dtccl.fleet.mining import MiningRule
-from dtccl.fleet.safety_driver import (
-    DriverState,
-    SafetyDriverConfig,
-    advance,
-    assess,
-    route_frame_of,
-)
-from dtccl.planners.interface import Planner, PlannerInput
-from dtccl.planners.route_frame import RouteFrame
+from dtccl.fleet.safety_driver import SafetyDriverConfig
+from dtccl.fleet.supervised import SafetyDriven
+from dtccl.planners.interface import Planner
 from dtccl.sim.simulator import Simulator
 from dtccl.world.scenario import EGO_V, EGO_X, EGO_Y, EGO_YAW, Scenario
 
@@ -229,10 +223,14 @@ def _replay_group(
     for j, record in enumerate(records):
         scenarios += perturbed_scenarios(record, config, seed + 7919 * j)
     maps = {name: load_network(name) for name in sorted({s.network for s in scenarios})}
-    monitor = _Monitored(planner, expert, config.safety, len(scenarios), scenarios[0].dt)
-    result = sim.rollout(monitor, scenarios, reactive=config.reactive)
+    b, t, dt = len(scenarios), scenarios[0].num_frames, scenarios[0].dt
+    watcher = SafetyDriven(planner, expert, config.safety, b, t, dt, seed, take_over=False)
+    result = sim.rollout(watcher, scenarios, reactive=config.reactive)
     h = result.start_frame
-    first = monitor.first
+    first = np.full((b, len(REASONS)), -1, dtype=np.int64)  # first frame of each reason
+    for bit, name in TRIGGER_NAMES.items():
+        fired = (watcher.trigger & bit) != 0  # (B, T)
+        first[:, REASONS.index(name)] = np.where(fired.any(1), fired.argmax(1), -1)
     for i, inp in enumerate(metric_inputs(result, maps)):
         score = evaluate_run(inp)
         for r, name in ((0, "no_ego_at_fault_collisions"), (1, "drivable_area_compliance")):
@@ -249,39 +247,6 @@ def _replay_group(
             runs.append(RunOutcome(r, reasons, when))
         out.append(runs)
     return out
-
-
-class _Monitored(Planner):
-    """The deployed planner, watched: every call the safety driver's triggers are assessed
-    on its plans (nobody takes over) and the first frame of each reason is kept in
-    ``first (B, len(REASONS))`` (-1: never)."""
-
-    name = "monitored"
-
-    def __init__(
-        self, planner: Planner, expert: Planner, safety: SafetyDriverConfig, b: int, dt: float
-    ) -> None:
-        super().__init__()
-        self.planner, self.expert, self.safety, self.dt = planner, expert, safety, dt
-        self.first = np.full((b, len(REASONS)), -1, dtype=np.int64)
-        self.driver = DriverState.cruising(b)
-        self.frame: RouteFrame | None = None
-
-    def compute_planner_trajectories(self, inputs: PlannerInput) -> np.ndarray:
-        f = round(inputs.time_s / self.dt)
-        self.frame = self.frame or route_frame_of(inputs)
-        p = self.planner.compute_trajectories(inputs)
-        e = self.expert.compute_trajectories(inputs)
-        bits, stalled = assess(inputs, p, e, self.safety, self.frame)
-        # The state machine only times the stall here: its state is reset to cruising every
-        # frame (nobody takes over), the stall count carried on.
-        counted, bits = advance(self.driver, bits, stalled, inputs.ego[:, 3], self.safety)
-        self.driver = replace(DriverState.cruising(len(bits)), stall_frames=counted.stall_frames)
-        for bit, name in TRIGGER_NAMES.items():
-            r = REASONS.index(name)
-            fired = (bits & bit) != 0
-            self.first[:, r] = np.where((self.first[:, r] < 0) & fired, f, self.first[:, r])
-        return p
 
 
 def _verdict(record: ClipRecord, runs: list[RunOutcome], config: ReplayConfig) -> ReplayVerdict:

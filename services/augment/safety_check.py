@@ -35,7 +35,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from dtccl import DT
-from dtccl.fleet.safety_driver import SafetyDriverConfig, clearance_violation, route_frame_of
+from dtccl.fleet.safety_driver import SafetyDriverConfig, clearance_violation
 from dtccl.geometry import FloatArray, box_corners, boxes_overlap, wrap_angle
 from dtccl.planners.interface import PlannerInput
 from dtccl.planners.route_frame import RouteFrame
@@ -218,7 +218,7 @@ def check_trajectories(
     poses = np.concatenate([np.asarray(inputs.ego)[:, None, :3], plans[:, :k, :3]], axis=1)
     step, agent = _first_collision(inputs, poses, futures, k)
     failed |= np.where(step >= 0, CHECK_COLLISION, 0).astype(np.uint8)
-    frame = frame or route_frame_of(inputs)
+    frame = frame or RouteFrame.from_input(inputs)
     off = clearance_violation(inputs, plans, cfg.driver_config(), frame)
     failed |= np.where(off, CHECK_DRIVABLE, 0).astype(np.uint8)
     dyn = dynamics(inputs, plans, cfg)

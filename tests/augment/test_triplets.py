@@ -12,9 +12,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from dtccl.fleet.safety_driver import route_frame_of
 from dtccl.planners.learned.batch_keys import FEATURE_KEYS, TARGET_KEYS, TARGET_TRAJECTORY
 from dtccl.planners.learned.features import FeatureBuilder, world_to_ego
+from dtccl.planners.route_frame import RouteFrame
 from dtccl.sim.simulator import Simulator
 from dtccl.world.map_types import LIGHT_RED
 from services.augment import negatives as neg
@@ -88,7 +88,7 @@ def test_positives_pass_the_checker_and_keep_the_route(augmented) -> None:
         assert report.passed[0], (t.clip_id, t.frame, report.row(0))
         assert p.scenario.reference is a.scenario.reference and p.scenario.route == a.scenario.route
         # On the route now and at the plan's end: within its drivable clearances.
-        frame = route_frame_of(inputs)
+        frame = RouteFrame.from_input(inputs)
         s, d = frame.project_ego(inputs.ego)
         left, right = frame.sample_fields(s, ("left_clearance", "right_clearance"))
         assert -right[0] < d[0] < left[0]
@@ -110,7 +110,7 @@ def test_negatives_fail_the_checker_or_lose_their_cue(augmented) -> None:
         bits = int(check_trajectories(inputs, n.plan[None], futures, CFG.check).failed[0])
         if n.operator == neg.LEAD_INSERTION:
             assert bits & CHECK_COLLISION and neg.INSERTED_ID in n.scenario.agents.ids
-            lead, _ = find_lead(inputs, route_frame_of(inputs), InteractionConfig())
+            lead, _ = find_lead(inputs, RouteFrame.from_input(inputs), InteractionConfig())
             assert n.scenario.agents.ids[lead[0]] == neg.INSERTED_ID  # it is the lead now
         elif n.operator == neg.EGO_PERTURBATION:
             assert bits & (CHECK_COLLISION | CHECK_DRIVABLE)

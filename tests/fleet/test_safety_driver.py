@@ -28,9 +28,9 @@ from dtccl.fleet.safety_driver import (
     advance,
     assess,
     draw_discretionary,
-    route_frame_of,
 )
 from dtccl.planners.interface import TRAJECTORY_TIMES, PlannerInput
+from dtccl.planners.route_frame import RouteFrame
 from dtccl.sim.simulator import Simulator
 from dtccl.vehicle import BUS
 from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
@@ -111,7 +111,7 @@ def stopping_plan(inp: PlannerInput, distance: float) -> np.ndarray:
 
 def bits_of(inp: PlannerInput, plan: np.ndarray, expert: np.ndarray | None = None) -> int:
     expert = plan if expert is None else expert
-    bits, _ = assess(inp, plan, expert, CFG, route_frame_of(inp))
+    bits, _ = assess(inp, plan, expert, CFG, RouteFrame.from_input(inp))
     return int(bits[0])
 
 
