@@ -11,11 +11,19 @@ import numpy as np
 
 
 def machine() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        numba = version("numba")  # the compiled kernels (without it: the numpy references)
+    except PackageNotFoundError:
+        numba = None
     return {
         "python": platform.python_version(),
         "cpus": os.cpu_count(),
         "processor": platform.processor() or platform.machine(),
         "numpy": np.__version__,
+        "numba": numba,
+        "load_average_at_end": [round(x, 2) for x in os.getloadavg()],  # 1, 5, 15 min
     }
 
 
@@ -42,6 +50,10 @@ def bench_sim(*, scenarios: int = 256, single: int = 8, seed: int = 0) -> dict:
     steps = pool[0].horizon_steps
 
     planner = ExpertPlanner()
+    # The generation above already ran the expert; one more batched call makes sure every
+    # compiled kernel is loaded (or compiled) before the timed part.
+    planner.compute_trajectories(sim.planner_input(sim.reset(pool)))
+    planner.call_seconds.clear()
     t0, c0 = time.perf_counter(), time.process_time()
     sim.rollout(planner, pool, progress=True, desc="batched")
     batched_s, batched_cpu = time.perf_counter() - t0, time.process_time() - c0

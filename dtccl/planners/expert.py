@@ -55,6 +55,7 @@ from scipy.ndimage import uniform_filter1d
 
 from dtccl import DT, TRAJECTORY_STEPS
 from dtccl.geometry import FloatArray, wrap_angle
+from dtccl.planners.compiled import kernels as _kernels
 from dtccl.planners.idm import (
     IDMParams,
     IDMRollout,
@@ -384,13 +385,20 @@ def _build_paths(
     # receding ahead of the bus.
     shift = np.abs(offsets[None, :] - d0[:, None])  # (B, P)
     length = np.clip(v0[:, None] * cfg.blend_time * np.sqrt(shift), cfg.blend_min, cfg.blend_max)
-    d = lateral_blend(
-        d0[:, None, None],
-        slope0[:, None, None],
-        offsets[None, :, None],
-        sigma[None, None, :],
-        length[:, :, None],
-    )  # (B, P, M)
+    kernels = _kernels()
+    if kernels is not None:  # lateral_blend compiled: the same values
+        d = np.empty((len(d0), len(offsets), m))
+        kernels.lateral_blend_grid(
+            np.ascontiguousarray(d0, dtype=np.float64), slope0, offsets, sigma, length, d
+        )
+    else:
+        d = lateral_blend(
+            d0[:, None, None],
+            slope0[:, None, None],
+            offsets[None, :, None],
+            sigma[None, None, :],
+            length[:, :, None],
+        )  # (B, P, M)
     s_path = s0[:, None] + sigma[None, :]  # (B, M)
     c_x, c_y, c_yaw, v_limit = frame.pose_fields(s_path, ("speed_limit",))
     v_limit = v_limit[:, None, :]
@@ -414,11 +422,18 @@ def _build_paths(
     kappa = uniform_filter1d(kappa, size=max(cfg.curvature_window, 1), axis=-1, mode="nearest")
     v_curve = np.sqrt(cfg.lat_accel_max / np.maximum(np.abs(kappa), 1e-4))
     v_cap = np.minimum(np.minimum(v_limit, v_curve), vehicle.max_speed)
-    envelope = speed_envelope(v_cap, ds, cfg.envelope_decel)
     # IDM closes on a lower desired speed only asymptotically: look a little ahead.
     w = 2 * round(cfg.speed_lookahead / (2 * ds)) + 1
-    if w > 1:
-        envelope = _forward_min(envelope, w)
+    if kernels is not None:  # both compiled, the same values
+        envelope = np.empty(v_cap.shape)
+        kernels.envelope_rows(
+            np.ascontiguousarray(v_cap).reshape(-1, m), ds, cfg.envelope_decel, max(w, 1),
+            envelope.reshape(-1, m),
+        )  # fmt: skip
+    else:
+        envelope = speed_envelope(v_cap, ds, cfg.envelope_decel)
+        if w > 1:
+            envelope = _forward_min(envelope, w)
 
     # Footprint corners against the route clearances, on every 2nd sample as far as the
     # fastest proposal of each scenario can get within the scoring horizon (values beyond
@@ -712,6 +727,16 @@ def _predict_crossing(
 def travel(v0: FloatArray, accel: FloatArray, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Distance and speed after ``tau`` s from ``v0`` at constant ``accel`` (<= 0 brakes to
     a standstill and stays there); all arguments broadcast."""
+    kernels = _kernels()
+    v0, accel, tau = (np.asarray(x, dtype=np.float64) for x in (v0, accel, tau))
+    if kernels is not None and tau.ndim == 1 and v0.shape == accel.shape and v0.shape[-1:] == (1,):
+        # Movers (..., 1) at times (T,): compiled, the same values.
+        dist, spd = np.empty(v0.shape[:-1] + tau.shape), np.empty(v0.shape[:-1] + tau.shape)
+        kernels.travel_rows(
+            np.ascontiguousarray(v0).reshape(-1), np.ascontiguousarray(accel).reshape(-1), tau,
+            dist.reshape(-1, tau.size), spd.reshape(-1, tau.size),
+        )  # fmt: skip
+        return dist, spd
     a = np.minimum(accel, 0.0)
     t_stop = np.where(a < 0.0, v0 / np.where(a < 0.0, -a, 1.0), np.inf)
     t = np.minimum(tau, t_stop)
@@ -828,38 +853,49 @@ def _build_obstacles(
             return f_s, f_ahead, f_v, f_on, none.astype(bool), none
         # (d) crossing / oncoming agents: where (and when) their box, moving linearly between
         # bins, is inside the corridor: the part of each bin interval with |rel_d| < L.
-        r0, r1 = rel_d[..., :-1], rel_d[..., 1:]
-        l0, l1 = e_d[..., :-1] + half, e_d[..., 1:] + half
-        # |r0 + f (r1 - r0)| < l0 + f (l1 - l0) for f in [0, 1]: two linear conditions.
-        a_lo, a_hi = _linear_positive(l0 - r0, (l1 - l0) - (r1 - r0))
-        b_lo, b_hi = _linear_positive(l0 + r0, (l1 - l0) + (r1 - r0))
-        f_in, f_out = np.maximum(a_lo, b_lo), np.minimum(a_hi, b_hi)
-        swept = f_in < f_out
-        # The zone is the whole crossing; it counts if it begins within the yield horizon.
-        s_a0, s_a1 = s_q[:, None, :-1], s_q[:, None, 1:]
-        es = np.maximum(es_q[..., :-1], es_q[..., 1:])[:, None]
-        s_at_in = s_a0 + f_in * (s_a1 - s_a0)
-        s_at_out = s_a0 + f_out * (s_a1 - s_a0)
-        s_lo_bin = np.minimum(s_at_in, s_at_out) - es
-        s_hi_bin = np.maximum(s_at_in, s_at_out) + es
-        t_enter = np.where(swept, taus[:-1] + f_in * cfg.agent_dt, np.inf)
-        t_in = t_enter.min(-1)
-        has = swept.any(-1) & (t_in < cfg.yield_horizon)  # (Q, P)
-        t_out = np.where(swept, taus[:-1] + f_out * cfg.agent_dt, -np.inf).max(-1)
-        t_in = np.where(has, t_in, 0.0)
-        t_out = np.where(has, t_out, 0.0)
-        s_lo = np.where(swept, s_lo_bin, np.inf).min(-1)
-        s_hi = np.where(swept, s_hi_bin, -np.inf).max(-1)
-        s_lo = np.where(has, s_lo, 0.0)
-        s_hi = np.where(has, s_hi, 0.0)
+        kernels = _kernels()
+        if kernels is not None:  # compiled, the same values (the numpy code below)
+            has, t_in, t_out, s_lo, s_hi, s_entry, e_entry = (
+                np.empty(shape[:2], dtype=bool if i == 0 else np.float64) for i in range(7)
+            )
+            kernels.crossing_zones(
+                np.ascontiguousarray(rel_d), *(np.ascontiguousarray(x) for x in (ed_q, s_q, es_q)),
+                taus, half, cfg.agent_dt, cfg.yield_horizon,
+                has, t_in, t_out, s_lo, s_hi, s_entry, e_entry,
+            )  # fmt: skip
+        else:
+            r0, r1 = rel_d[..., :-1], rel_d[..., 1:]
+            l0, l1 = e_d[..., :-1] + half, e_d[..., 1:] + half
+            # |r0 + f (r1 - r0)| < l0 + f (l1 - l0) for f in [0, 1]: two linear conditions.
+            a_lo, a_hi = _linear_positive(l0 - r0, (l1 - l0) - (r1 - r0))
+            b_lo, b_hi = _linear_positive(l0 + r0, (l1 - l0) + (r1 - r0))
+            f_in, f_out = np.maximum(a_lo, b_lo), np.minimum(a_hi, b_hi)
+            swept = f_in < f_out
+            # The zone is the whole crossing; it counts if it begins within the yield horizon.
+            s_a0, s_a1 = s_q[:, None, :-1], s_q[:, None, 1:]
+            es = np.maximum(es_q[..., :-1], es_q[..., 1:])[:, None]
+            s_at_in = s_a0 + f_in * (s_a1 - s_a0)
+            s_at_out = s_a0 + f_out * (s_a1 - s_a0)
+            s_lo_bin = np.minimum(s_at_in, s_at_out) - es
+            s_hi_bin = np.maximum(s_at_in, s_at_out) + es
+            t_enter = np.where(swept, taus[:-1] + f_in * cfg.agent_dt, np.inf)
+            t_in = t_enter.min(-1)
+            has = swept.any(-1) & (t_in < cfg.yield_horizon)  # (Q, P)
+            t_out = np.where(swept, taus[:-1] + f_out * cfg.agent_dt, -np.inf).max(-1)
+            t_in = np.where(has, t_in, 0.0)
+            t_out = np.where(has, t_out, 0.0)
+            s_lo = np.where(swept, s_lo_bin, np.inf).min(-1)
+            s_hi = np.where(swept, s_hi_bin, -np.inf).max(-1)
+            s_lo = np.where(has, s_lo, 0.0)
+            s_hi = np.where(has, s_hi, 0.0)
+            first = np.argmin(t_enter, -1)[..., None]
+            s_entry = np.take_along_axis(s_at_in, first, -1)[..., 0]
+            e_entry = np.take_along_axis(np.broadcast_to(es, s_at_in.shape), first, -1)[..., 0]
         # Only agents that enter the corridor ahead of the bus front count (one catching up
         # from behind or merging into the bus's side is not a reason to stop). A zone that
         # then reaches back alongside the bus (an oncoming agent in the corridor) starts right
         # in front of it: the path is blocked.
         s_front = (s0 + front)[qb][:, None]  # (Q, 1)
-        first = np.argmin(t_enter, -1)[..., None]
-        s_entry = np.take_along_axis(s_at_in, first, -1)[..., 0]
-        e_entry = np.take_along_axis(np.broadcast_to(es, s_at_in.shape), first, -1)[..., 0]
         has &= s_entry - e_entry > s_front
         s_lo = np.maximum(s_lo, s_front + cfg.yield_stop_buffer + 0.5)
         # Right of way: with a green (or a yellow the bus goes through) at this junction,
@@ -1358,46 +1394,63 @@ def _collisions(
     ccy = (cmy + co * hyr)[..., smp_k] + tau_v * hyr[..., smp_k]
     reach_c = box_r[..., smp_k] + smp_tau * (v_hi - v_mid + v_mid * dev)[..., smp_k]
     reach_c = reach_c * (1.0 + 1e-9) + 1e-6
-    gx = axy[:, None, :, 0] - ccx[cb]  # (Qc, P, S)
-    gy = axy[:, None, :, 1] - ccy[cb]
-    lim_c = reach_c[cb] + r_a[:, None, None]
-    q0, p0, s0_ = np.nonzero(gx * gx + gy * gy < lim_c * lim_c)
-    b0, k0 = cb[q0], smp_k[s0_]
     # The pairs left, every fraction (T, F): first a circle around the rear axle wide
     # enough for the box (centre offset, half diagonal) and its TTC projection; then, on the
     # (sample, fraction) pairs left, a flat list: heading, box centre (at the step, for the
     # fault rules) and its projection (at the sample), the box-aligned test and the exact
     # one.
-    flat_k = ((b0 * p_count + p0)[:, None] * f_count + np.arange(f_count)) * nk + k0[:, None]
-    ev_t = ev.reshape(-1)[flat_k]
-    tau_t = smp_tau[s0_]
+    reach_ego = abs(vehicle.center_offset) + float(np.hypot(ehalf[0], ehalf[1])) + 1e-6
     n_s = axy.shape[1]
     ax_f, ay_f = axy[..., 0].ravel(), axy[..., 1].ravel()  # (Qc * S,)
+    ex0_f, ey0_f = ex0.reshape(-1), ey0.reshape(-1)
+    kernels = _kernels()
+    if kernels is not None:  # the two circle tests compiled: the same pairs, in order
+        q0, p0, s0_, tt, fi, fk = kernels.collision_broadphase(
+            np.ascontiguousarray(axy), *(np.ascontiguousarray(x) for x in (ccx, ccy, reach_c)),
+            cb, r_a, smp_k, smp_tau, *(np.ascontiguousarray(x).reshape(-1) for x in (ev, ex0, ey0)),
+            f_count, nk, reach_ego,
+        )  # fmt: skip
+        ev_f = ev.reshape(-1)[fk]
+    else:
+        gx = axy[:, None, :, 0] - ccx[cb]  # (Qc, P, S)
+        gy = axy[:, None, :, 1] - ccy[cb]
+        lim_c = reach_c[cb] + r_a[:, None, None]
+        q0, p0, s0_ = np.nonzero(gx * gx + gy * gy < lim_c * lim_c)
+        b0, k0 = cb[q0], smp_k[s0_]
+        flat_k = ((b0 * p_count + p0)[:, None] * f_count + np.arange(f_count)) * nk + k0[:, None]
+        ev_t = ev.reshape(-1)[flat_k]
+        qs0 = q0 * n_s + s0_
+        reach_t = (r_a[q0] + reach_ego)[:, None] + smp_tau[s0_][:, None] * ev_t
+        dx = ax_f[qs0][:, None] - ex0_f[flat_k]
+        dy = ay_f[qs0][:, None] - ey0_f[flat_k]
+        t_flat = np.flatnonzero(dx * dx + dy * dy < reach_t * reach_t * (1.0 + 1e-9))
+        tt, fi = np.divmod(t_flat, f_count)
+        fk = flat_k.reshape(-1)[t_flat]
+        ev_f = ev_t.reshape(-1)[t_flat]
+    tau_t = smp_tau[s0_]
     qs0 = q0 * n_s + s0_
     ax_t, ay_t = ax_f[qs0], ay_f[qs0]
     r_t = r_a[q0]
-    reach_t = (r_t + (abs(vehicle.center_offset) + float(np.hypot(ehalf[0], ehalf[1])) + 1e-6))[
-        :, None
-    ] + tau_t[:, None] * ev_t
-    ex0_f, ey0_f = ex0.reshape(-1), ey0.reshape(-1)
-    dx = ax_t[:, None] - ex0_f[flat_k]
-    dy = ay_t[:, None] - ey0_f[flat_k]
-    t_flat = np.flatnonzero(dx * dx + dy * dy < reach_t * reach_t * (1.0 + 1e-9))
-    tt, fi = np.divmod(t_flat, f_count)
-    fk = flat_k.reshape(-1)[t_flat]
     yaw_t = eyaw.reshape(-1)[fk]
     hx_f, hy_f = cos_sin(yaw_t)
-    cx_f = ex0_f[fk] + vehicle.center_offset * hx_f  # at the step (contact)
-    cy_f = ey0_f[fk] + vehicle.center_offset * hy_f
-    ev_f = ev_t.reshape(-1)[t_flat]
-    ahead_f = ev_f * tau_t[tt]
-    ex_f = cx_f + ahead_f * hx_f  # at the sample (projected for TTC)
-    ey_f = cy_f + ahead_f * hy_f
-    dx = ax_t[tt] - ex_f
-    dy = ay_t[tt] - ey_f
-    r_f = r_t[tt]
-    near = np.abs(dx * hx_f + dy * hy_f) < ehalf[0] + r_f
-    near &= np.abs(dy * hx_f - dx * hy_f) < ehalf[1] + r_f
+    if kernels is not None:  # compiled, the same values
+        cx_f, cy_f, ex_f, ey_f = (np.empty(fk.shape) for _ in range(4))
+        near = np.empty(fk.shape, dtype=bool)
+        kernels.box_broadphase(
+            hx_f, hy_f, fk, tt, ex0_f, ey0_f, ev_f, tau_t, ax_t, ay_t, r_t,
+            vehicle.center_offset, float(ehalf[0]), float(ehalf[1]), cx_f, cy_f, ex_f, ey_f, near,
+        )  # fmt: skip
+    else:
+        cx_f = ex0_f[fk] + vehicle.center_offset * hx_f  # at the step (contact)
+        cy_f = ey0_f[fk] + vehicle.center_offset * hy_f
+        ahead_f = ev_f * tau_t[tt]
+        ex_f = cx_f + ahead_f * hx_f  # at the sample (projected for TTC)
+        ey_f = cy_f + ahead_f * hy_f
+        dx = ax_t[tt] - ex_f
+        dy = ay_t[tt] - ey_f
+        r_f = r_t[tt]
+        near = np.abs(dx * hx_f + dy * hy_f) < ehalf[0] + r_f
+        near &= np.abs(dy * hx_f - dx * hy_f) < ehalf[1] + r_f
     tf = np.flatnonzero(near)  # into the flat pairs
     if tf.size:
         tt, fi = tt[tf], fi[tf]
@@ -1469,18 +1522,28 @@ def _collision_candidates(
     s = ag.s[..., :n_bins]
     d = ag.d[..., :n_bins]
     e_d = ag.e_d[..., :n_bins]
-    v0 = np.maximum(inputs.ego[:, EGO_V], 0.0)[:, None, None]
-    reach = v0 * taus + 0.5 * cfg.idm.a_max * taus**2 + 5.0
-    lo = s0[:, None, None] - vehicle.rear_overhang - 2.0
-    hi = s0[:, None, None] + vehicle.front_offset + reach
-    e_s = ag.e_s[..., :n_bins]
-    lon_gap = np.maximum(np.maximum(lo - (s + e_s), (s - e_s) - hi), 0.0)
     # A lower bound first (every path's offset lies within [d_lo, d_hi]); the exact cost
     # only for the agents it does not rule out.
     d_lo = paths.d.min(axis=(1, 2))[:, None, None]
     d_hi = paths.d.max(axis=(1, 2))[:, None, None]
-    outside = np.maximum(np.maximum(d_lo - d, d - d_hi), 0.0)
-    bound = (np.maximum(outside - e_d - 0.5 * vehicle.width, 0.0) + lon_gap).min(-1)
+    kernels = _kernels()
+    if kernels is not None:  # compiled, the same values
+        lon_gap, bound = np.empty(s.shape), np.empty((b, a))
+        kernels.collision_bounds(
+            *(np.ascontiguousarray(x) for x in (ag.s, ag.d, ag.e_s, ag.e_d)), n_bins, taus,
+            np.maximum(inputs.ego[:, EGO_V], 0.0), s0, d_lo.reshape(b), d_hi.reshape(b),
+            0.5 * cfg.idm.a_max, vehicle.rear_overhang, vehicle.front_offset,
+            0.5 * vehicle.width, lon_gap, bound,
+        )  # fmt: skip
+    else:
+        v0 = np.maximum(inputs.ego[:, EGO_V], 0.0)[:, None, None]
+        reach = v0 * taus + 0.5 * cfg.idm.a_max * taus**2 + 5.0
+        lo = s0[:, None, None] - vehicle.rear_overhang - 2.0
+        hi = s0[:, None, None] + vehicle.front_offset + reach
+        e_s = ag.e_s[..., :n_bins]
+        lon_gap = np.maximum(np.maximum(lo - (s + e_s), (s - e_s) - hi), 0.0)
+        outside = np.maximum(np.maximum(d_lo - d, d - d_hi), 0.0)
+        bound = (np.maximum(outside - e_d - 0.5 * vehicle.width, 0.0) + lon_gap).min(-1)
     cost = np.full((b, a), np.inf)
     qb, qa = np.nonzero(ag.valid & (bound <= cfg.collision_broadphase))
     if qb.size:

@@ -19,10 +19,12 @@ sampled on a uniform grid ``0, ds, 2 ds, ...`` where a profile is given per samp
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
 from dtccl.geometry import FloatArray
+from dtccl.planners.compiled import kernels as _kernels
 
 
 @dataclass(frozen=True)
@@ -230,6 +232,8 @@ class IDMRollout:
     envelope: the desired speed is ``v_scale * v_desired``, exactly as if multiplied out, but
     ``v_desired`` and ``stretch`` stay one copy per group of rows that share them).
     ``record_gaps=False`` skips the ``gap`` / ``closing`` history (``profile`` gives None).
+    ``compiled=False`` keeps to the numpy reference (the compiled kernel gives the same
+    values; see ``dtccl.planners.kernels``).
     """
 
     def __init__(
@@ -250,6 +254,7 @@ class IDMRollout:
         stretch: FloatArray | None = None,
         v_scale: FloatArray | None = None,
         record_gaps: bool = True,
+        compiled: bool = True,
     ) -> None:
         v0 = np.asarray(v0, dtype=np.float64)
         lead = np.broadcast_shapes(v0.shape, np.shape(a0))
@@ -260,6 +265,7 @@ class IDMRollout:
         self.params, self.dt, self.ds, self.front = params, dt, ds, front_offset
         self.obstacle_dt, self.steps = obstacle_dt, steps
         self.record_gaps = record_gaps
+        self.compiled = compiled
         j_count, mt = obstacle_s.shape[-2:]
         # Rows that share their obstacles (trailing leading axes where every obstacle array
         # has size 1, e.g. the speed fractions of one path) keep one copy: groups G x F.
@@ -358,11 +364,65 @@ class IDMRollout:
         return new
 
     def advance(self, count: int) -> None:
-        """Simulate ``count`` more steps (at most up to ``steps``)."""
+        """Simulate ``count`` more steps (at most up to ``steps``): the compiled kernel
+        where it applies (``compiled``, the usual IDM exponent and relief), else numpy; both
+        give the same values."""
+        p = self.params
+        kernels = _kernels() if self.compiled else None
+        if kernels is not None and p.delta == 4.0 and p.kinematic_margin > 0:
+            self._advance_compiled(kernels, count)
+        else:
+            self._advance_numpy(count)
+
+    def _bin_weights(self, k: int) -> tuple[int, float]:
+        """The obstacle bin at step ``k`` and the weight toward the next one (0: none)."""
+        mt = self.o_s.shape[0]
+        u = k * self.dt / self.obstacle_dt
+        m = min(int(np.floor(u + 1e-9)), mt - 1)
+        m1 = min(m + 1, mt - 1)
+        w = min(max(u - m, 0.0), 1.0) if m1 > m else 0.0
+        return m, w
+
+    def _advance_compiled(self, kernels: ModuleType, count: int) -> None:
+        """``_advance_numpy`` by ``kernels.idm_advance`` (one pass over the rows)."""
+        ks = range(self.k, min(self.k + count, self.steps))
+        n = len(ks)
+        if n == 0:
+            return
+        bw = [self._bin_weights(k) for k in ks]
+        bins = np.array([m for m, _ in bw], dtype=np.int64)
+        weights = np.array([w for _, w in bw], dtype=np.float64)
+        r = self.sigma.shape[0]
+        sigma, v, a = self.sigma.copy(), self.v.copy(), self.a.copy()
+        out_s, out_v, out_a = (np.empty((n, r)) for _ in range(3))
+        shape_g = (n, r) if self.record_gaps else (0, 0)
+        out_gap, out_close = np.empty(shape_g), np.empty(shape_g)
+        empty_f, empty_i = np.zeros(0), np.zeros(0, dtype=np.int64)
+        kernels.idm_advance(
+            sigma, v, a,
+            self.v_des.ravel(), np.asarray(self.v_base, dtype=np.int64),
+            empty_f if self.v_scale is None else self.v_scale,
+            empty_f if self.jac is None else self.jac.ravel(),
+            empty_i if self.j_base is None else np.asarray(self.j_base, dtype=np.int64),
+            self.o_s, self.o_ahead, self.o_v, self.o_on,
+            bins, weights, self.fan, self.m_samples, 1.0 / self.ds, self.dt, self.front,
+            kernels.idm_consts(self.params), self.record_gaps,
+            out_s, out_v, out_a, out_gap, out_close,
+        )  # fmt: skip
+        self.hist_s.extend(out_s)
+        self.hist_v.extend(out_v)
+        self.hist_a.extend(out_a)
+        if self.record_gaps:
+            self.gaps.extend(out_gap)
+            self.closes.extend(out_close)
+        self.k = ks[-1] + 1
+        self.sigma, self.v, self.a = sigma, v, a
+
+    def _advance_numpy(self, count: int) -> None:
+        """The reference: every row at once, step by step."""
         p, dt = self.params, self.dt
         r = self.sigma.shape[0]
         m_samples = self.m_samples
-        mt = self.o_s.shape[0]
         inv_ds = 1.0 / self.ds
         base = self.v_base
         scale = self.v_scale
@@ -390,10 +450,7 @@ class IDMRollout:
         zero = c.full(0.0)
         soft_min = c.full(-p.decel_limit)
         for k in range(self.k, min(self.k + count, self.steps)):
-            u = k * dt / self.obstacle_dt
-            m = min(int(np.floor(u + 1e-9)), mt - 1)
-            m1 = min(m + 1, mt - 1)
-            w = min(max(u - m, 0.0), 1.0) if m1 > m else 0.0
+            m, w = self._bin_weights(k)
             o_s_m = self.o_s[m]
             o_s = o_s_m + w * o_s_step[m] if w else o_s_m
             o_ahead = o_a_on[m] + w * o_a_step[m] if w else o_a_on[m]

@@ -18,9 +18,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dtccl.geometry import FloatArray
+from dtccl.planners.compiled import kernels as _kernels
 
 if TYPE_CHECKING:
     from dtccl.planners.interface import PlannerInput
+
 
 _EXTENSION_STEP = 5.0  # m between the synthetic samples that replace the padding
 _PRE_SAMPLES = 8  # synthetic samples (40 m) before the first real one
@@ -83,10 +85,18 @@ def uniform_interp_many(
     """``uniform_interp`` of several scalar sample arrays ``(..., M)`` of one shape at the
     same ``sigma (..., Q)`` (same leading axes), the index computed once."""
     m = values[0].shape[-1]
+    kernels = _kernels()
+    lead = values[0].shape[:-1]
+    if kernels is not None and sigma.shape[:-1] == lead and m >= 2:  # compiled, the same values
+        rows = int(np.prod(lead, dtype=np.int64))
+        vals = tuple(np.ascontiguousarray(v, dtype=np.float64).reshape(rows, m) for v in values)
+        sig = np.ascontiguousarray(sigma, dtype=np.float64).reshape(rows, -1)
+        out = tuple(np.empty(sig.shape) for _ in values)
+        kernels.uniform_interp_rows(vals, float(ds), sig, out)
+        return tuple(o.reshape(sigma.shape) for o in out)
     u = sigma / ds
     i = np.clip(np.floor(u).astype(np.int64), 0, m - 2)
     frac = u - i
-    lead = values[0].shape[:-1]
     n_lead = int(np.prod(lead, dtype=np.int64))
     g = (np.arange(n_lead, dtype=np.int64) * m).reshape(*lead, 1) + i
     g1 = g + 1
@@ -470,6 +480,45 @@ class RouteFrame:
             lo, hi = fs[g], fs[g + 1]
         return g, lo, hi
 
+    @cached_property
+    def _stacks(self) -> dict[tuple[str, ...], FloatArray]:
+        """Flat fields stacked ``(F, B * N)`` for ``kernels.sample_fields``, by names."""
+        return {}
+
+    def _lookup(
+        self,
+        s: FloatArray,
+        rows: np.ndarray | None,
+        names: tuple[str, ...],
+        clamp: tuple[bool, ...],
+        segments: np.ndarray | None = None,
+    ) -> tuple[FloatArray, ...] | None:
+        """``locate`` (or the known ``segments``, -1: looked up) and ``_gather`` of the flat
+        fields ``names`` (fractions held in [0, 1] where ``clamp``), compiled; the same
+        values. None where the kernels are not available."""
+        kernels = _kernels()
+        if kernels is None:
+            return None
+        s = np.asarray(s, dtype=np.float64)
+        shape = s.shape if rows is None else np.broadcast_shapes(s.shape, np.shape(rows))
+        if segments is not None:
+            shape = s.shape
+        r = np.asarray(self._flat_rows(shape, rows), dtype=np.int64)
+        sf = np.ascontiguousarray(np.broadcast_to(s, shape)).reshape(-1)
+        g = np.zeros(0, dtype=np.int64)
+        if segments is not None:
+            g = np.array(np.broadcast_to(segments, shape), dtype=np.int64).reshape(-1)
+        stack = self._stacks.get(names)
+        if stack is None:
+            stack = self._stacks[names] = np.stack([self._flat_fields[n] for n in names])
+        out = np.empty((len(names), sf.size))
+        fs, _, row_params, _, _, table, search, search_rows, n = self._kernel_tables
+        kernels.sample_fields(
+            sf, r, g, stack, np.asarray(clamp, dtype=np.bool_), fs, row_params, table,
+            search, search_rows, n, out,
+        )  # fmt: skip
+        return tuple(o.reshape(shape) for o in out)
+
     def _gather(self, name: str, g: np.ndarray, frac: FloatArray) -> FloatArray:
         f = self._flat_fields[name]
         if f.ndim == 2:  # per channel: gathers of single values are much faster than of pairs
@@ -489,6 +538,9 @@ class RouteFrame:
         """A per-sample field (``"speed_limit"``, ``"left_clearance"``, ``"extra0"``, ...) at
         ``s``; ``clamp`` holds the end values outside the reference instead of extrapolating.
         """
+        out = self._lookup(s, rows, (field,), (clamp,))
+        if out is not None:
+            return out[0]
         g, frac = self.locate(s, rows)
         if clamp:
             frac = np.clip(frac, 0.0, 1.0)
@@ -498,6 +550,9 @@ class RouteFrame:
         self, s: FloatArray, fields: tuple[str, ...], rows: np.ndarray | None = None
     ) -> tuple[FloatArray, ...]:
         """Several per-sample fields at ``s`` with one search (end values held outside)."""
+        out = self._lookup(s, rows, tuple(fields), (True,) * len(fields))
+        if out is not None:
+            return out
         g, frac = self.locate(s, rows)
         frac = np.clip(frac, 0.0, 1.0)
         return tuple(self._gather(name, g, frac) for name in fields)
@@ -508,6 +563,9 @@ class RouteFrame:
         The heading is interpolated between samples (not the chord's), so offsets along the
         normal have no kinks at the vertices.
         """
+        out = self._lookup(s, rows, ("x", "y", "yaw"), (False, False, True))
+        if out is not None:
+            return np.stack(out[:2], -1), out[2]
         g, frac = self.locate(s, rows)
         return self._gather("xy", g, frac), self._gather("yaw", g, np.clip(frac, 0.0, 1.0))
 
@@ -516,6 +574,10 @@ class RouteFrame:
     ) -> tuple[FloatArray, ...]:
         """``pose`` and ``sample_fields`` at the same ``s`` with one search:
         ``(x, y, yaw, *fields)``."""
+        names = ("x", "y", "yaw", *fields)
+        out = self._lookup(s, rows, names, (False, False) + (True,) * (len(names) - 2))
+        if out is not None:
+            return out
         g, frac = self.locate(s, rows)
         held = np.clip(frac, 0.0, 1.0)
         return (
@@ -529,6 +591,10 @@ class RouteFrame:
         self, s: FloatArray, rows: np.ndarray | None = None
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
         """``pose`` as ``x, y, yaw, cos(yaw), sin(yaw)``, each ``(...)`` (``cos_sin``'s)."""
+        out = self._lookup(s, rows, ("x", "y", "yaw"), (False, False, True))
+        if out is not None:
+            x, y, yaw = out
+            return x, y, yaw, *cos_sin(yaw)
         g, frac = self.locate(s, rows)
         x = self._gather("x", g, frac)
         y = self._gather("y", g, frac)
@@ -549,6 +615,22 @@ class RouteFrame:
         Segments pointing more than 90 degrees away from the pose's heading are avoided (a
         route passing the same street twice, in opposite directions), unless all do.
         """
+        kernels = _kernels()
+        if kernels is not None:  # compiled, the same values
+            b, n = self.s.shape
+            s, d = np.empty(b), np.empty(b)
+            kernels.project_poses(
+                np.ascontiguousarray(pose[:, 0], dtype=np.float64),
+                np.ascontiguousarray(pose[:, 1], dtype=np.float64),
+                np.cos(pose[:, 2]),
+                np.sin(pose[:, 2]),
+                self._flat_fields["x"].reshape(b, n),
+                self._flat_fields["y"].reshape(b, n),
+                self.s,
+                s,
+                d,
+            )
+            return s, d
         ax, ay, abx, aby, seg_len2 = self._chords
         px, py = pose[:, 0:1], pose[:, 1:2]
         apx, apy = px - ax, py - ay
@@ -565,6 +647,32 @@ class RouteFrame:
         cross = abx[rows, best] * apy[rows, best] - aby[rows, best] * apx[rows, best]
         d = np.sign(cross) * np.sqrt(dist2[rows, best])
         return s, d
+
+    @cached_property
+    def _kernel_tables(self) -> tuple[FloatArray | int, ...]:
+        """What ``kernels.project_points`` reads: the segment records, the first six
+        ``_row_params`` as columns ``(B, 6)``, the projection's bounds ``(B,)`` each, the
+        first ten ``_row_table`` columns, the search grid and its ``lo, rng, span`` per row
+        ``(B, 3)``, and ``N``."""
+        pr = self._row_params
+        flat, lo, rng, span = self._search
+        fs, f = self._flat_fields["s"], self._flat_fields
+        seg = np.zeros((fs.size, 8))
+        seg[:, 0] = fs
+        seg[:-1, 1] = fs[1:]
+        seg[:, 2], seg[:, 3] = f["x"], f["y"]
+        seg[:, 4], seg[:, 5], seg[:, 6] = self._segments
+        return (
+            fs,
+            seg,
+            np.ascontiguousarray(np.stack([np.asarray(x, dtype=np.float64) for x in pr[:6]], 1)),
+            pr[6],
+            pr[7],
+            np.ascontiguousarray(self._row_table[:, :10]),
+            flat,
+            np.ascontiguousarray(np.stack([lo, rng, np.full_like(lo, span)], 1)),
+            self.s.shape[1],
+        )
 
     @cached_property
     def _segment_bounds(self) -> tuple[FloatArray, FloatArray]:
@@ -630,6 +738,18 @@ class RouteFrame:
         else:
             g0 = guess_segment
         r = self._flat_rows(shape, rows)
+        kernels = _kernels()
+        if kernels is not None:  # the same steps point by point, compiled
+            flat = (
+                np.array(np.broadcast_to(x, shape), dtype=dt).reshape(-1)
+                for x, dt in ((px, np.float64), (py, np.float64), (g0, np.int64))
+            )
+            s, d = np.empty(r.shape), np.empty(r.shape)
+            g = np.empty(r.shape, dtype=np.int64)
+            kernels.project_points(
+                *flat, np.asarray(r, dtype=np.int64), iterations, *self._kernel_tables, s, d, g
+            )
+            return s.reshape(shape), d.reshape(shape), g.reshape(shape)
         g = np.array(np.broadcast_to(g0, shape)).reshape(-1)
         px = np.array(np.broadcast_to(px, shape)).reshape(-1)
         py = np.array(np.broadcast_to(py, shape)).reshape(-1)
@@ -678,6 +798,9 @@ class RouteFrame:
         """``sample_fields`` at ``s`` whose flat segment index is known (``segments``, as
         ``project_segments`` gives them; -1 where not: those are searched)."""
         s = np.asarray(s, dtype=np.float64)
+        out = self._lookup(s, rows, tuple(fields), (True,) * len(fields), segments=segments)
+        if out is not None:
+            return out
         g = np.array(np.broadcast_to(segments, s.shape))
         unknown = g < 0
         if unknown.any():
@@ -752,16 +875,28 @@ class RouteFrame:
         base = base.reshape(shape)
         px, py = points[..., 0], points[..., 1]  # (R, ...)
         best = np.empty(px.shape, dtype=np.int64)
-        # In chunks of rows whose temporaries stay in the cache. The outer products by
-        # einsum (the same single products, without broadcasting's buffered copies).
-        per_row = max(int(np.prod(px.shape[1:], dtype=np.int64)) * gx.shape[-1], 1)
-        chunk = max(1, 65536 // per_row)
-        for i in range(0, px.shape[0], chunk):
-            sl = slice(i, i + chunk)
-            key = np.einsum("r...,rw->r...w", px[sl], gx[sl])
-            np.add(base[sl], key, out=key)
-            key += np.einsum("r...,rw->r...w", py[sl], gy[sl])
-            best[sl] = np.argmin(key, axis=-1)
+        kernels = _kernels()
+        if kernels is not None:  # compiled: the same sums and the same argmin
+            rr, ww = gx.shape
+            kernels.nearest_columns(
+                np.ascontiguousarray(base).reshape(rr, ww),
+                np.ascontiguousarray(gx),
+                np.ascontiguousarray(gy),
+                np.ascontiguousarray(px, dtype=np.float64).reshape(rr, -1),
+                np.ascontiguousarray(py, dtype=np.float64).reshape(rr, -1),
+                best.reshape(rr, -1),
+            )
+        else:
+            # In chunks of rows whose temporaries stay in the cache. The outer products by
+            # einsum (the same single products, without broadcasting's buffered copies).
+            per_row = max(int(np.prod(px.shape[1:], dtype=np.int64)) * gx.shape[-1], 1)
+            chunk = max(1, 65536 // per_row)
+            for i in range(0, px.shape[0], chunk):
+                sl = slice(i, i + chunk)
+                key = np.einsum("r...,rw->r...w", px[sl], gx[sl])
+                np.add(base[sl], key, out=key)
+                key += np.einsum("r...,rw->r...w", py[sl], gy[sl])
+                best[sl] = np.argmin(key, axis=-1)
         s = np.take_along_axis(grid_s.reshape(shape), best[..., None], -1)[..., 0]
         # The sample's flat index; the last sample of a row is in its last segment.
         col = (
