@@ -1,0 +1,144 @@
+"""``dtccl experiment paper-table | continual``: the offline experiment (docs/RESULTS.md)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _policy(args: argparse.Namespace) -> Path:
+    from dtccl.planners.learned.planner import default_policy_path
+
+    return Path(args.policy) if args.policy else default_policy_path()
+
+
+def _data_config(args: argparse.Namespace):
+    from services.trainer.experiment import DataConfig, quick_data
+
+    base = quick_data(args.seed) if args.quick else DataConfig(seed=args.seed)
+    kw: dict[str, Any] = {}
+    for name in ("train_passes", "test_passes", "nominal_scenarios", "replay_samples"):
+        if getattr(args, name, None) is not None:
+            kw[name] = getattr(args, name)
+    if args.route:
+        kw["routes"] = tuple(args.route)
+    return dataclasses.replace(base, **kw)
+
+
+def _finetune_config(args: argparse.Namespace):
+    from services.trainer.experiment import quick_finetune
+    from services.trainer.finetune import FinetuneConfig
+
+    base = quick_finetune() if args.quick else FinetuneConfig(steps=200)
+    kw: dict[str, Any] = {"threads": args.threads}
+    if args.steps is not None:
+        kw["steps"] = args.steps
+    if args.batch_size is not None:
+        kw["batch_size"] = args.batch_size
+    for name in ("w1", "w2", "w3", "tau", "lr"):
+        if getattr(args, name, None) is not None:
+            kw[name] = getattr(args, name)
+    return dataclasses.replace(base, **kw)
+
+
+def _threads(args: argparse.Namespace) -> None:
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+
+
+def cmd_paper_table(args: argparse.Namespace) -> int:
+    from dtccl.cli import UserError, _emit
+    from services.trainer.experiment import PaperTableConfig, paper_table
+    from services.trainer.finetune import FinetuneError
+    from services.trainer.report import markdown
+
+    _threads(args)
+    try:
+        config = PaperTableConfig(
+            data=_data_config(args),
+            seeds=args.seeds,
+            finetune=_finetune_config(args),
+            ablations=not args.no_ablations,
+            case_studies=not args.no_case_studies,
+            only=tuple(args.only or ()),
+        )
+        doc = paper_table(
+            _policy(args), config, args.out, progress=True, log=_log,
+            command=" ".join(sys.argv), work_dir=args.work,
+        )  # fmt: skip
+    except (ValueError, FinetuneError) as exc:
+        raise UserError(str(exc)) from exc
+    text = markdown(doc) + f"\n\nwritten to {args.out} in {doc['seconds']:.0f} s"
+    _emit(args, doc, text)
+    return 0
+
+
+def cmd_continual(args: argparse.Namespace) -> int:
+    from dtccl.cli import UserError, _emit
+    from services.trainer.loop import ContinualConfig, continual, continual_text, quick_continual
+
+    _threads(args)
+    try:
+        base = quick_continual(args.seed) if args.quick else ContinualConfig(seed=args.seed)
+        kw: dict[str, Any] = {"rounds": args.rounds, "finetune": _finetune_config(args)}
+        for name in ("buses", "km", "passes", "test_passes", "nominal_scenarios"):
+            if getattr(args, name, None) is not None:
+                kw[name] = getattr(args, name)
+        if args.replay_samples is not None:
+            kw["replay_samples"] = args.replay_samples
+        config = dataclasses.replace(base, **kw)
+        doc = continual(_policy(args), config, args.out, progress=True, log=_log,
+                        command=" ".join(sys.argv))  # fmt: skip
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    _emit(args, doc, continual_text(doc))
+    return 0
+
+
+def _common(p: argparse.ArgumentParser, default_out: str) -> None:
+    p.add_argument("--quick", action="store_true", help="smoke-test sizes (minutes, no figures)")
+    p.add_argument("--policy", default=None, help="checkpoint dir of pi_0 (default: shipped)")
+    p.add_argument("--out", default=default_out)
+    p.add_argument("--seed", type=int, default=0, help="seed of the data (passes, sets)")
+    p.add_argument("--test-passes", dest="test_passes", type=int, default=None)
+    p.add_argument("--nominal", dest="nominal_scenarios", type=int, default=None)
+    p.add_argument("--replay-samples", dest="replay_samples", type=int, default=None)
+    p.add_argument("--steps", type=int, default=None, help="fine-tuning budget (steps)")
+    p.add_argument("--batch-size", dest="batch_size", type=int, default=None)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    for name, what in (("w1", "imitation"), ("w2", "contrastive"), ("w3", "stability")):
+        p.add_argument(f"--{name}", type=float, default=None, help=f"{what} weight (dtccl)")
+    p.add_argument("--tau", type=float, default=None, help="InfoNCE temperature")
+    p.add_argument("--lr", type=float, default=None, help="fine-tuning learning rate")
+    p.add_argument("--json", action="store_true")
+
+
+def add_experiment_parsers(sub) -> None:
+    p = sub.add_parser("experiment", help="the offline experiment (docs/RESULTS.md)")
+    esub = p.add_subparsers(dest="experiment_command", required=True)
+    e = esub.add_parser("paper-table", help="the paper's table: methods, ablations, forgetting")
+    _common(e, "out/experiment/paper-table")
+    e.add_argument("--seeds", type=int, default=3, help="training seeds per variant")
+    e.add_argument("--train-passes", dest="train_passes", type=int, default=None)
+    e.add_argument("--route", action="append", help="only these routes (repeatable)")
+    e.add_argument("--no-ablations", action="store_true")
+    e.add_argument("--no-case-studies", action="store_true")
+    e.add_argument("--only", action="append", help="run only this variant (repeatable)")
+    e.add_argument("--work", default=None, help="data dir (default OUT/work; reused if it fits)")
+    e.set_defaults(func=cmd_paper_table)
+    c = esub.add_parser("continual", help="rounds of drive, filter, augment, update, gate")
+    _common(c, "out/experiment/continual")
+    c.add_argument("--rounds", type=int, default=2)
+    c.add_argument("--buses", type=int, default=None)
+    c.add_argument("--km", type=float, default=None, help="km per bus per round")
+    c.add_argument("--passes", type=int, default=None, help="hotspot passes per round")
+    c.set_defaults(func=cmd_continual)

@@ -1,0 +1,224 @@
+"""The gate's evaluation harness: a policy closed loop on the held-out sets, and the verdict.
+
+Two held-out sets (``EvalSets``):
+
+- **disengagement**: the scenes of clips the fleet recorded on *other passes* than the ones
+  training used, each replayed from its clip's replay start (2 s of history, then the
+  planner drives where the failed planner drove before the human took over; the clip's
+  scenario is exactly that, see docs/CLIPS.md);
+- **nominal**: generated nominal scenes of the routes (forgetting).
+
+``evaluate_policy`` runs a planner on both (reactive traffic by default, as on the road),
+scores every run with the nuPlan-style metrics and keeps per-scenario scores as well as the
+``aggregate`` tables, so that callers can compare policies scene by scene. ``gate`` checks a
+candidate checkpoint (finite weights first: a NaN-weight candidate never drives), evaluates
+it and applies ``rules.decide`` against the incumbent's evaluation.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dtccl.clips.record import ClipRecord
+from dtccl.evaluation import evaluate_planner
+from dtccl.metrics.score import ScenarioScore, aggregate
+from dtccl.planners.interface import Planner
+from dtccl.world.scenario import Scenario
+from services.gate.rules import GateCheck, GateConfig, GateDecision, decide
+
+DISENGAGEMENT = "disengagement"
+NOMINAL = "nominal"
+SPLITS = (DISENGAGEMENT, NOMINAL)
+
+
+@dataclass(frozen=True)
+class EvalSets:
+    """The held-out scenes; ``disengagement_ids`` names the clip of each disengagement scene."""
+
+    disengagement: tuple[Scenario, ...]
+    nominal: tuple[Scenario, ...]
+    disengagement_ids: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.disengagement_ids and len(self.disengagement_ids) != len(self.disengagement):
+            raise ValueError("EvalSets: one disengagement id per disengagement scene")
+
+    def split(self, name: str) -> tuple[Scenario, ...]:
+        if name not in SPLITS:
+            raise KeyError(f"unknown split {name!r}; splits {SPLITS}")
+        return getattr(self, name)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            s: {
+                "scenarios": len(self.split(s)),
+                "kinds": dict(sorted(_count(sc.kind for sc in self.split(s)).items())),
+            }
+            for s in SPLITS
+        }
+
+
+def _count(items) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for x in items:
+        out[x] = out.get(x, 0) + 1
+    return out
+
+
+def disengagement_scenarios(records: Sequence[ClipRecord]) -> list[Scenario]:
+    """The scene of every clip, from its replay start (the clip's own scenario)."""
+    return [r.scenario for r in records]
+
+
+@dataclass(frozen=True)
+class PolicyEvaluation:
+    """A policy's closed-loop figures per split.
+
+    ``tables[split]``: ``aggregate`` output (``mean`` over all scenes, ``groups`` per
+    scenario kind; values in [0, 1]); ``scores[split]``: the composite score of each scene,
+    in the set's order; ``collisions[split]``: scenes with an at-fault collision.
+    """
+
+    tables: dict[str, dict[str, Any]]
+    scores: dict[str, tuple[float, ...]]
+    collisions: dict[str, int] = field(default_factory=dict)
+
+    def means(self) -> dict[str, dict[str, Any]]:
+        """``{split: mean table}``: what ``rules.decide`` reads."""
+        return {s: dict(t["mean"]) for s, t in self.tables.items()}
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            s: {
+                "num_scenarios": t["num_scenarios"],
+                "mean": t["mean"],
+                "kinds": {k: g["mean"].get("score") for k, g in t["groups"].items()},
+                "collisions": self.collisions.get(s, 0),
+            }
+            for s, t in self.tables.items()
+        }
+
+
+def run_split(
+    planner: Planner,
+    scenarios: Sequence[Scenario],
+    *,
+    reactive: bool = True,
+    batch_size: int = 64,
+) -> list[ScenarioScore]:
+    """Scores of ``planner`` on ``scenarios`` in their order; scenes of different lengths or
+    history (clips end with their scene) run in separate batches."""
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, sc in enumerate(scenarios):
+        groups.setdefault((sc.num_frames, sc.history_steps), []).append(i)
+    out: list[ScenarioScore | None] = [None] * len(scenarios)
+    for members in groups.values():
+        report = evaluate_planner(
+            planner, [scenarios[i] for i in members], reactive=reactive, batch_size=batch_size
+        )
+        for i, score in zip(members, report.scores, strict=True):
+            out[i] = score
+    return [s for s in out if s is not None]
+
+
+def evaluate_policy(
+    planner: Planner, sets: EvalSets, *, reactive: bool = True, batch_size: int = 64
+) -> PolicyEvaluation:
+    """``planner`` closed loop on both held-out sets."""
+    tables, scores, collisions = {}, {}, {}
+    for split in SPLITS:
+        scenes = sets.split(split)
+        if not scenes:
+            raise ValueError(f"evaluate_policy: the {split} set is empty")
+        sc = run_split(planner, scenes, reactive=reactive, batch_size=batch_size)
+        tables[split] = aggregate(sc, groups=[s.kind for s in scenes])
+        scores[split] = tuple(float(s.score) if s.valid else math.nan for s in sc)
+        collisions[split] = sum(
+            1
+            for s in sc
+            if s.results["no_ego_at_fault_collisions"].valid
+            and s.results["no_ego_at_fault_collisions"].value < 1.0
+        )
+    return PolicyEvaluation(tables, scores, collisions)
+
+
+def nonfinite_weights(policy_dir: str | Path) -> list[str]:
+    """Names of the checkpoint's tensors that hold NaN or inf (empty: all finite)."""
+    from safetensors.numpy import load_file
+
+    from dtccl.planners.learned.checkpoint import WEIGHTS_FILE
+
+    path = Path(policy_dir) / WEIGHTS_FILE
+    tensors = load_file(str(path))
+    return sorted(k for k, v in tensors.items() if not np.all(np.isfinite(v)))
+
+
+@dataclass(frozen=True)
+class GateOutcome:
+    """The decision, the candidate's figures (None when it was not evaluated) and why."""
+
+    decision: GateDecision
+    candidate: PolicyEvaluation | None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            **self.decision.as_dict(),
+            "candidate": self.candidate.as_dict() if self.candidate else None,
+        }
+
+
+def rejected(reason: str) -> GateDecision:
+    """A decision for a candidate that could not be judged at all."""
+    return GateDecision(False, (GateCheck("valid", False, None, None, reason),), reason)
+
+
+def gate(
+    candidate_dir: str | Path,
+    incumbent: PolicyEvaluation,
+    sets: EvalSets,
+    config: GateConfig | None = None,
+    *,
+    reactive: bool = True,
+) -> GateOutcome:
+    """Judge the checkpoint at ``candidate_dir`` against ``incumbent`` (already evaluated on
+    the same ``sets``); never raises for a bad candidate: the decision says why."""
+    from dtccl.planners.learned.checkpoint import CheckpointError
+    from dtccl.planners.learned.planner import LearnedPlanner
+
+    try:
+        bad = nonfinite_weights(candidate_dir)
+    except (OSError, ValueError) as exc:
+        return GateOutcome(rejected(f"rejected: candidate unreadable: {exc}"), None)
+    if bad:
+        shown = ", ".join(bad[:3]) + (" ..." if len(bad) > 3 else "")
+        return GateOutcome(
+            rejected(f"rejected: non-finite weights in {len(bad)} tensor(s) ({shown})"), None
+        )
+    try:
+        planner = LearnedPlanner.from_checkpoint(candidate_dir)
+    except (CheckpointError, OSError, ValueError) as exc:
+        return GateOutcome(rejected(f"rejected: candidate does not load: {exc}"), None)
+    evaluation = evaluate_policy(planner, sets, reactive=reactive)
+    return GateOutcome(decide(evaluation.means(), incumbent.means(), config), evaluation)
+
+
+__all__ = [
+    "DISENGAGEMENT",
+    "NOMINAL",
+    "SPLITS",
+    "EvalSets",
+    "GateOutcome",
+    "PolicyEvaluation",
+    "disengagement_scenarios",
+    "evaluate_policy",
+    "gate",
+    "nonfinite_weights",
+    "rejected",
+    "run_split",
+]

@@ -1,0 +1,536 @@
+"""The offline experiment: the paper's table (methods and ablations) and the continual loop.
+
+Both run the platform's own functions: hotspot passes and fleet drives (``dtccl.fleet``),
+the replay filter and the augmentation (``services.augment``), fine-tuning
+(``services.trainer.finetune``) and the gate's harness (``services.gate``).
+
+Data (``prepare_data``, deterministic in ``DataConfig.seed``):
+
+- **train clips**: disengagements of π_0 on ``train_passes`` hotspot passes, kept by the
+  replay filter; **test clips**: the same on ``test_passes`` *other* passes (other seeds);
+  the held-out disengagement set is the test clips' scenes from their replay starts;
+- **nominal set**: ``nominal_scenarios`` generated nominal scenes (forgetting);
+- **replay buffer**: ``replay_samples`` expert samples built like the pretraining data.
+
+``paper_table`` fine-tunes every variant (``variants``) from the same π_0 for ``seeds``
+seeds: the seed drives the augmentation and the fine-tuning (the clip sets stay fixed, so
+the interval measures the training's spread, not the fleet's).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dtccl.clips.record import ClipRecord
+from dtccl.fleet.passes import PassReport, drive_passes, pass_specs
+from dtccl.planners.learned.dataset import write_json_atomic
+from services.augment.negatives import NEGATIVE_OPERATORS
+from services.gate.harness import (
+    DISENGAGEMENT,
+    NOMINAL,
+    SPLITS,
+    EvalSets,
+    PolicyEvaluation,
+    disengagement_scenarios,
+    evaluate_policy,
+)
+from services.trainer.continual import FilterResult, build_triplets, filter_clips
+from services.trainer.finetune import FinetuneConfig, FinetuneError, finetune
+from services.trainer.stats import COLUMNS, mean_ci, relative_gain
+
+Log = Callable[[str], None]
+DATA_FILE = "data.json"  # the kept clips' ids and the configuration that made them
+
+
+def _quiet(_: str) -> None:
+    return None
+
+
+# ---------------------------------------------------------------------------------------------
+# Configuration
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    seed: int = 0
+    train_passes: int = 320
+    test_passes: int = 256
+    nominal_scenarios: int = 48
+    replay_samples: int = 3000
+    routes: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in ("train_passes", "test_passes", "nominal_scenarios", "replay_samples"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"DataConfig.{name} must be >= 1, got {getattr(self, name)}")
+
+    def seeds(self) -> dict[str, int]:
+        """Independent seeds for each data source, derived from ``seed``."""
+        names = ("train", "test", "nominal", "replay")
+        states = np.random.SeedSequence([self.seed, 6]).spawn(len(names))
+        return {n: int(s.generate_state(1)[0] % 2**31) for n, s in zip(names, states, strict=True)}
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A row of the table: a fine-tuning method with overrides, or the pre-trained policy."""
+
+    name: str
+    method: str | None  # None: π_0 itself
+    overrides: tuple[tuple[str, Any], ...] = ()
+    negative_operators: tuple[str, ...] | None = None
+    ablation: bool = False
+
+    def finetune_config(self, base: FinetuneConfig, seed: int) -> FinetuneConfig:
+        assert self.method is not None
+        return dataclasses.replace(base, method=self.method, seed=seed, **dict(self.overrides))
+
+
+PRETRAINED = Variant("pretrained-il", None)
+METHOD_VARIANTS = (
+    PRETRAINED,
+    Variant("direct-il", "direct-il"),
+    Variant("augmented-il", "augmented-il"),
+    Variant("dtccl", "dtccl"),
+)
+ABLATION_VARIANTS = (
+    Variant("dtccl w/o L_stab", "dtccl", (("w3", 0.0), ("stab_l2", 0.0)), ablation=True),
+    Variant("dtccl w/o negatives", "dtccl", (("w2", 0.0),), ablation=True),
+    *(Variant(f"dtccl, {op} only", "dtccl", (), (op,), ablation=True) for op in NEGATIVE_OPERATORS),
+)
+
+
+def variants(ablations: bool = True) -> tuple[Variant, ...]:
+    return METHOD_VARIANTS + (ABLATION_VARIANTS if ablations else ())
+
+
+@dataclass(frozen=True)
+class PaperTableConfig:
+    data: DataConfig = field(default_factory=DataConfig)
+    seeds: int = 3
+    finetune: FinetuneConfig = field(default_factory=lambda: FinetuneConfig(steps=200))
+    ablations: bool = True
+    case_studies: bool = True
+    reactive: bool = True
+
+    only: tuple[str, ...] = ()  # variant names to run (besides pretrained-il); () = all
+
+    def __post_init__(self) -> None:
+        if self.seeds < 1:
+            raise ValueError(f"PaperTableConfig.seeds must be >= 1, got {self.seeds}")
+        known = [v.name for v in variants(True)]
+        unknown = [n for n in self.only if n not in known]
+        if unknown:
+            raise ValueError(f"PaperTableConfig.only: unknown variant(s) {unknown}; known {known}")
+
+    def selected(self) -> tuple[Variant, ...]:
+        """The variants to run: pretrained-il first, then ``only`` (default: every one)."""
+        if not self.only:
+            return variants(self.ablations)
+        return (PRETRAINED, *(v for v in variants(True) if v.name in self.only))
+
+
+def quick_data(seed: int = 0) -> DataConfig:
+    """The smoke-test data: a few passes, a handful of scenes (minutes, not figures)."""
+    return DataConfig(
+        seed=seed, train_passes=24, test_passes=24, nominal_scenarios=6, replay_samples=120
+    )
+
+
+def quick_finetune() -> FinetuneConfig:
+    return FinetuneConfig(steps=3, batch_size=8, min_triplets=1)
+
+
+# ---------------------------------------------------------------------------------------------
+# Data
+
+
+@dataclass(frozen=True)
+class ExperimentData:
+    train_clips: tuple[ClipRecord, ...]  # kept by the replay filter
+    test_clips: tuple[ClipRecord, ...]  # kept, from other passes
+    sets: EvalSets
+    replay_dir: Path
+    summary: dict[str, Any]
+
+
+def build_replay_data(policy_dir: str | Path, out: Path, samples: int, seed: int, routes) -> Path:
+    """Expert samples built like the pretraining data, with the policy's features and modes
+    (resumes a partial build; an existing complete one is reused)."""
+    from dtccl.planners.learned.checkpoint import load_checkpoint
+    from dtccl.planners.learned.dataset import DatasetConfig, build_dataset
+
+    _, features, model, _ = load_checkpoint(policy_dir)
+    config = DatasetConfig(
+        samples=samples,
+        seed=seed,
+        frame_stride=4,
+        scenarios_per_shard=16,
+        routes=tuple(routes or ()),
+    )
+    build_dataset(out, config, features, model)
+    return out
+
+
+def collect_clips(
+    policy_dir: str | Path,
+    label: str,
+    count: int,
+    seed: int,
+    routes: Sequence[str] | None = None,
+    *,
+    progress: bool = False,
+) -> tuple[PassReport, FilterResult]:
+    """``count`` hotspot passes of the policy, their clips and the replay filter's verdicts."""
+    from dtccl.fleet.fleet import policy_version
+    from dtccl.planners.expert import ExpertPlanner
+    from dtccl.planners.learned.planner import LearnedPlanner
+
+    planner = LearnedPlanner.from_checkpoint(policy_dir)
+    report = drive_passes(
+        planner, ExpertPlanner(), pass_specs(count, seed, routes), policy_version(policy_dir),
+        seed=seed, label=label, progress=progress,
+    )  # fmt: skip
+    return report, filter_clips(report.clips, policy_dir, seed=seed)
+
+
+def nominal_set(count: int, seed: int, routes: Sequence[str] | None = None) -> tuple:
+    """``count`` generated nominal scenes: the forgetting set."""
+    from dtccl.world.generator import generate_scenarios, split_specs
+
+    return tuple(generate_scenarios(split_specs("nominal", count, seed, routes)))
+
+
+def prepare_data(
+    policy_dir: str | Path,
+    config: DataConfig,
+    work: Path,
+    *,
+    reactive: bool = True,
+    progress: bool = False,
+    log: Log = _quiet,
+) -> ExperimentData:
+    from dtccl.fleet.fleet import policy_version
+
+    version = policy_version(policy_dir)
+    seeds = config.seeds()
+    routes = config.routes or None
+    t0 = time.perf_counter()
+    replay_dir = build_replay_data(
+        policy_dir, work / "replay-data", config.replay_samples, seeds["replay"], config.routes
+    )
+    log(f"replay buffer: {config.replay_samples} expert samples ({time.perf_counter() - t0:.0f} s)")
+    key = {"config": dataclasses.asdict(config), "policy_version": version, "reactive": reactive}
+    cached = _cached_data(work, key)
+    if cached is not None:
+        log(f"clips: reused the kept clips of {work} ({DATA_FILE} matches this configuration)")
+        kept_c, summary = cached
+        nominal_c = nominal_set(config.nominal_scenarios, seeds["nominal"], routes)
+        sets = EvalSets(
+            tuple(disengagement_scenarios(kept_c["test"])),
+            nominal_c,
+            tuple(r.metadata.clip_id for r in kept_c["test"]),
+        )
+        return ExperimentData(kept_c["train"], kept_c["test"], sets, replay_dir, summary)
+    reports: dict[str, PassReport] = {}
+    kept: dict[str, tuple[ClipRecord, ...]] = {}
+    filter_counts: dict[str, dict[str, int]] = {}
+    for name, count in (("train", config.train_passes), ("test", config.test_passes)):
+        t = time.perf_counter()
+        report, filtered = collect_clips(
+            policy_dir, name, count, seeds[name], routes, progress=progress
+        )
+        reports[name], kept[name] = report, filtered.kept
+        filter_counts[name] = filtered.counts()
+        _save_clips(filtered.kept, work / "clips" / name)
+        log(
+            f"{name} passes: {count} scenes, {len(report.clips)} clips, "
+            f"{len(filtered.kept)} kept ({time.perf_counter() - t:.0f} s)"
+        )
+    nominal = nominal_set(config.nominal_scenarios, seeds["nominal"], routes)
+    sets = EvalSets(
+        tuple(disengagement_scenarios(kept["test"])),
+        nominal,
+        tuple(r.metadata.clip_id for r in kept["test"]),
+    )
+    summary = {
+        "policy": str(policy_dir),
+        "policy_version": version,
+        "seeds": seeds,
+        "passes": {n: r.as_dict() for n, r in reports.items()},
+        "replay_filter": filter_counts,
+        "kept_kinds": {n: _kinds(k) for n, k in kept.items()},
+        "sets": sets.summary(),
+        "reactive": reactive,
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+    ids = {n: [r.metadata.clip_id for r in k] for n, k in kept.items()}
+    write_json_atomic(work / DATA_FILE, {**key, "clip_ids": ids, "summary": summary})
+    return ExperimentData(kept["train"], kept["test"], sets, replay_dir, summary)
+
+
+def _cached_data(work: Path, key: dict[str, Any]):
+    """The kept clips saved by an earlier run with the same data configuration, or None."""
+    from dtccl.clips import ClipError, read_clip
+
+    path = work / DATA_FILE
+    if not path.exists():
+        return None
+    try:
+        doc = json.loads(path.read_text())
+        if any(doc.get(k) != json.loads(json.dumps(v)) for k, v in key.items()):
+            return None
+        kept = {
+            n: tuple(read_clip(work / "clips" / n / f"{i}.mcap") for i in ids)
+            for n, ids in doc["clip_ids"].items()
+        }
+    except (OSError, ValueError, KeyError, ClipError):
+        return None  # anything off: drive the passes again
+    return kept, doc["summary"]
+
+
+def _save_clips(records: Sequence[ClipRecord], folder: Path) -> None:
+    """The kept clips as MCAP files, so that a set can be inspected and re-evaluated later."""
+    from dtccl.clips.writer import write_clip
+
+    for r in records:
+        write_clip(r, folder / f"{r.metadata.clip_id}.mcap")
+
+
+def _kinds(records: Sequence[ClipRecord]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for r in records:
+        out[r.scenario.kind] = out.get(r.scenario.kind, 0) + 1
+    return dict(sorted(out.items()))
+
+
+# ---------------------------------------------------------------------------------------------
+# The paper's table
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """One (variant, seed): its evaluation, or why it has none."""
+
+    variant: str
+    seed: int
+    evaluation: PolicyEvaluation | None
+    error: str | None = None
+    triplets: int = 0
+    finetune: dict[str, Any] | None = None
+    candidate: str | None = None
+
+
+def paper_table(
+    policy_dir: str | Path,
+    config: PaperTableConfig,
+    out_dir: str | Path,
+    *,
+    progress: bool = False,
+    log: Log = _quiet,
+    command: str = "",
+    work_dir: str | Path | None = None,
+) -> dict[str, Any]:
+    """Run the experiment (``work_dir``, default ``OUT/work``: the data, reused when its
+    configuration matches); writes ``OUT/paper-table.json``, ``paper-table.md``,
+    ``paper-table.png``, the loss curves and the case studies; returns the JSON document."""
+    from dtccl.planners.learned.planner import LearnedPlanner
+    from services.augment.triplets import write_shard
+
+    out = Path(out_dir)
+    work = Path(work_dir) if work_dir is not None else out / "work"
+    work.mkdir(parents=True, exist_ok=True)
+    runs_dir = out / "runs"
+    t0 = time.perf_counter()
+    data = prepare_data(
+        policy_dir, config.data, work, reactive=config.reactive, progress=progress, log=log
+    )
+    if not data.test_clips:
+        raise FinetuneError(
+            "paper-table: the test passes produced no kept disengagement clip: "
+            "no disengagement set to evaluate on (more --test-passes?)"
+        )
+    t = time.perf_counter()
+    base_eval = evaluate_policy(
+        LearnedPlanner.from_checkpoint(policy_dir), data.sets, reactive=config.reactive
+    )
+    log(f"pre-trained evaluated ({time.perf_counter() - t:.0f} s)")
+    # π_0 is evaluated once: it has no training seed (its row has no interval).
+    runs: list[RunRecord] = [RunRecord(PRETRAINED.name, 0, base_eval)]
+    loss_curves: dict[str, list[dict[str, Any]]] = {}
+    rows = [v for v in config.selected() if v.method is not None]
+    for seed in range(config.seeds):
+        shards: dict[tuple[str, ...] | None, tuple[Path, int]] = {}
+        for v in rows:
+            key = v.negative_operators
+            if key not in shards:
+                batch = build_triplets(
+                    data.train_clips, policy_dir, seed=seed, negative_operators=key
+                )
+                name = "all" if key is None else "-".join(key)
+                path = runs_dir / f"seed-{seed}" / f"triplets-{name}.safetensors"
+                shards[key] = (write_shard(batch, path), len(batch))
+            shard, n_trip = shards[key]
+            run_dir = runs_dir / f"seed-{seed}" / _slug(v.name)
+            t = time.perf_counter()
+            try:
+                if run_dir.exists():
+                    import shutil
+
+                    shutil.rmtree(run_dir)  # a rerun starts this variant afresh
+                result = finetune(
+                    policy_dir, [shard], [data.replay_dir], run_dir,
+                    v.finetune_config(config.finetune, seed), command=command,
+                )  # fmt: skip
+            except (FinetuneError, FloatingPointError) as exc:
+                runs.append(RunRecord(v.name, seed, None, str(exc), n_trip))
+                log(f"seed {seed} {v.name}: no candidate: {exc}")
+                continue
+            evaluation = evaluate_policy(
+                LearnedPlanner.from_checkpoint(result.candidate), data.sets,
+                reactive=config.reactive,
+            )  # fmt: skip
+            ft = {k: result.metrics[k] for k in ("final", "seconds", "samples_per_second")}
+            runs.append(
+                RunRecord(v.name, seed, evaluation, None, n_trip, ft, str(result.candidate))
+            )
+            if seed == 0:
+                loss_curves[v.name] = result.metrics["steps"]
+            dis = evaluation.means()[DISENGAGEMENT]["score"]
+            nom = evaluation.means()[NOMINAL]["score"]
+            log(
+                f"seed {seed} {v.name}: disengagement {100 * dis:.1f}, nominal {100 * nom:.1f} "
+                f"({time.perf_counter() - t:.0f} s)"
+            )
+    doc = _table_doc(config, data, runs, base_eval, policy_dir, command)
+    doc["seconds"] = round(time.perf_counter() - t0, 1)
+    from services.trainer import report
+
+    doc["figures"] = report.write_all(doc, runs, loss_curves, data, out, config, policy_dir)
+    (out / "paper-table.json").write_text(json.dumps(doc, indent=2) + "\n")
+    (out / "paper-table.md").write_text(report.markdown(doc) + "\n")
+    return doc
+
+
+def _slug(name: str) -> str:
+    """A variant name as one path component: ``dtccl w/o L_stab`` -> ``dtccl-w-o-L_stab``."""
+    import re
+
+    return re.sub(r"[^A-Za-z0-9_]+", "-", name).strip("-")
+
+
+def _table_doc(
+    config: PaperTableConfig,
+    data: ExperimentData,
+    runs: Sequence[RunRecord],
+    base_eval: PolicyEvaluation,
+    policy_dir: str | Path,
+    command: str,
+) -> dict[str, Any]:
+    import platform
+
+    names = [v.name for v in config.selected()]
+    table: dict[str, Any] = {}
+    for name in names:
+        mine = [r for r in runs if r.variant == name]
+        done = [r for r in mine if r.evaluation is not None]
+        row: dict[str, Any] = {
+            "ablation": any(v.ablation for v in variants(True) if v.name == name),
+            "seeds": len(mine),
+            "failed": [{"seed": r.seed, "error": r.error} for r in mine if r.evaluation is None],
+            "triplets": [r.triplets for r in mine],
+        }
+        for split in SPLITS:
+            row[split] = {
+                metric: mean_ci(
+                    [r.evaluation.means()[split].get(metric) for r in done]  # type: ignore[union-attr]
+                )
+                for _, metric in COLUMNS
+            }
+            row[split]["collision_scenes"] = mean_ci(
+                [r.evaluation.collisions[split] for r in done]  # type: ignore[union-attr]
+            )
+            kinds = sorted({k for r in done for k in r.evaluation.tables[split]["groups"]})  # type: ignore[union-attr]
+            row[split]["kinds"] = {
+                k: mean_ci(
+                    [
+                        r.evaluation.tables[split]["groups"].get(k, {}).get("mean", {}).get("score")  # type: ignore[union-attr]
+                        for r in done
+                    ]
+                )["mean"]
+                for k in kinds
+            }
+        table[name] = row
+
+    def score(name: str, split: str) -> float | None:
+        return table.get(name, {}).get(split, {}).get("score", {}).get("mean")
+
+    headline = {
+        "dtccl_vs_pretrained_pct": relative_gain(
+            score("dtccl", DISENGAGEMENT), score("pretrained-il", DISENGAGEMENT)
+        ),
+        "dtccl_vs_direct_il_pct": relative_gain(
+            score("dtccl", DISENGAGEMENT), score("direct-il", DISENGAGEMENT)
+        ),
+        "dtccl_nominal_drop_points": (
+            None
+            if score("dtccl", NOMINAL) is None
+            else 100 * (score("pretrained-il", NOMINAL) - score("dtccl", NOMINAL))  # type: ignore[operator]
+        ),
+        "paper": {"dtccl_vs_pretrained_pct": 56.0, "dtccl_vs_direct_il_pct": 35.0},
+    }
+    return {
+        "experiment": "paper-table",
+        "command": command,
+        "machine": f"{platform.machine()} {platform.system()}, {_cpus()} CPU(s)",
+        "config": {
+            "data": dataclasses.asdict(config.data),
+            "seeds": config.seeds,
+            "finetune": config.finetune.to_dict(),
+            "ablations": config.ablations,
+            "only": list(config.only),
+            "reactive": config.reactive,
+        },
+        "data": data.summary,
+        "columns": [{"column": c, "metric": m} for c, m in COLUMNS],
+        "table": table,
+        "headline": headline,
+        "per_scene": {
+            "disengagement_ids": list(data.sets.disengagement_ids),
+            "pretrained-il": {s: list(base_eval.scores[s]) for s in SPLITS},
+        },
+    }
+
+
+def _cpus() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+__all__ = [
+    "ABLATION_VARIANTS",
+    "METHOD_VARIANTS",
+    "PRETRAINED",
+    "DataConfig",
+    "ExperimentData",
+    "PaperTableConfig",
+    "RunRecord",
+    "Variant",
+    "build_replay_data",
+    "collect_clips",
+    "nominal_set",
+    "paper_table",
+    "prepare_data",
+    "quick_data",
+    "quick_finetune",
+    "variants",
+]

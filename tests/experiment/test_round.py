@@ -1,0 +1,87 @@
+"""One round of the continual loop: every way it can end, with π_t kept unless promoted."""
+
+from __future__ import annotations
+
+import pytest
+
+from dtccl.planners.learned.checkpoint import checkpoint_sha256
+from services.trainer.continual import RoundConfig, build_triplets, filter_clips, run_update
+from services.trainer.finetune import FinetuneConfig
+
+FAST = {"steps": 2, "batch_size": 8, "min_triplets": 1}
+
+
+@pytest.fixture(scope="module")
+def incumbent(tiny_policy, held_out):
+    from dtccl.planners.learned.planner import LearnedPlanner
+    from services.gate.harness import evaluate_policy
+
+    return evaluate_policy(LearnedPlanner.from_checkpoint(tiny_policy), held_out)
+
+
+@pytest.fixture(scope="module")
+def clips(corridor_passes):
+    return corridor_passes.clips[2:4] or corridor_passes.clips[:2]
+
+
+def _round(clips, tiny_policy, incumbent, held_out, tiny_dataset, work, **ft):
+    config = RoundConfig(finetune=FinetuneConfig(**{**FAST, **ft}))
+    return run_update(
+        clips, tiny_policy, incumbent, held_out, [tiny_dataset[0]], work, config, seed=0
+    )
+
+
+def test_filter_and_triplets(clips, tiny_policy):
+    filtered = filter_clips(clips, tiny_policy)
+    assert sum(filtered.counts().values()) == len(clips)
+    assert filtered.kept, "the tiny policy's takeovers should replay as its failures"
+    batch = build_triplets(filtered.kept, tiny_policy, seed=0)
+    assert len(batch) > 0 and set(batch.clip_ids) <= {c.metadata.clip_id for c in filtered.kept}
+    only = build_triplets(
+        filtered.kept, tiny_policy, seed=0, negative_operators=["ego_perturbation"]
+    )
+    assert set(only.negative_ops) <= {"ego_perturbation"}
+
+
+def test_a_round_ends_with_a_gate_decision(
+    clips, tiny_policy, incumbent, held_out, tiny_dataset, tmp_path
+):
+    before = checkpoint_sha256(tiny_policy)
+    r = _round(clips, tiny_policy, incumbent, held_out, tiny_dataset, tmp_path / "w")
+    assert r.gate is not None and r.gate.candidate is not None
+    assert r.triplets > 0 and r.finetune is not None
+    assert r.promoted == r.gate.decision.promote
+    assert r.deployed == (r.finetune["candidate"] if r.promoted else str(tiny_policy))
+    assert r.reason == r.gate.decision.reason
+    assert checkpoint_sha256(tiny_policy) == before  # π_t is never touched
+    assert set(r.as_dict()) >= {"deployed", "promoted", "reason", "filter", "gate"}
+
+
+def test_no_clips_keeps_the_policy(tiny_policy, incumbent, held_out, tiny_dataset, tmp_path):
+    r = _round([], tiny_policy, incumbent, held_out, tiny_dataset, tmp_path / "w")
+    assert not r.promoted and r.deployed == str(tiny_policy)
+    assert r.reason == "retained: no disengagement clips"
+
+
+def test_too_few_kept_clips_or_triplets(
+    clips, tiny_policy, incumbent, held_out, tiny_dataset, tmp_path
+):
+    config = RoundConfig(finetune=FinetuneConfig(**FAST), min_kept_clips=10_000)
+    r = run_update(clips, tiny_policy, incumbent, held_out, [tiny_dataset[0]], tmp_path / "a",
+                   config)  # fmt: skip
+    assert not r.promoted and "kept by the replay filter, the round needs 10000" in r.reason
+    r = _round(clips, tiny_policy, incumbent, held_out, tiny_dataset, tmp_path / "b",
+               min_triplets=10_000)  # fmt: skip
+    assert not r.promoted and "fine-tuning needs 10000" in r.reason
+    assert not (tmp_path / "b" / "finetune").exists()
+
+
+def test_diverging_loss_keeps_the_policy(
+    clips, tiny_policy, incumbent, held_out, tiny_dataset, tmp_path
+):
+    # A learning rate no one should use makes the loss blow up for real within a few steps.
+    r = _round(clips, tiny_policy, incumbent, held_out, tiny_dataset, tmp_path / "w",
+               lr=1e12, steps=6, grad_clip=1e30, warmup_fraction=0.0)  # fmt: skip
+    assert not r.promoted and r.deployed == str(tiny_policy)
+    assert r.reason.startswith("retained: fine-tuning stopped")
+    assert not (tmp_path / "w" / "finetune" / "candidate").exists()
