@@ -1,0 +1,226 @@
+"""``dtccl keys``, ``dtccl release`` and ``dtccl bench link``: the signing side of releases
+and the fleet link's benchmark (docs/PROTOCOL.md). Registered by ``dtccl.cli.build_parser``.
+
+- ``dtccl keys generate --out DIR [--name NAME]``: an ed25519 release key pair
+- ``dtccl release sign MODEL_DIR --version V --key KEY [...]``: pack the checkpoint into
+  ``OUT/<model>-<version>.tar`` and write the signed manifest
+  ``OUT/<model>-<version>.manifest.json``
+- ``dtccl release verify MANIFEST --artifact FILE --trusted PUB [...]``: what a bus checks;
+  exit 0 if accepted, 1 with the reason if refused, 2 on a user error
+
+A release counter must grow with every release of a vehicle class; by default it is the
+signing time in Unix seconds (strictly increasing as long as no two releases are signed
+within one second).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+from datetime import timedelta
+from pathlib import Path
+from typing import Any
+
+DEFAULT_VEHICLE_CLASS = "ebus-12m"
+
+
+def _print(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
+    if getattr(args, "json", False):
+        json.dump(doc, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(text)
+
+
+def _user_error(msg: str) -> Exception:
+    from dtccl.cli import UserError
+
+    return UserError(msg)
+
+
+def cmd_keys_generate(args: argparse.Namespace) -> int:
+    from dtccl.protocol.manifest import generate_keypair, key_id, load_public_key
+
+    try:
+        private, public = generate_keypair(args.out, args.name)
+    except ValueError as exc:
+        raise _user_error(str(exc)) from None
+    kid = key_id(load_public_key(public))
+    doc = {"private_key": str(private), "public_key": str(public), "key_id": kid}
+    _print(args, doc, f"wrote {private} (keep secret) and {public}; key id {kid}")
+    return 0
+
+
+def cmd_release_sign(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from dtccl.protocol.artifact import ArtifactError, pack_checkpoint
+    from dtccl.protocol.manifest import (
+        KeyFileError,
+        Manifest,
+        load_private_key,
+        sign_manifest,
+        utc_now,
+    )
+    from dtccl.protocol.release import check_artifact
+
+    model_dir = Path(args.model)
+    name = args.name or model_dir.name
+    try:
+        key = load_private_key(args.key)
+        artifact = pack_checkpoint(model_dir)
+    except (KeyFileError, ArtifactError) as exc:
+        raise _user_error(str(exc)) from None
+    if args.expires_days <= 0:
+        raise _user_error(f"--expires-days must be > 0, got {args.expires_days}")
+    created = utc_now()
+    try:
+        manifest = Manifest(
+            model=name,
+            version=args.version,
+            sha256=hashlib.sha256(artifact).hexdigest(),
+            length=len(artifact),
+            created=created,
+            expires=created + timedelta(days=args.expires_days),
+            release_counter=args.counter or int(created.timestamp()),
+            vehicle_class=args.vehicle_class,
+        )
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        raise _user_error(f"manifest {'.'.join(map(str, first['loc']))}: {first['msg']}") from None
+    check_artifact(artifact, manifest)
+    signed = sign_manifest(manifest, key)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    artifact_path = out / f"{name}-{args.version}.tar"
+    manifest_path = out / f"{name}-{args.version}.manifest.json"
+    artifact_path.write_bytes(artifact)
+    manifest_path.write_text(signed.model_dump_json(indent=2) + "\n")
+    doc = {
+        "artifact": str(artifact_path),
+        "manifest": str(manifest_path),
+        **signed.manifest.model_dump(mode="json"),
+        "key_id": signed.key_id,
+    }
+    _print(
+        args,
+        doc,
+        f"wrote {artifact_path} ({len(artifact)} B) and {manifest_path}: {name} {args.version}, "
+        f"release {manifest.release_counter}, key {signed.key_id}",
+    )
+    return 0
+
+
+def cmd_release_verify(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from dtccl.protocol.manifest import KeyFileError, SignedManifest, load_trusted_keys, utc_now
+    from dtccl.protocol.release import Installed, ReleaseRejected, check_artifact, check_manifest
+
+    try:
+        signed = SignedManifest.model_validate_json(Path(args.manifest).read_bytes())
+    except ValidationError as exc:
+        problem = exc.errors()[0]["msg"]
+        raise _user_error(f"{args.manifest}: not a signed manifest: {problem}") from None
+    try:
+        trusted = load_trusted_keys(args.trusted)
+    except KeyFileError as exc:
+        raise _user_error(str(exc)) from None
+    if not trusted:
+        raise _user_error("no public key found in --trusted")
+    m = signed.manifest
+    installed = Installed(m.model, args.installed_version, args.installed_counter)
+    doc: dict[str, Any] = {"manifest": args.manifest, "model": m.model, "version": m.version}
+    try:
+        check_manifest(
+            signed,
+            trusted_keys=trusted,
+            installed=installed,
+            vehicle_class=args.vehicle_class or m.vehicle_class,
+            now=utc_now(),
+            max_bytes=args.max_bytes,
+        )
+        if args.artifact:
+            check_artifact(Path(args.artifact).read_bytes(), m)
+    except ReleaseRejected as exc:
+        doc.update(accepted=False, reason=exc.reason.value, detail=exc.detail)
+        _print(args, doc, f"refused: {exc}")
+        return 1
+    doc.update(accepted=True, artifact_checked=bool(args.artifact), key_id=signed.key_id)
+    _print(args, doc, f"accepted: {m.model} {m.version} (release {m.release_counter})")
+    return 0
+
+
+def bench_link_doc(args: argparse.Namespace) -> dict[str, Any]:
+    """``dtccl bench link``: see ``edge_agent.bench``."""
+    from edge_agent.bench import bench_link
+
+    try:
+        return bench_link(
+            buses=args.buses,
+            per_bus=args.per_bus,
+            payload_bytes=round(args.payload_kb * 1000),
+            clip_file=args.clip_file,
+            max_in_flight=args.max_in_flight,
+            workers=args.receiver_workers,
+            repeats=args.repeats,
+            seed=args.seed,
+        )
+    except ValueError as exc:
+        raise _user_error(str(exc)) from None
+
+
+def add_link_parsers(sub: argparse._SubParsersAction) -> None:
+    """Register ``keys`` and ``release``, and the link bench's options on ``bench``."""
+    p = sub.add_parser("keys", help="release signing keys")
+    ks = p.add_subparsers(dest="keys_cmd", required=True)
+    g = ks.add_parser("generate", help="write an ed25519 key pair NAME.key / NAME.pub")
+    g.add_argument("--out", default="keys", help="folder (default: keys)")
+    g.add_argument("--name", default="release", help="file name stem (default: release)")
+    g.add_argument("--json", action="store_true")
+    g.set_defaults(func=cmd_keys_generate)
+
+    p = sub.add_parser("release", help="sign and verify model releases")
+    rs = p.add_subparsers(dest="release_cmd", required=True)
+    s = rs.add_parser("sign", help="pack a checkpoint directory and sign its manifest")
+    s.add_argument("model", help="checkpoint directory (model.safetensors + config.json)")
+    s.add_argument("--version", required=True, help="N[.N[.N]]: must grow with each release")
+    s.add_argument("--key", required=True, help="private key file (dtccl keys generate)")
+    s.add_argument("--name", default=None, help="model name (default: the directory's name)")
+    s.add_argument("--counter", type=int, default=None, help="release counter (default: now, s)")
+    s.add_argument("--vehicle-class", default=DEFAULT_VEHICLE_CLASS)
+    s.add_argument("--expires-days", type=float, default=30.0)
+    s.add_argument("--out", default="releases", help="folder for the .tar and manifest")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_release_sign)
+    v = rs.add_parser("verify", help="check a release as a bus would")
+    v.add_argument("manifest", help="MODEL-VERSION.manifest.json")
+    v.add_argument("--artifact", default=None, help="the .tar: also check length and sha256")
+    v.add_argument("--trusted", nargs="+", required=True, help="public key files or folders")
+    v.add_argument("--vehicle-class", default=None, help="the bus's (default: the manifest's)")
+    v.add_argument("--installed-version", default="0")
+    v.add_argument("--installed-counter", type=int, default=0)
+    v.add_argument("--max-bytes", type=int, default=256 << 20)
+    v.add_argument("--json", action="store_true")
+    v.set_defaults(func=cmd_release_verify)
+
+    bench = sub.choices.get("bench")
+    if bench is not None:
+        taken = set(bench._option_string_actions)  # another room may add options later
+        b = bench.add_argument_group("link")
+        for flag, kw in (
+            ("--buses", {"type": int, "default": 4, "help": "link: buses (client sessions)"}),
+            ("--per-bus", {"type": int, "default": 25, "help": "link: clips per bus"}),
+            ("--payload-kb", {"type": float, "default": 650.0, "help": "link: clip size, kB"}),
+            ("--clip-file", {"default": None, "help": "link: send this clip file instead"}),
+            ("--max-in-flight", {"type": int, "default": 16, "help": "link: unacked per bus"}),
+            ("--receiver-workers", {"type": int, "default": 2, "help": "link: hash threads"}),
+            ("--repeats", {"type": int, "default": 3, "help": "link: runs; median shown"}),
+        ):
+            if flag not in taken:
+                b.add_argument(flag, **kw)
+
+
+__all__ = ["add_link_parsers", "bench_link_doc"]

@@ -1,0 +1,123 @@
+"""Every Zenoh key expression of the fleet link, built and parsed here and nowhere else.
+
+::
+
+    dtccl/fleet/{bus_id}/clips/{clip_id}     put      bus -> cloud  MCAP, ClipHeader attachment
+    dtccl/fleet/{bus_id}/acks/{clip_id}      put      cloud -> bus  ClipAck
+    dtccl/fleet/{bus_id}/status              put      bus -> cloud  BusStatus (periodic)
+    dtccl/fleet/{bus_id}/updates             put      bus -> cloud  UpdateReport
+    dtccl/fleet/{bus_id}/alive               liveliness token of a running bus
+    dtccl/models/{vehicle_class}/announce    put      cloud -> bus  ModelAnnouncement
+    dtccl/models/{vehicle_class}/latest      queryable            the latest ModelAnnouncement
+    dtccl/models/{vehicle_class}/{model}/{version}/artifact   queryable   the packed model
+
+Ids are single key chunks: letters, digits, ``.``, ``_``, ``-`` (no ``/`` and none of Zenoh's
+wildcard or reserved characters), so an id can never widen a subscription.
+"""
+
+from __future__ import annotations
+
+import re
+
+FLEET = "dtccl/fleet"
+MODELS = "dtccl/models"
+
+_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
+
+
+class KeyExprError(ValueError):
+    """A key expression or an id in it is malformed."""
+
+
+def check_id(value: str, what: str) -> str:
+    """``value`` if it is a valid id chunk, else ``KeyExprError`` naming ``what`` and the value."""
+    if not isinstance(value, str) or not _ID.fullmatch(value):
+        raise KeyExprError(
+            f"{what} {value!r} is not a valid id (1-128 of A-Z a-z 0-9 . _ -, "
+            "starting with a letter or digit)"
+        )
+    return value
+
+
+def clip_key(bus_id: str, clip_id: str) -> str:
+    return f"{FLEET}/{check_id(bus_id, 'bus id')}/clips/{check_id(clip_id, 'clip id')}"
+
+
+def ack_key(bus_id: str, clip_id: str) -> str:
+    return f"{FLEET}/{check_id(bus_id, 'bus id')}/acks/{check_id(clip_id, 'clip id')}"
+
+
+def status_key(bus_id: str) -> str:
+    return f"{FLEET}/{check_id(bus_id, 'bus id')}/status"
+
+
+def updates_key(bus_id: str) -> str:
+    return f"{FLEET}/{check_id(bus_id, 'bus id')}/updates"
+
+
+def alive_key(bus_id: str) -> str:
+    return f"{FLEET}/{check_id(bus_id, 'bus id')}/alive"
+
+
+def acks_of(bus_id: str) -> str:
+    """What a bus subscribes to for its acks."""
+    return f"{FLEET}/{check_id(bus_id, 'bus id')}/acks/*"
+
+
+ALL_CLIPS = f"{FLEET}/*/clips/*"
+ALL_STATUS = f"{FLEET}/*/status"
+ALL_UPDATES = f"{FLEET}/*/updates"
+ALL_ALIVE = f"{FLEET}/*/alive"
+
+
+def announce_key(vehicle_class: str) -> str:
+    return f"{MODELS}/{check_id(vehicle_class, 'vehicle class')}/announce"
+
+
+def latest_key(vehicle_class: str) -> str:
+    return f"{MODELS}/{check_id(vehicle_class, 'vehicle class')}/latest"
+
+
+def artifact_key(vehicle_class: str, model: str, version: str) -> str:
+    return (
+        f"{MODELS}/{check_id(vehicle_class, 'vehicle class')}/{check_id(model, 'model')}/"
+        f"{check_id(version, 'version')}/artifact"
+    )
+
+
+def artifacts_of(vehicle_class: str) -> str:
+    """What a model publisher serves for one vehicle class."""
+    return f"{MODELS}/{check_id(vehicle_class, 'vehicle class')}/*/*/artifact"
+
+
+def parse_fleet_key(key: str, kind: str) -> tuple[str, str]:
+    """``(bus_id, item_id)`` of ``dtccl/fleet/{bus_id}/{kind}/{item_id}``; ``KeyExprError`` if
+    ``key`` has another shape or invalid ids."""
+    parts = key.split("/")
+    if len(parts) != 5 or "/".join(parts[:2]) != FLEET or parts[3] != kind:
+        raise KeyExprError(f"key {key!r} is not {FLEET}/{{bus_id}}/{kind}/{{id}}")
+    return check_id(parts[2], "bus id"), check_id(parts[4], f"{kind} id")
+
+
+def parse_bus_key(key: str, kind: str) -> str:
+    """``bus_id`` of ``dtccl/fleet/{bus_id}/{kind}`` (status, updates, alive)."""
+    parts = key.split("/")
+    if len(parts) != 4 or "/".join(parts[:2]) != FLEET or parts[3] != kind:
+        raise KeyExprError(f"key {key!r} is not {FLEET}/{{bus_id}}/{kind}")
+    return check_id(parts[2], "bus id")
+
+
+def key_matches(pattern: str, key: str) -> bool:
+    """Zenoh's matching for the wildcards used here: ``*`` one chunk, ``**`` any chunks
+    (the in-memory link uses it; the real link leaves it to Zenoh)."""
+
+    def match(p: list[str], k: list[str]) -> bool:
+        if not p:
+            return not k
+        if p[0] == "**":
+            return any(match(p[1:], k[i:]) for i in range(len(k) + 1))
+        if not k:
+            return False
+        return (p[0] == "*" or p[0] == k[0]) and match(p[1:], k[1:])
+
+    return match(pattern.split("/"), key.split("/"))

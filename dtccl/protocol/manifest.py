@@ -1,0 +1,241 @@
+"""The model manifest, its canonical bytes, ed25519 keys, signing and verifying.
+
+A release is a ``Manifest`` (what the artifact is: model, version, sha256, length, created,
+expires, release counter, vehicle class) signed by a release key. The signature covers
+``canonical_bytes(manifest)``: JSON with sorted keys, no whitespace, ASCII only, so any
+implementation that builds the same object signs the same bytes. A bus pins the public keys it
+trusts (``key_id`` = the first 16 hex digits of the sha256 of the raw public key) and
+checks the signature before it reads anything else of the manifest.
+
+Keys on disk are PEM: ``NAME.key`` (PKCS8, unencrypted, mode 0600) and ``NAME.pub``
+(SubjectPublicKeyInfo).
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import hashlib
+import json
+import os
+import re
+from collections.abc import Iterable, Mapping
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Annotated
+
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+MANIFEST_FORMAT = "dtccl.model-manifest/1"
+_VERSION = re.compile(r"\d{1,9}(\.\d{1,9}){0,3}")
+
+
+class KeyFileError(ValueError):
+    """A key file is missing, unreadable or not an ed25519 key."""
+
+
+class SignatureError(ValueError):
+    """A signature is made by an unknown key or does not verify; ``reason`` is the code."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+
+
+def parse_version(version: str) -> tuple[int, ...]:
+    """``"1.2.0"`` -> ``(1, 2, 0)``; compared as numbers with trailing zeros ignored, so
+    ``1.2 == 1.2.0 < 1.10``."""
+    if not isinstance(version, str) or not _VERSION.fullmatch(version):
+        raise ValueError(f"version {version!r} is not N[.N[.N[.N]]] (digits only)")
+    parts = [int(p) for p in version.split(".")]
+    while len(parts) > 1 and parts[-1] == 0:
+        parts.pop()
+    return tuple(parts)
+
+
+def _utc(value: datetime) -> datetime:
+    if value.tzinfo is None:
+        raise ValueError("timestamps must carry a time zone (UTC)")
+    return value.astimezone(UTC).replace(microsecond=0)
+
+
+class Manifest(BaseModel):
+    """What a release artifact is. Times are whole seconds, UTC."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    format: str = MANIFEST_FORMAT
+    model: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+    version: str
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    length: int = Field(ge=1)
+    created: datetime
+    expires: datetime
+    release_counter: int = Field(ge=1)
+    vehicle_class: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+
+    @field_validator("format")
+    @classmethod
+    def _format(cls, v: str) -> str:
+        if v != MANIFEST_FORMAT:
+            raise ValueError(f"manifest format {v!r} is not supported ({MANIFEST_FORMAT})")
+        return v
+
+    @field_validator("version")
+    @classmethod
+    def _version(cls, v: str) -> str:
+        parse_version(v)
+        return v
+
+    @field_validator("created", "expires")
+    @classmethod
+    def _times(cls, v: datetime) -> datetime:
+        return _utc(v)
+
+    @model_validator(mode="after")
+    def _lifetime(self) -> Manifest:
+        if self.expires <= self.created:
+            raise ValueError(f"manifest expires ({self.expires}) before it is created")
+        return self
+
+
+def canonical_bytes(manifest: Manifest) -> bytes:
+    """The bytes a signature covers: sorted keys, no whitespace, ASCII, ``Z`` times."""
+    doc = manifest.model_dump(mode="json")
+    for k in ("created", "expires"):
+        doc[k] = getattr(manifest, k).strftime("%Y-%m-%dT%H:%M:%SZ")
+    return json.dumps(doc, sort_keys=True, separators=(",", ":"), ensure_ascii=True).encode()
+
+
+class SignedManifest(BaseModel):
+    """A manifest with one signature (base64 of the 64-byte ed25519 signature)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    manifest: Manifest
+    key_id: Annotated[str, Field(pattern=r"^[0-9a-f]{16}$")]
+    signature: str
+
+
+def key_id(public_key: Ed25519PublicKey) -> str:
+    raw = public_key.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
+    return hashlib.sha256(raw).hexdigest()[:16]
+
+
+def sign_manifest(manifest: Manifest, private_key: Ed25519PrivateKey) -> SignedManifest:
+    signature = private_key.sign(canonical_bytes(manifest))
+    return SignedManifest(
+        manifest=manifest,
+        key_id=key_id(private_key.public_key()),
+        signature=base64.b64encode(signature).decode(),
+    )
+
+
+def verify_signature(signed: SignedManifest, trusted: Mapping[str, Ed25519PublicKey]) -> Manifest:
+    """The manifest if ``signed`` verifies against a pinned key; ``SignatureError`` with
+    ``unknown_key`` or ``bad_signature`` otherwise."""
+    public = trusted.get(signed.key_id)
+    if public is None:
+        raise SignatureError(
+            "unknown_key", f"signed by key {signed.key_id}, not one of the pinned keys"
+        )
+    try:
+        signature = base64.b64decode(signed.signature, validate=True)
+        public.verify(signature, canonical_bytes(signed.manifest))
+    except (InvalidSignature, binascii.Error, ValueError):
+        raise SignatureError(
+            "bad_signature", f"the signature does not verify with key {signed.key_id}"
+        ) from None
+    return signed.manifest
+
+
+# --- keys on disk ------------------------------------------------------------------------------
+
+
+def generate_keypair(directory: str | os.PathLike[str], name: str) -> tuple[Path, Path]:
+    """Write ``NAME.key`` (0600) and ``NAME.pub`` into ``directory``; never overwrites."""
+    folder = Path(directory)
+    folder.mkdir(parents=True, exist_ok=True)
+    private_path, public_path = folder / f"{name}.key", folder / f"{name}.pub"
+    for p in (private_path, public_path):
+        if p.exists():
+            raise FileExistsError(f"{p}: exists; refusing to overwrite a key")
+    key = Ed25519PrivateKey.generate()
+    pem = key.private_bytes(
+        serialization.Encoding.PEM,
+        serialization.PrivateFormat.PKCS8,
+        serialization.NoEncryption(),
+    )
+    fd = os.open(private_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(pem)
+    public_path.write_bytes(
+        key.public_key().public_bytes(
+            serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
+        )
+    )
+    return private_path, public_path
+
+
+def load_private_key(path: str | os.PathLike[str]) -> Ed25519PrivateKey:
+    p = Path(path)
+    try:
+        key = serialization.load_pem_private_key(p.read_bytes(), password=None)
+    except OSError as exc:
+        raise KeyFileError(f"{p}: cannot read private key: {exc.strerror or exc}") from None
+    except (ValueError, TypeError) as exc:
+        raise KeyFileError(f"{p}: not an unencrypted PEM private key: {exc}") from None
+    if not isinstance(key, Ed25519PrivateKey):
+        raise KeyFileError(f"{p}: not an ed25519 key ({type(key).__name__})")
+    return key
+
+
+def load_public_key(path: str | os.PathLike[str]) -> Ed25519PublicKey:
+    p = Path(path)
+    try:
+        key = serialization.load_pem_public_key(p.read_bytes())
+    except OSError as exc:
+        raise KeyFileError(f"{p}: cannot read public key: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise KeyFileError(f"{p}: not a PEM public key: {exc}") from None
+    if not isinstance(key, Ed25519PublicKey):
+        raise KeyFileError(f"{p}: not an ed25519 key ({type(key).__name__})")
+    return key
+
+
+def load_trusted_keys(paths: Iterable[str | os.PathLike[str]]) -> dict[str, Ed25519PublicKey]:
+    """Pinned keys by ``key_id`` from public key files (a folder: its ``*.pub`` files)."""
+    keys: dict[str, Ed25519PublicKey] = {}
+    for path in paths:
+        p = Path(path)
+        files = sorted(p.glob("*.pub")) if p.is_dir() else [p]
+        for f in files:
+            public = load_public_key(f)
+            keys[key_id(public)] = public
+    return keys
+
+
+def utc_now() -> datetime:
+    return datetime.now(UTC).replace(microsecond=0)
+
+
+__all__ = [
+    "MANIFEST_FORMAT",
+    "KeyFileError",
+    "Manifest",
+    "SignatureError",
+    "SignedManifest",
+    "canonical_bytes",
+    "generate_keypair",
+    "key_id",
+    "load_private_key",
+    "load_public_key",
+    "load_trusted_keys",
+    "parse_version",
+    "sign_manifest",
+    "utc_now",
+    "verify_signature",
+]

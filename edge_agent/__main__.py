@@ -1,0 +1,86 @@
+"""``python -m edge_agent`` / ``dtccl-edge``: run one bus from ``DTCCL_*`` settings.
+
+Exits 0 on SIGTERM / SIGINT after the scene in progress (the spool keeps what was not acked),
+2 on bad settings (one ``error:`` line).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def build(settings):
+    """The agent for ``settings`` on a real Zenoh client session."""
+    from dtccl.protocol.link import ZenohLink
+    from edge_agent.agent import EdgeAgent, next_boot
+    from edge_agent.policy import load_checked_policy
+    from edge_agent.source import LogSource, SimSource
+
+    if settings.source == "log":
+        source = LogSource(settings.log_dir, settings.bus_id)
+    else:
+        source = SimSource(
+            settings.bus_id,
+            settings.route,
+            seed=settings.seed,
+            boot=next_boot(Path(settings.spool_dir)),
+            hotspots_only=settings.scenes == "hotspots",
+        )
+    link = ZenohLink.connect(settings.zenoh_connect)
+    try:
+        return EdgeAgent(settings, link, source, lambda p: load_checked_policy(p, settings.route))
+    except BaseException:
+        link.close()
+        raise
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="dtccl-edge",
+        description="The bus daemon; configured by DTCCL_* environment variables "
+        "(docs/EDGE_AGENT.md).",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    from pydantic import ValidationError
+
+    from dtccl.protocol.manifest import KeyFileError
+    from edge_agent.settings import EdgeSettings
+
+    try:
+        settings = EdgeSettings()
+        agent = build(settings)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "settings"
+        print(f"error: DTCCL_{where.upper()}: {first['msg']}", file=sys.stderr)
+        return 2
+    except (KeyFileError, OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+    def on_signal(signum, _frame) -> None:
+        logging.getLogger("edge_agent").info("signal %d: stopping", signum)
+        agent.stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    logging.getLogger("edge_agent").info(
+        "bus %s up: %s, spool %s", settings.bus_id, agent.version, settings.spool_dir
+    )
+    agent.run()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

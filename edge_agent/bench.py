@@ -1,0 +1,215 @@
+"""The link benchmark: clips per second and MB/s from N buses to one subscriber on loopback,
+beside raw Zenoh puts of the same payloads.
+
+Both runs use an in-process router and one client session per bus plus one for the cloud.
+
+- ``raw``: each bus puts its payloads (``CongestionControl.BLOCK``) to a subscriber that
+  counts them; the clock stops when the last one has arrived
+- ``protocol``: the clips are spooled first (not timed: that is the bus's disk, not the link),
+  then each bus's ``Forwarder`` sends them (header, BLOCK, at most ``max_in_flight`` awaiting
+  an ack) to a ``ClipReceiver`` (key and header checks, sha256, dedupe, store in memory, ack);
+  the clock stops when every bus's spool is empty, i.e. every clip was acked and deleted
+
+Each is run ``repeats`` times, interleaved, and the median run is reported (a shared
+machine's load moves both). The payload is seeded random bytes of a typical clip's size (or a
+real clip file).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import random
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from dtccl.protocol.link import ZenohLink
+from dtccl.protocol.receiver import ClipReceiver, MemoryClipStore
+from dtccl.protocol.router import InProcessRouter
+from edge_agent.sender import Backoff, Forwarder
+from edge_agent.spool import Spool
+
+DEFAULT_PAYLOAD = 650_000  # bytes: the 131-frame clip of docs/CLIPS.md is ~656 kB
+
+
+def _wait(pred, timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.001)
+    return pred()
+
+
+def _figures(n: int, size: int, seconds: float) -> dict[str, float]:
+    return {
+        "seconds": round(seconds, 4),
+        "clips_per_s": round(n / seconds, 1),
+        "mb_per_s": round(n * size / seconds / 1e6, 1),
+    }
+
+
+def _raw(router: InProcessRouter, buses: int, per_bus: int, payload: bytes) -> dict[str, Any]:
+    got = [0]
+    probes = [0]
+    lock = threading.Lock()
+
+    def count(sample) -> None:
+        with lock:
+            if sample.key.startswith("bench/raw/probe"):
+                probes[0] += 1
+            else:
+                got[0] += 1
+
+    total = buses * per_bus
+    with ZenohLink.connect([router.endpoint]) as cloud:
+        cloud.subscribe("bench/raw/**", count)
+        links = [ZenohLink.connect([router.endpoint]) for _ in range(buses)]
+        try:
+            for link in (cloud, *links):
+                link.wait_connected(30.0)
+            for i, link in enumerate(links):  # until every bus's puts have a route
+                probes[0] = 0
+                while not _wait(lambda: probes[0] > 0, 0.2):
+                    link.put(f"bench/raw/probe/{i}", b"?")
+
+            def send(i: int) -> None:
+                for j in range(per_bus):
+                    links[i].put(f"bench/raw/b{i}/{j}", payload, block=True)
+
+            t0 = time.perf_counter()
+            threads = [threading.Thread(target=send, args=(i,)) for i in range(buses)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            complete = _wait(lambda: got[0] >= total, 60.0)
+            seconds = time.perf_counter() - t0
+        finally:
+            for link in links:
+                link.close()
+    return {**_figures(got[0], len(payload), seconds), "received": got[0], "complete": complete}
+
+
+def _protocol(
+    router: InProcessRouter,
+    buses: int,
+    per_bus: int,
+    payload: bytes,
+    max_in_flight: int,
+    workers: int,
+) -> dict[str, Any]:
+    digest = hashlib.sha256(payload).hexdigest()
+    total = buses * per_bus
+    with (
+        tempfile.TemporaryDirectory(prefix="dtccl-bench-") as tmp,
+        ZenohLink.connect([router.endpoint]) as cloud,
+    ):
+        store = MemoryClipStore(keep_bytes=False)
+        receiver = ClipReceiver(cloud, store, workers=workers)
+        links = [ZenohLink.connect([router.endpoint]) for _ in range(buses)]
+        forwarders: list[Forwarder] = []
+        try:
+            for i, link in enumerate(links):
+                spool = Spool(Path(tmp) / f"bus-{i:03d}", max_bytes=total * len(payload) + 1)
+                for j in range(per_bus):
+                    spool.put(f"bus-{i:03d}-c{j:05d}", payload, digest)
+                forwarders.append(
+                    Forwarder(
+                        link,
+                        spool,
+                        f"bus-{i:03d}",
+                        backoff=Backoff(5.0, 5.0),  # no resend unless an ack is really lost
+                        max_in_flight=max_in_flight,
+                        seed=i,
+                    )
+                )
+            for link in (cloud, *links):
+                link.wait_connected(30.0)
+            time.sleep(0.5)  # let the subscriptions reach the router
+
+            def run(f: Forwarder) -> None:
+                while f.spool.depth:
+                    f.wake.clear()
+                    if not f.pump():
+                        f.wake.wait(0.05)  # until an ack frees a slot
+
+            t0 = time.perf_counter()
+            threads = [threading.Thread(target=run, args=(f,)) for f in forwarders]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join(timeout=120)
+            _wait(lambda: sum(f.counters["acked"] for f in forwarders) >= total, 10.0)
+            seconds = time.perf_counter() - t0
+            acked = sum(f.counters["acked"] for f in forwarders)
+            resent = sum(f.counters["resent"] for f in forwarders)
+        finally:
+            receiver.close()
+            for link in links:
+                link.close()
+            for f in forwarders:
+                f.spool.close()
+    return {
+        **_figures(acked, len(payload), seconds),
+        "acked": acked,
+        "stored": receiver.counters["stored"],
+        "resent": resent,
+        "complete": acked == total,
+    }
+
+
+def _median(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The run with the median rate, and every run's rate beside it."""
+    ordered = sorted(runs, key=lambda r: r["clips_per_s"])
+    return {**ordered[len(ordered) // 2], "runs_clips_per_s": [r["clips_per_s"] for r in runs]}
+
+
+def bench_link(
+    *,
+    buses: int = 4,
+    per_bus: int = 25,
+    payload_bytes: int = DEFAULT_PAYLOAD,
+    clip_file: str | None = None,
+    max_in_flight: int = 16,
+    workers: int = 2,
+    repeats: int = 3,
+    seed: int = 0,
+) -> dict[str, Any]:
+    if buses < 1 or per_bus < 1:
+        raise ValueError(f"--buses and --per-bus must be >= 1, got {buses} and {per_bus}")
+    if clip_file:
+        payload = Path(clip_file).read_bytes()
+    else:
+        if payload_bytes < 1:
+            raise ValueError(f"--payload-kb must be > 0, got {payload_bytes} bytes")
+        payload = random.Random(seed).randbytes(payload_bytes)
+    if repeats < 1:
+        raise ValueError(f"--repeats must be >= 1, got {repeats}")
+    raws, protos = [], []
+    with InProcessRouter() as router:
+        for _ in range(repeats):  # interleaved, so that a busy moment hits both
+            raws.append(_raw(router, buses, per_bus, payload))
+            protos.append(_protocol(router, buses, per_bus, payload, max_in_flight, workers))
+    raw, proto = _median(raws), _median(protos)
+    ratio = raw["clips_per_s"] / proto["clips_per_s"] if proto["clips_per_s"] else None
+    return {
+        "buses": buses,
+        "clips_per_bus": per_bus,
+        "payload_bytes": len(payload),
+        "max_in_flight": max_in_flight,
+        "receiver_workers": workers,
+        "repeats": repeats,
+        "raw_zenoh": raw,
+        "protocol": proto,
+        "raw_over_protocol": None if ratio is None else round(ratio, 2),
+        "goal": {"clips_per_s": 200, "within_x_of_raw": 2.0},
+        "goal_met": bool(
+            proto["complete"] and proto["clips_per_s"] >= 200 and (ratio or 99) <= 2.0
+        ),
+    }
+
+
+__all__ = ["bench_link"]

@@ -1,0 +1,221 @@
+"""Model updates: verify, fetch, stage, swap at a safe point, roll back; every attack refused
+(over real Zenoh sessions on loopback) and reported with its reason."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+import pytest
+from link_testing import (
+    BASE_POLICY,
+    MODEL,
+    VEHICLE_CLASS,
+    make_release,
+    trusted,
+    wait_for,
+)
+
+from dtccl.protocol.keys import ALL_UPDATES, announce_key
+from dtccl.protocol.link import MemoryHub, ZenohLink
+from dtccl.protocol.messages import UpdateReport, decode
+from dtccl.protocol.publisher import ModelPublisher
+from dtccl.protocol.router import InProcessRouter
+from edge_agent.models import ModelStore
+from edge_agent.updater import Updater
+
+
+def _updater(link, root: Path, **kw) -> Updater:
+    store = ModelStore(root, MODEL, BASE_POLICY)
+    args = {
+        "bus_id": "bus-001",
+        "vehicle_class": VEHICLE_CLASS,
+        "trusted_keys": trusted(0),
+        "max_bytes": 64 << 20,
+        "fetch_timeout_s": 5.0,
+    }
+    return Updater(link, store, **(args | kw))
+
+
+def _loads(path: Path) -> str:
+    """A stand-in policy loader: the artifact must have unpacked to the base policy's files."""
+    assert (path / "model.safetensors").read_bytes() == (
+        BASE_POLICY / "model.safetensors"
+    ).read_bytes()
+    return f"policy at {path.name}"
+
+
+def _fails(_path: Path) -> str:
+    raise ValueError("planner 'learned' returned non-finite trajectory values")
+
+
+def test_install_swap_persist_and_refuse_a_replay_after_restart(tmp_path) -> None:
+    hub = MemoryHub()
+    reports: list[UpdateReport] = []
+    hub.link().subscribe(ALL_UPDATES, lambda s: reports.append(decode(UpdateReport, s.payload)))
+    pub = ModelPublisher(hub.link(), VEHICLE_CLASS)
+    u = _updater(hub.link(), tmp_path)
+    pub.publish(*make_release("1.1", 11))
+    u.process()
+    assert u.staged is not None and u.store.state.current.release.version == "0"
+    assert u.swap(_loads) == "policy at base-policy-1.1"  # the safe point
+    s = u.store.state
+    assert (s.current.release.version, s.current.release.release_counter) == ("1.1", 11)
+    assert s.previous.path == str(BASE_POLICY)  # kept for rollback
+    assert [(r.outcome, r.version) for r in reports] == [("installed", "1.1")]
+    assert u.swap(_loads) is None  # nothing staged
+
+    # a restart: the installed release is on disk; replays are refused
+    u.close()
+    u2 = _updater(hub.link(), tmp_path)
+    assert u2.store.state.current.release.version == "1.1"
+    pub.publish(*make_release("1.1", 11))  # the running release again: nothing to do
+    pub.publish(*make_release("1.0", 12))  # older
+    u2.process()
+    assert [(r.outcome, r.reason) for r in reports[1:]] == [("rejected", "version_not_newer")]
+
+
+def test_a_model_that_fails_its_smoke_check_is_rolled_back(tmp_path) -> None:
+    hub = MemoryHub()
+    pub = ModelPublisher(hub.link(), VEHICLE_CLASS)
+    u = _updater(hub.link(), tmp_path)
+    pub.publish(*make_release("1.1", 11))
+    u.process()
+    u.swap(_loads)
+    pub.publish(*make_release("1.2", 12))
+    u.process()
+    assert u.swap(_fails) is None  # the old policy drives on
+    s = u.store.state
+    assert s.current.release.version == "1.1" and s.failed_counters == (12,)
+    assert not (tmp_path / "releases" / "base-policy-1.2").exists()
+    assert (tmp_path / "releases" / "base-policy-1.1").is_dir()
+    r = u.reports[-1]
+    assert (r.outcome, r.reason, r.version) == ("rolled_back", "smoke_failed", "1.2")
+    assert "non-finite" in r.detail
+    pub.publish(*make_release("1.2", 12))  # announced again: not retried
+    u2 = _updater(hub.link(), tmp_path)  # not even after a restart
+    u2.process()
+    assert u2.staged is None and u2.reports[-1].reason == "smoke_failed"
+
+
+def test_missing_artifact_and_malformed_announcements(tmp_path) -> None:
+    hub = MemoryHub()
+    cloud = hub.link()
+    u = _updater(hub.link(), tmp_path, fetch_timeout_s=0.2)
+    cloud.put(announce_key(VEHICLE_CLASS), b"{not json")
+    cloud.put(announce_key(VEHICLE_CLASS), b'{"protocol": 1, "release": {}}')
+    assert u.counters["malformed"] == 2
+    pub = ModelPublisher(cloud, VEHICLE_CLASS)
+    signed, data = make_release("1.1", 11)
+    pub.publish(signed, data, announce=False)
+    pub.artifacts.clear()  # announced, but the artifact is not there (yet)
+    pub.announce(pub.latest)
+    u.process()
+    assert u.reports[-1].reason == "fetch_failed" and u.staged is None
+    pub.publish(signed, data)  # there now: the next announcement gets it
+    u.process()
+    assert u.staged is not None
+
+
+# --- the attacks, over real Zenoh --------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def net():
+    with InProcessRouter() as r:
+        cloud = ZenohLink.connect([r.endpoint])
+        bus = ZenohLink.connect([r.endpoint])
+        assert cloud.wait_connected(20) and bus.wait_connected(20)
+        yield cloud, bus
+        bus.close()
+        cloud.close()
+
+
+def _tampered(release):
+    signed, data = release
+    forged = signed.model_copy(
+        update={"manifest": signed.manifest.model_copy(update={"version": "9.9"})}
+    )
+    return forged, data
+
+
+def _flip(release):
+    signed, data = release
+    return signed, data[:100] + bytes([data[100] ^ 0xFF]) + data[101:]
+
+
+ATTACKS = {
+    "bad_signature": lambda: _tampered(make_release("2.1", 21)),
+    "unknown_key": lambda: make_release("2.1", 21, key=1),
+    "replayed_older_version": lambda: make_release("1.5", 21),
+    "equal_version": lambda: make_release("2.0", 21),
+    "counter_not_newer": lambda: make_release("2.1", 20),
+    "expired": lambda: make_release(
+        "2.1", 21, created=datetime.now(UTC) - timedelta(days=2), lifetime=timedelta(days=1)
+    ),
+    "wrong_hash": lambda: _flip(make_release("2.1", 21)),
+    "wrong_length": lambda: (make_release("2.1", 21)[0], make_release("2.1", 21)[1] + b"\0"),
+    "wrong_vehicle_class": lambda: make_release("2.1", 21, vehicle_class="tram-30m"),
+}
+REASONS = {
+    "bad_signature": "bad_signature",
+    "unknown_key": "unknown_key",
+    "replayed_older_version": "version_not_newer",
+    "equal_version": "version_not_newer",
+    "counter_not_newer": "release_counter_not_newer",
+    "expired": "expired",
+    "wrong_hash": "wrong_hash",
+    "wrong_length": "wrong_length",
+    "wrong_vehicle_class": "wrong_vehicle_class",
+}
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("attack", list(ATTACKS))
+def test_each_attack_is_refused_over_zenoh(net, tmp_path, attack: str) -> None:
+    cloud, bus = net
+    reports: list[UpdateReport] = []
+    h = cloud.subscribe(ALL_UPDATES, lambda s: reports.append(decode(UpdateReport, s.payload)))
+    pub = ModelPublisher(cloud, VEHICLE_CLASS)
+    u = _updater(bus, tmp_path)
+    try:
+        installed, _ = make_release("2.0", 20)  # the bus runs 2.0, release 20
+        u.store.commit(installed.manifest, BASE_POLICY)
+        pub.publish(*ATTACKS[attack]())
+
+        def judged() -> bool:
+            u.process()
+            return bool(u.reports) or u.staged is not None
+
+        assert wait_for(judged, 20.0)
+        assert u.staged is None, f"{attack} was staged"
+        (r,) = u.reports
+        assert (r.outcome, r.reason) == ("rejected", REASONS[attack])
+        assert wait_for(lambda: len(reports) == 1, 10.0)  # the cloud heard why
+        assert reports[0] == r
+        assert u.store.state.current.release.version == "2.0"
+        assert not (tmp_path / "releases").exists() or not any((tmp_path / "releases").iterdir())
+    finally:
+        u.close()
+        pub.close()
+        h.close()
+
+
+@pytest.mark.timeout(60)
+def test_a_good_release_is_fetched_over_zenoh(net, tmp_path) -> None:
+    cloud, bus = net
+    pub = ModelPublisher(cloud, VEHICLE_CLASS)
+    u = _updater(bus, tmp_path)
+    try:
+        pub.publish(*make_release("1.1", 11))
+
+        def staged() -> bool:
+            u.process()
+            return u.staged is not None
+
+        assert wait_for(staged, 20.0)
+        assert u.swap(_loads) == "policy at base-policy-1.1"
+        assert pub.served >= 1
+    finally:
+        u.close()
+        pub.close()

@@ -1,0 +1,79 @@
+"""``dtccl keys generate``, ``dtccl release sign / verify`` and ``dtccl bench link``."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from link_testing import BASE_POLICY, sha
+
+from dtccl.cli import main
+
+
+def _run(capsys, *argv: str) -> tuple[int, dict | str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    try:
+        return code, json.loads(out), err
+    except json.JSONDecodeError:
+        return code, out, err
+
+
+def test_generate_sign_and_verify(tmp_path, capsys) -> None:
+    keys, rel = tmp_path / "keys", tmp_path / "rel"
+    code, doc, _ = _run(capsys, "keys", "generate", "--out", str(keys), "--json")
+    assert code == 0 and len(doc["key_id"]) == 16
+    code, doc, _ = _run(
+        capsys, "release", "sign", str(BASE_POLICY), "--version", "1.1", "--counter", "5",
+        "--key", str(keys / "release.key"), "--out", str(rel), "--json",
+    )  # fmt: skip
+    assert code == 0
+    tar = rel / "base-policy-1.1.tar"
+    assert doc["sha256"] == sha(tar.read_bytes()) and doc["length"] == tar.stat().st_size
+    assert (doc["model"], doc["version"], doc["release_counter"]) == ("base-policy", "1.1", 5)
+    manifest = str(rel / "base-policy-1.1.manifest.json")
+    verify = ("release", "verify", manifest, "--trusted", str(keys), "--json")
+    code, doc, _ = _run(capsys, *verify, "--artifact", str(tar))
+    assert code == 0 and doc["accepted"] and doc["artifact_checked"]
+    code, doc, _ = _run(capsys, *verify, "--installed-version", "1.1")
+    assert (code, doc["accepted"], doc["reason"]) == (1, False, "version_not_newer")
+    code, doc, _ = _run(capsys, *verify, "--vehicle-class", "tram")
+    assert doc["reason"] == "wrong_vehicle_class"
+    tar.write_bytes(tar.read_bytes()[:-1])
+    code, doc, _ = _run(capsys, *verify, "--artifact", str(tar))
+    assert doc["reason"] == "wrong_length"
+    _run(capsys, "keys", "generate", "--out", str(tmp_path / "other"), "--json")
+    other = str(tmp_path / "other")
+    code, doc, _ = _run(capsys, "release", "verify", manifest, "--trusted", other, "--json")
+    assert doc["reason"] == "unknown_key"
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (("release", "sign", "/nonexistent", "--version", "1", "--key", "K"), "cannot read"),
+        (("release", "sign", str(BASE_POLICY), "--version", "v1", "--key", "KEY"), "version"),
+        (("release", "verify", "/nonexistent.json", "--trusted", "x"), "no such file"),
+        (("bench", "link", "--buses", "0"), "--buses"),
+    ],
+)
+def test_user_errors_are_one_line(tmp_path, capsys, argv, message: str) -> None:
+    from dtccl.protocol.manifest import generate_keypair
+
+    key, _ = generate_keypair(tmp_path, "k")
+    argv = tuple(str(key) if a == "KEY" else a for a in argv)
+    code, _, err = _run(capsys, *argv)
+    assert code == 2
+    assert err.startswith("error: ") and message in err and err.count("\n") == 1
+
+
+@pytest.mark.timeout(120)
+def test_bench_link_reports_both_runs(capsys) -> None:
+    code, doc, _ = _run(
+        capsys, "bench", "link", "--buses", "2", "--per-bus", "5", "--payload-kb", "50",
+        "--repeats", "1", "--json",
+    )  # fmt: skip
+    assert code == 0
+    assert doc["raw_zenoh"]["complete"] and doc["protocol"]["complete"]
+    assert doc["protocol"]["acked"] == doc["protocol"]["stored"] == 10
+    assert doc["protocol"]["clips_per_s"] > 0 and doc["payload_bytes"] == 50_000

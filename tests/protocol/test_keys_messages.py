@@ -1,0 +1,115 @@
+"""Key expressions and message schemas: built, parsed, refused with a reason."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from dtccl.protocol import PROTOCOL_VERSION, keys
+from dtccl.protocol.keys import KeyExprError
+from dtccl.protocol.messages import (
+    BusStatus,
+    ClipAck,
+    ClipHeader,
+    MessageError,
+    UpdateReport,
+    decode,
+    encode,
+)
+
+SHA = "ab" * 32
+
+
+def test_keys_are_built_and_parsed_back() -> None:
+    k = keys.clip_key("bus-007", "bus-007-b0001-s00004-f125")
+    assert k == "dtccl/fleet/bus-007/clips/bus-007-b0001-s00004-f125"
+    assert keys.parse_fleet_key(k, "clips") == ("bus-007", "bus-007-b0001-s00004-f125")
+    assert keys.parse_fleet_key(keys.ack_key("b", "c"), "acks") == ("b", "c")
+    assert keys.parse_bus_key(keys.status_key("bus-1"), "status") == "bus-1"
+    assert keys.artifact_key("ebus-12m", "base-policy", "1.2.0") == (
+        "dtccl/models/ebus-12m/base-policy/1.2.0/artifact"
+    )
+    assert keys.key_matches(keys.ALL_CLIPS, k)
+    assert keys.key_matches(keys.acks_of("bus-007"), keys.ack_key("bus-007", "x"))
+    assert not keys.key_matches(keys.acks_of("bus-007"), keys.ack_key("bus-008", "x"))
+    assert keys.key_matches("dtccl/**", k) and keys.key_matches("dtccl/fleet/**/c", "dtccl/fleet/c")
+    assert keys.key_matches(keys.artifacts_of("ebus-12m"), keys.artifact_key("ebus-12m", "m", "1"))
+
+
+@pytest.mark.parametrize(
+    "bad", ["", "a/b", "*", "**", "a*", "$x", "-lead", "a?b", "a#b", "x" * 129]
+)
+def test_an_id_that_could_widen_a_key_is_refused(bad: str) -> None:
+    with pytest.raises(KeyExprError, match="bus id"):
+        keys.clip_key(bad, "c")
+
+
+@pytest.mark.parametrize(
+    ("key", "kind"),
+    [
+        ("dtccl/fleet/b/clips", "clips"),
+        ("dtccl/fleet/b/acks/c", "clips"),
+        ("x/fleet/b/clips/c", "clips"),
+    ],
+)
+def test_a_key_of_another_shape_is_refused(key: str, kind: str) -> None:
+    with pytest.raises(KeyExprError, match="is not"):
+        keys.parse_fleet_key(key, kind)
+
+
+def test_messages_round_trip_with_a_protocol_version() -> None:
+    h = ClipHeader(bus_id="bus-1", clip_id="c-1", sha256=SHA, length=10, attempt=2)
+    assert decode(ClipHeader, encode(h)) == h
+    assert json.loads(encode(h))["protocol"] == PROTOCOL_VERSION
+    ack = ClipAck(bus_id="bus-1", clip_id="c-1", status="stored", sha256=SHA)
+    assert decode(ClipAck, encode(ack)) == ack
+    s = BusStatus(
+        bus_id="bus-1", route="r", time_ns=1, uptime_s=0.5, policy_version="p@x", model="m",
+        model_version="0", release_counter=0, km=1.5, takeovers=2, events=1, spool_depth=3,
+        spool_bytes=10, clips_acked=4, clips_dropped=0, malformed=0,
+    )  # fmt: skip
+    assert decode(BusStatus, encode(s)) == s
+    r = UpdateReport(
+        bus_id="b", model="m", version="1", release_counter=1, outcome="rejected",
+        reason="expired", time_ns=0,
+    )  # fmt: skip
+    assert decode(UpdateReport, encode(r)) == r
+
+
+def _header(**changes) -> bytes:
+    doc = {"bus_id": "b", "clip_id": "c", "sha256": "a" * 64, "length": 1, **changes}
+    return json.dumps(doc).encode()
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        (None, "no bytes"),
+        (b"\xff\xfe", "not JSON"),
+        (b"{not json", "not JSON"),
+        (b"[1, 2]", "expected a JSON object"),
+        (_header(protocol=2), "protocol version 2"),
+        (_header(sha256="xyz"), "sha256"),
+        (_header(bus_id="b/x"), "bus_id"),
+        (_header(length=0), "length"),
+        (_header(x=1), "x: Extra"),
+    ],
+)
+def test_malformed_bytes_raise_a_message_error_naming_the_problem(data, match: str) -> None:
+    with pytest.raises(MessageError, match=match) as info:
+        decode(ClipHeader, data)
+    assert str(info.value).startswith("ClipHeader")
+
+
+def test_the_protocol_package_does_not_import_torch() -> None:
+    code = (
+        "import sys\n"
+        "import dtccl.protocol.keys, dtccl.protocol.messages, dtccl.protocol.manifest\n"
+        "import dtccl.protocol.release, dtccl.protocol.artifact, dtccl.protocol.link\n"
+        "import dtccl.protocol.router, dtccl.protocol.receiver, dtccl.protocol.publisher\n"
+        "assert 'torch' not in sys.modules, 'torch imported'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
