@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TORCH_WHEEL_VERSION := 2.13.0
 
-.PHONY: all setup demo test lint format bench clean
+.PHONY: all setup demo demo-sim test lint format bench clean
 
 all: setup
 
@@ -20,7 +20,10 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 demo: setup
-	$(BIN)/dtccl demo --out out/demo
+	$(BIN)/python -m services.demo --out out/demo
+
+demo-sim: setup
+	$(BIN)/dtccl demo --out out/demo-sim
 
 test: setup
 	$(BIN)/ruff check .

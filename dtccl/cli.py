@@ -417,8 +417,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from services.augment.bench import bench_augment
 
         doc = bench_augment(args.clips, seed=args.seed)
+    elif args.target == "link":
+        from dtccl.cli_link import bench_link_doc
+
+        doc = bench_link_doc(args)
+    elif args.target == "ingest":
+        from services.ingest.bench import bench_ingest_doc
+
+        doc = bench_ingest_doc(args)
     else:
-        raise UserError(f"unknown benchmark {args.target!r}; available: sim, policy, augment")
+        raise UserError(
+            f"unknown benchmark {args.target!r}; available: sim, policy, augment, link, ingest"
+        )
     text = "\n".join(f"{k}: {v}" for k, v in doc.items() if not isinstance(v, dict | list))
     _emit(args, doc, text)
     return 0
@@ -892,7 +902,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_metrics)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
-    p.add_argument("target", choices=["sim", "policy", "augment"])
+    p.add_argument("target", choices=["sim", "policy", "augment", "link", "ingest"])
     p.add_argument("--policy", default=None, help="policy: checkpoint dir (default: shipped)")
     p.add_argument("--scenarios", type=int, default=256)
     p.add_argument("--single", type=int, default=8, help="scenarios run one at a time")
@@ -912,6 +922,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fleet_parser(sub)
     _add_augment_parser(sub)
     _add_finetune_parser(sub)
+    from dtccl.cli_experiment import add_experiment_parsers
+
+    add_experiment_parsers(sub)
+    from dtccl.cli_link import add_link_parsers
+
+    add_link_parsers(sub)
     return parser
 
 

@@ -230,3 +230,9 @@ def tiny_run(tiny_dataset, tmp_path_factory):
 
     out = tmp_path_factory.mktemp("runs") / "run"
     return out, pretrain(tiny_dataset[0], out, TRAIN)
+
+
+@pytest.fixture(scope="session")
+def tiny_policy(tiny_run):
+    """The tiny pretrained policy's checkpoint dir (2 epochs: it fails for real)."""
+    return tiny_run[0] / "last"

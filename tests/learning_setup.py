@@ -1,5 +1,8 @@
 """Sizes of the tiny learning run that CI uses to prove the recipe (fixtures in conftest)."""
 
+import pytest
+import torch
+
 from dtccl.planners.learned.dataset import DatasetConfig
 from services.trainer.pretrain import PretrainConfig
 
@@ -8,3 +11,12 @@ TINY = DatasetConfig(
     routes=("corridor-main",), val_every=2,
 )  # fmt: skip
 TRAIN = PretrainConfig(epochs=2, batch_size=16, lr=2e-3, seed=5)
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Torch on one thread inside the test (2 shared cores: no oversubscription)."""
+    prev = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(prev)

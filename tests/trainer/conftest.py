@@ -7,17 +7,9 @@ import sys
 from pathlib import Path
 
 import pytest
-import torch
+from learning_setup import one_torch_thread  # noqa: F401 (autouse fixture)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "augment"))
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    prev = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(prev)
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,2 @@
+"""The embedded demo: the whole loop on one machine (``python -m services.demo``,
+docs/DEMO.md)."""

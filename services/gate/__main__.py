@@ -1,0 +1,33 @@
+"""``python -m services.gate [--host H] [--port P]``: serve the gate dashboard (uvicorn) with
+``GateAppSettings()`` from the environment; with ``DTCCL_ZENOH_CONNECT`` set it joins the
+fleet's Zenoh routers for liveliness and bus statuses (the session is closed on exit)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.gate")
+    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--port", type=int, default=8080)
+    args = parser.parse_args(argv)
+
+    import uvicorn
+
+    from dtccl.protocol.link import ZenohLink
+    from services.gate.app import GateAppSettings, create_app
+
+    settings = GateAppSettings()
+    link = ZenohLink.connect(settings.zenoh_connect) if settings.zenoh_connect else None
+    try:
+        uvicorn.run(create_app(settings, link=link), host=args.host, port=args.port)
+    finally:
+        if link is not None:
+            link.close()  # a declared subscriber on an open session hangs the exit
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,52 @@
+"""The embedded demo end to end at the test's size (``services.demo.config.small``): three
+buses replaying recorded base-policy takeover logs over a real in-process Zenoh router, real
+ingest (REST + Zenoh bridge), two real ``celery worker --pool=solo`` processes on the
+filesystem broker, the gate, the dashboard. Asserts that the chain happened, not the figures:
+clips acked and judged, a trained version, a gate decision in the promotion log, every bus
+reporting the version it runs, every child stopped."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+
+
+def test_one_round_of_the_whole_loop(tmp_path):
+    from services.demo.config import small
+    from services.demo.loop import MODEL, render, run
+
+    summary = run(small(tmp_path / "demo"))
+    text = render(summary)
+    assert summary["completed"], text
+    assert json.loads((tmp_path / "demo" / "summary.json").read_text())["completed"]
+
+    # clips from the buses, acked, judged by the replay filter
+    assert summary["clips"]["clips"] >= 2, text
+    assert any(v["verdict"] == "kept" for v in summary["verdicts"]), text
+    assert all(b["clips_acked"] for b in summary["buses"]), text
+    # a training run on them and its model version
+    assert summary["training"]["status"] == "succeeded", text
+    version = summary["candidate_version"]
+    assert version == 2, text
+    # the gate's decision, with its checks, in the promotion log
+    assert summary["gate"]["checks"], text
+    gate_rows = [p for p in summary["promotions"] if p["actor"] == "gate" and p["to"] == version]
+    assert gate_rows, text
+    # every bus reports what it runs: the new version if promoted (signed, verified,
+    # swapped), the shipped base policy (version 0) if not
+    want = str(version) if summary["gate"]["promoted"] else "0"
+    for bus in summary["buses"]:
+        assert bus["model_version"] == want, text
+        if summary["gate"]["promoted"]:
+            assert [u["outcome"] for u in bus["updates"]] == ["installed"], text
+    assert summary["champion"] == (version if summary["gate"]["promoted"] else 1)
+    assert summary["dashboard_served"], text
+    assert MODEL in (tmp_path / "demo" / "dashboard.html").read_text()
+    # every child ended on SIGTERM, none had to be killed; buses and workers exit 0
+    # (ingest and the dashboard are uvicorn, which re-raises the SIGTERM it shut down on)
+    assert summary["killed"] == [], summary["exit_codes"]
+    codes = summary["exit_codes"]
+    assert all(codes[n] == 0 for n in codes if n.startswith(("bus-", "worker-"))), codes

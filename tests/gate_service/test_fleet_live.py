@@ -1,0 +1,80 @@
+"""The whole fleet path over real Zenoh on loopback: a real edge agent (log source) sends
+its clips to the ingest bridge and its status to the fleet monitor; the gate app's /fleet
+shows it online with its version and kilometres, then offline once it stops."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+from link_testing import wait_for, write_clips
+
+from dtccl.protocol.link import ZenohLink
+from services.gate.app import GateAppSettings, create_app
+from services.ingest.bridge import ClipBridge
+from services.ingest.fleet import FleetMonitor
+
+pytestmark = pytest.mark.timeout(90)
+
+
+@pytest.fixture
+def router():
+    from dtccl.protocol.router import InProcessRouter
+
+    with InProcessRouter() as r:
+        yield r
+
+
+def test_an_edge_agent_shows_up_on_the_fleet_page(router, world, tmp_path) -> None:
+    from edge_agent.agent import EdgeAgent
+    from edge_agent.settings import EdgeSettings
+    from edge_agent.source import LogSource
+    from services.ingest.intake import EnqueueRecorder
+    from services.store import FilesystemObjectStore
+
+    log_dir = tmp_path / "log"
+    write_clips(log_dir, "bus-08", 3)
+    settings = EdgeSettings(
+        bus_id="bus-08", zenoh_connect=[router.endpoint], spool_dir=tmp_path / "spool",
+        models_dir=tmp_path / "models", source="log", log_dir=log_dir, model_name="planner",
+        resend_initial_s=0.3, resend_max_s=1.0, status_period_s=0.2,
+    )  # fmt: skip
+    cloud = ZenohLink.connect([router.endpoint])
+    assert cloud.wait_connected(20)
+    recorder = EnqueueRecorder()
+    bridge = ClipBridge(cloud, registry=world.registry, store=FilesystemObjectStore(
+        tmp_path / "store"), max_bytes=4 << 20, enqueue=recorder)  # fmt: skip
+    monitor = FleetMonitor(cloud, world.registry)
+    app = create_app(GateAppSettings(data_dir=tmp_path), registry=world.registry, monitor=monitor)
+    agent = EdgeAgent(settings, ZenohLink.connect([router.endpoint]), LogSource(log_dir, "bus-08"),
+                      lambda p: f"policy:{Path(p).name}")  # fmt: skip
+    runner = threading.Thread(target=agent.run, daemon=True)
+    runner.start()
+    try:
+        with TestClient(app) as client:
+
+            def bus08() -> dict:
+                return {b["id"]: b for b in client.get("/fleet").json()}["bus-08"]
+
+            assert wait_for(lambda: agent.finished() and agent.spool.depth == 0, 40)
+            assert wait_for(lambda: bus08()["online"] and bus08()["km"], 20)
+            row = bus08()
+            assert row["running_version"] == "planner@0"  # the shipped base, via the registry
+            assert world.registry.get_bus("bus-08").running_version == "planner@0"
+            stored = world.registry.list_clips(bus_id="bus-08").items
+            assert len(stored) == agent.forwarder.counters["acked"] > 0
+            assert sorted(recorder.clip_ids) == sorted(c.id for c in stored)
+            tallies = {t["version"]: t for t in client.get("/fleet/versions").json()}
+            assert tallies["planner@0"]["km"] > 0
+            agent.stop.set()
+            runner.join(20)
+            assert not runner.is_alive()
+            assert wait_for(lambda: bus08()["online"] is False, 20)  # its token is gone
+    finally:
+        agent.stop.set()
+        runner.join(20)
+        monitor.close()
+        bridge.close()
+        cloud.close()

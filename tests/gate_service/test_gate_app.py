@@ -1,0 +1,103 @@
+"""The gate web app over a real SQLite registry (TestClient): the registry's routes mounted,
+``/fleet`` with liveliness and statuses, per-version tallies, the page and the plot."""
+
+from __future__ import annotations
+
+import pytest
+from fastapi.testclient import TestClient
+
+from services.gate.app import GateAppSettings, create_app
+
+pytestmark = pytest.mark.timeout(60)
+
+
+@pytest.fixture
+def client(world, tmp_path):
+    app = create_app(GateAppSettings(data_dir=tmp_path), registry=world.registry,
+                     monitor=world.monitor)  # fmt: skip
+    with TestClient(app) as c:
+        yield c
+
+
+def test_the_registry_routes_are_mounted(client) -> None:
+    assert client.get("/models").json() == [
+        {"name": "planner", "aliases": {"champion": 2, "rejected": 3}}
+    ]
+    versions = client.get("/models/planner/versions").json()
+    assert [v["version"] for v in versions["items"]] == [3, 2, 1]
+    assert client.get("/models/planner/versions/2").json()["lineage"] == [2, 1]
+    promotions = client.get("/promotions").json()["items"]
+    assert [(p["alias"], p["to_version"], p["actor"]) for p in promotions] == [
+        ("rejected", 3, "gate"),
+        ("candidate", None, "gate"),
+        ("champion", 2, "gate"),
+        ("candidate", 2, "train"),
+        ("champion", 1, "bootstrap"),
+    ]
+    r = client.get("/models/planner/versions/9")
+    assert r.status_code == 404 and r.json() == {"detail": "no version 9 of model 'planner'"}
+    assert client.get("/healthz").json() == {"status": "ok"}
+    assert client.get("/readyz").json() == {"status": "ready"}
+
+
+def test_fleet_has_liveliness_statuses_and_unregistered_buses(client) -> None:
+    fleet = {b["id"]: b for b in client.get("/fleet").json()}
+    assert list(fleet) == ["bus-07", "bus-08", "bus-09", "bus-42"]
+    b7 = fleet["bus-07"]
+    assert (b7["online"], b7["running_version"], b7["km"], b7["takeovers"]) == (
+        True, "planner@2", 30.0, 3,
+    )  # fmt: skip
+    assert fleet["bus-08"]["online"] is False and fleet["bus-08"]["km"] == 20.0
+    assert fleet["bus-09"]["online"] is False and fleet["bus-09"]["km"] is None
+    assert fleet["bus-42"]["description"] == "(not registered)" and fleet["bus-42"]["online"]
+    # the registry's own /fleet (a list of BusOut) is replaced, not duplicated
+    spec = client.get("/openapi.json").json()["paths"]["/fleet"]["get"]
+    schema = spec["responses"]["200"]["content"]["application/json"]["schema"]
+    assert schema["items"]["$ref"].endswith("/BusViewOut")
+
+
+def test_fleet_versions_tally_km_and_disengagements(client) -> None:
+    got = {t["version"]: t for t in client.get("/fleet/versions").json()}
+    assert got["planner@1"] == {"version": "planner@1", "buses": 0, "km": 10.0,
+                                "takeovers": 2, "per_100km": 20.0}  # fmt: skip
+    # bus-07's 20 km / 1 takeover since its switch, bus-08's and bus-42's whole runs
+    assert (got["planner@2"]["km"], got["planner@2"]["takeovers"]) == (45.0, 2)
+    assert got["planner@2"]["buses"] == 3
+
+
+def test_without_a_link_online_is_unknown(world, tmp_path) -> None:
+    app = create_app(GateAppSettings(data_dir=tmp_path), registry=world.registry)
+    with TestClient(app) as c:
+        fleet = c.get("/fleet").json()
+        assert [b["online"] for b in fleet] == [None, None, None]
+        assert c.get("/fleet/versions").json() == []
+        assert "no Zenoh link" in c.get("/").text
+        assert c.get("/dashboard/disengagements.png").content[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_page_lists_versions_figures_promotions_and_the_plot(client) -> None:
+    r = client.get("/")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    html = r.text
+    for v in (1, 2, 3):
+        assert f"id='v-planner-{v}'" in html
+    assert "promoted: +0.08 on disengagements" in html
+    assert "rejected: gain 0.002 &lt; 0.01" in html  # escaped
+    assert "disengagement_gain: 0.700 vs 0.620" in html
+    assert "bootstrap" in html and "/dashboard/disengagements.png" in html
+    assert "http://" not in html and "https://" not in html  # nothing from the internet
+    png = client.get("/dashboard/disengagements.png")
+    assert png.headers["content-type"] == "image/png"
+    assert png.content[:8] == b"\x89PNG\r\n\x1a\n" and len(png.content) > 5000
+
+
+def test_the_version_rows_carry_the_gate_decisions(world) -> None:
+    from services.gate.service import version_rows
+
+    rows = {r.version: r for r in version_rows(world.registry)}
+    assert (rows[2].decision, rows[3].decision, rows[1].decision) == ("promoted", "rejected", "")
+    assert rows[2].aliases == ("champion",) and rows[2].parent_version == 1
+    gain = rows[3].checks[0]
+    assert (gain.name, gain.passed, gain.candidate, gain.incumbent) == (
+        "disengagement_gain", False, 0.622, 0.62,
+    )  # fmt: skip

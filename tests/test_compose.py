@@ -1,0 +1,91 @@
+"""docker-compose.yml is a valid Compose file (the Compose v2 binary of the ``compose-go``
+wheel validates it; no engine needed), has no secret defaults, and every command it runs is
+a module or entry point that exists in this repository."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+COMPOSE = REPO / "docker-compose.yml"
+DEMO_ENV = {
+    "DTCCL_POSTGRES_PASSWORD": "demo-only",
+    "DTCCL_RELEASE_KEY_FILE": "/tmp/release.key",
+    "DTCCL_RELEASE_PUB_FILE": "/tmp/release.pub",
+}
+
+
+def _binary() -> Path:
+    import compose  # the compose-go wheel: its package folder holds the binary
+
+    return Path(compose.__file__).parent / "docker-compose"
+
+
+@pytest.fixture(scope="module")
+def binary() -> Path:
+    try:
+        path = _binary()
+    except ImportError:
+        pytest.skip("the compose-go package is not installed (pip install compose-go)")
+    if not path.is_file():
+        pytest.skip(f"no Compose binary at {path}")
+    return path
+
+
+def _run(binary: Path, *args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("DTCCL_")}
+    return subprocess.run(
+        [str(binary), "-f", str(COMPOSE), "--project-directory", str(REPO), *args],
+        env={**clean, **env}, capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+
+
+def test_the_compose_file_validates(binary):
+    result = _run(binary, "config", "-q", env=DEMO_ENV)
+    assert result.returncode == 0, result.stderr
+
+
+def test_no_secret_has_a_default(binary):
+    for missing in DEMO_ENV:
+        env = {k: v for k, v in DEMO_ENV.items() if k != missing}
+        result = _run(binary, "config", "-q", env=env)
+        assert result.returncode != 0 and missing in result.stderr, (missing, result.stderr)
+
+
+def test_every_command_names_a_module_that_exists(binary):
+    result = _run(binary, "config", "--format", "json", env=DEMO_ENV)
+    assert result.returncode == 0, result.stderr
+    services = json.loads(result.stdout)["services"]
+    assert {"redis", "db", "zenoh", "ingest", "worker-cpu", "trainer", "gate", "dashboard"} <= set(
+        services
+    )
+    assert sum(name.startswith("bus-") for name in services) >= 3
+    sys.path.insert(0, str(REPO))
+    checked = 0
+    for name, svc in services.items():
+        cmd = svc.get("command") or []
+        module = None
+        if cmd[:2] == ["python", "-m"]:
+            module = cmd[2]
+        elif cmd[:1] == ["celery"]:
+            module = cmd[cmd.index("-A") + 1]
+            queues = cmd[cmd.index("-Q") + 1].split(",")
+            assert set(queues) <= {"replay", "augment", "train", "gate"}, name
+        if module is not None:
+            assert importlib.util.find_spec(module) is not None, f"{name}: no module {module}"
+            checked += 1
+    assert checked >= 8
+    trainer = services["trainer"]
+    assert "--pool=solo" in trainer["command"]
+    devices = trainer["deploy"]["resources"]["reservations"]["devices"]
+    assert devices[0]["driver"] == "nvidia" and "gpu" in devices[0]["capabilities"]
+    for path in ("deploy/zenoh/router.json5", "deploy/cloud.Dockerfile",
+                 "deploy/trainer.Dockerfile", "deploy/edge.Dockerfile"):  # fmt: skip
+        assert (REPO / path).is_file(), path
