@@ -128,13 +128,19 @@ services:
       # Promotions are signed with this key (mounted read-only; see deploy/README.md).
       DTCCL_RELEASE_KEY: /run/secrets/release_key
       DTCCL_RELEASE_DIR: /var/lib/dtccl/releases
+      # ... and announced to the buses over Zenoh, which fetch the artifact from this worker.
+      DTCCL_RELEASE_ANNOUNCE: "true"
+      DTCCL_ZENOH_CONNECT: tcp/zenoh:7447
     secrets: [release_key]
     depends_on: *after-bootstrap
 
   dashboard:
     <<: *cloud
-    command: ["python", "-m", "services.pipeline", "dashboard", "--host", "0.0.0.0",
-              "--port", "8100"]
+    # The gate's app: the dashboard page, model routes and the fleet's liveliness.
+    command: ["python", "-m", "services.gate", "--host", "0.0.0.0", "--port", "8100"]
+    environment:
+      <<: *cloud-env
+      DTCCL_ZENOH_CONNECT: tcp/zenoh:7447
     ports: ["8100:8100"]
     depends_on: *after-bootstrap
 

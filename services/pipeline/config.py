@@ -76,6 +76,9 @@ class PipelineSettings(IngestSettings):
     release_dir: Path | None = None  # signed releases go here (default <data_dir>/releases)
     vehicle_class: str = "ebus-12m"
     release_lifetime_days: PositiveInt = 90
+    # True: also announce promotions to the fleet over Zenoh and serve the artifacts
+    # (services.gate.publish.ZenohReleasePublisher; routers from DTCCL_ZENOH_CONNECT).
+    release_announce: bool = False
 
     @field_validator(
         "base_policy_versions",

@@ -94,6 +94,12 @@ class SignedReleasePublisher:
 def publisher_from_settings(settings: PipelineSettings) -> Publisher:
     if settings.release_key is None:
         return NullPublisher()
+    if settings.release_announce:
+        # Signs, keeps the release on disk, announces and serves it; opens its Zenoh session
+        # at the first promotion, in the worker process (sessions do not survive fork).
+        from services.gate.publish import ReleaseSettings, ZenohReleasePublisher
+
+        return ZenohReleasePublisher(ReleaseSettings())
     return SignedReleasePublisher(
         settings.release_key,
         settings.resolved_release_dir(),
