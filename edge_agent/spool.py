@@ -26,12 +26,12 @@ import json
 import logging
 import os
 import queue
-import tempfile
 import threading
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Literal
 
+from dtccl.atomic import atomic_file
 from dtccl.protocol.keys import check_id
 
 log = logging.getLogger(__name__)
@@ -53,17 +53,8 @@ class SpoolEntry:
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path, permissions=None) as f:  # spooled clips stay private (0600)
+        f.write(data)
 
 
 class Spool:

@@ -23,13 +23,13 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from mcap.writer import CompressionType, IndexType, Writer
 
 from dtccl import __version__
+from dtccl.atomic import atomic_file
 from dtccl.clips import foxglove
 from dtccl.clips.domain import check_writable, frame_message, metadata_strings, scene_message
 from dtccl.clips.record import ClipRecord
@@ -107,18 +107,8 @@ def write_clip(
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp makes 0600 files
-        with os.fdopen(fd, "wb") as f:
-            _write(f, record, scene, road_map, frames_per_chunk)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path) as f:
+        _write(f, record, scene, road_map, frames_per_chunk)
     _fsync_dir(path.parent)
     return path
 

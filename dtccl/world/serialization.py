@@ -21,10 +21,8 @@ numbers, got 3``. Writes are atomic: a temp file in the same folder, then ``os.r
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from functools import cache
 from importlib import resources
@@ -34,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from dtccl import DT
+from dtccl.atomic import atomic_file
 from dtccl.geometry import FloatArray, wrap_angle
 from dtccl.world.fast_schema import Unsupported, compile_schema
 from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_UNKNOWN, LIGHT_YELLOW
@@ -586,17 +585,7 @@ def _write_json_atomic(path: str | os.PathLike[str], doc: Any) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp makes 0600 files
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(doc, f, allow_nan=False, separators=(",", ":"))
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path, "w", encoding="utf-8") as f:
+        json.dump(doc, f, allow_nan=False, separators=(",", ":"))
+        f.write("\n")
     return path

@@ -180,6 +180,27 @@ def build_replay_data(policy_dir: str | Path, out: Path, samples: int, seed: int
     return out
 
 
+def policy_passes(
+    policy_dir: str | Path,
+    label: str,
+    count: int,
+    seed: int,
+    routes: Sequence[str] | None = None,
+    *,
+    progress: bool = False,
+) -> PassReport:
+    """``count`` hotspot passes of the policy at ``policy_dir`` under the safety driver."""
+    from dtccl.fleet.fleet import policy_version
+    from dtccl.planners.expert import ExpertPlanner
+    from dtccl.planners.learned.planner import LearnedPlanner
+
+    return drive_passes(
+        LearnedPlanner.from_checkpoint(policy_dir), ExpertPlanner(),
+        pass_specs(count, seed, routes), policy_version(policy_dir),
+        seed=seed, label=label, progress=progress,
+    )  # fmt: skip
+
+
 def collect_clips(
     policy_dir: str | Path,
     label: str,
@@ -189,16 +210,8 @@ def collect_clips(
     *,
     progress: bool = False,
 ) -> tuple[PassReport, FilterResult]:
-    """``count`` hotspot passes of the policy, their clips and the replay filter's verdicts."""
-    from dtccl.fleet.fleet import policy_version
-    from dtccl.planners.expert import ExpertPlanner
-    from dtccl.planners.learned.planner import LearnedPlanner
-
-    planner = LearnedPlanner.from_checkpoint(policy_dir)
-    report = drive_passes(
-        planner, ExpertPlanner(), pass_specs(count, seed, routes), policy_version(policy_dir),
-        seed=seed, label=label, progress=progress,
-    )  # fmt: skip
+    """``policy_passes`` and the replay filter's verdicts on their clips."""
+    report = policy_passes(policy_dir, label, count, seed, routes, progress=progress)
     return report, filter_clips(report.clips, policy_dir, seed=seed)
 
 
@@ -529,6 +542,7 @@ __all__ = [
     "collect_clips",
     "nominal_set",
     "paper_table",
+    "policy_passes",
     "prepare_data",
     "quick_data",
     "quick_finetune",

@@ -29,6 +29,7 @@ from services.trainer.experiment import (
     build_replay_data,
     collect_clips,
     nominal_set,
+    policy_passes,
 )
 from services.trainer.finetune import FinetuneConfig
 
@@ -168,16 +169,7 @@ def continual(
 def _pass_clips(policy: str, config: ContinualConfig, seed: int, t: int, progress: bool):
     if not config.passes:
         return []
-    from dtccl.fleet.fleet import policy_version
-    from dtccl.fleet.passes import drive_passes, pass_specs
-    from dtccl.planners.expert import ExpertPlanner
-    from dtccl.planners.learned.planner import LearnedPlanner
-
-    report = drive_passes(
-        LearnedPlanner.from_checkpoint(policy), ExpertPlanner(),
-        pass_specs(config.passes, seed), policy_version(policy), seed=seed, label=f"r{t}",
-        progress=progress,
-    )  # fmt: skip
+    report = policy_passes(policy, f"r{t}", config.passes, seed, progress=progress)
     return list(report.clips)
 
 
