@@ -21,6 +21,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from pydantic_settings import NoDecode
+from sqlalchemy.exc import OperationalError, ProgrammingError
 
 from dtccl.protocol.link import Link
 from dtccl.protocol.settings_util import split_csv
@@ -29,6 +30,7 @@ from services.gate.page import render_page
 from services.ingest.fleet import FleetMonitor
 from services.registry.api import registry_router
 from services.registry.config import RegistrySettings
+from services.registry.errors import SchemaMissingError
 from services.registry.repository import Registry
 
 CommaList = Annotated[list[str], NoDecode]
@@ -139,6 +141,18 @@ def readyz(state: StateDep) -> Any:
     return {"status": "ready"}
 
 
+async def _registry_unavailable(request: Request, exc: Exception) -> JSONResponse:
+    """A database that is down or was never migrated: 503 with the reason, not a 500."""
+    detail = str(exc) if isinstance(exc, SchemaMissingError) else None
+    if detail is None:
+        try:
+            await run_in_threadpool(request.app.state.registry.ping)
+            detail = str(getattr(exc, "orig", exc)).splitlines()[0]
+        except Exception as e:  # the clearer reason: down, or not migrated
+            detail = str(e).splitlines()[0]
+    return JSONResponse({"detail": f"registry unavailable: {detail}"}, status_code=503)
+
+
 def create_app(
     settings: GateAppSettings | None = None,
     *,
@@ -161,6 +175,8 @@ def create_app(
     )
     app.state.gate = _State(settings, registry, monitor)
     app.state.registry = registry  # the registry's read-only routes read it
+    for error in (OperationalError, ProgrammingError, SchemaMissingError):
+        app.add_exception_handler(error, _registry_unavailable)
     app.include_router(router)  # first: its /fleet wins over the registry's
     shadowed = {"/fleet"}
     for route in registry_router.routes:

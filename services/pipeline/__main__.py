@@ -6,7 +6,8 @@ gate VERSION         ask the gate to judge a version
 reconcile            re-send work a lost message left undone (see docs/PIPELINE.md)
 ingest [--host --port] [--zenoh]   the ingest REST API (and the Zenoh clip bridge), with
                      the Celery enqueue hook
-dashboard [--host --port]  read-only registry routes (models, lineage, promotions, fleet)
+dashboard [--host --port]  the gate's dashboard app (``python -m services.gate``: the page,
+                           models, promotions, the fleet)
 """
 
 from __future__ import annotations
@@ -149,9 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     elif args.command == "ingest":
         return _ingest(app, settings, args)
     elif args.command == "dashboard":
-        from services.pipeline.dashboard import create_dashboard
+        from services.gate.__main__ import main as serve_dashboard
 
-        return _serve(create_dashboard(settings), args.host, args.port)
+        return serve_dashboard(["--host", args.host, "--port", str(args.port)])
     return 0
 
 

@@ -7,11 +7,11 @@ import contextlib
 import re
 from collections.abc import Iterable, Iterator
 
-from sqlalchemy import Engine, select, text
+from sqlalchemy import Engine, inspect, select, text
 from sqlalchemy.orm import Session
 
 from services.registry.db import make_engine, make_sessionmaker
-from services.registry.errors import NotFoundError
+from services.registry.errors import NotFoundError, SchemaMissingError
 from services.registry.models import (
     Alias,
     Bus,
@@ -203,9 +203,17 @@ class RegistryBase:
             yield session
 
     def ping(self) -> None:
-        """Raise unless the database answers (``/readyz``)."""
+        """Raise unless the database answers and holds the registry's tables (``/readyz``):
+        ``SchemaMissingError`` for a database nobody migrated yet."""
         with self.engine.connect() as conn:
             conn.execute(text("SELECT 1"))
+            if not inspect(conn).has_table(ModelVersion.__tablename__):
+                raise SchemaMissingError(
+                    f"the registry database {self.engine.url.render_as_string()} has no "
+                    f"registry tables: migrate it first (alembic upgrade head, e.g. "
+                    f"`python -m services.pipeline bootstrap` or ingest with "
+                    f"DTCCL_MIGRATE_ON_START=true)"
+                )
 
     def dispose(self) -> None:
         self.engine.dispose()

@@ -9,9 +9,13 @@ from sqlalchemy.orm import Session, sessionmaker
 
 
 def make_engine(url: str, **kwargs: Any) -> Engine:
-    """An engine for ``url``. SQLite gets foreign keys on (off by default there) and a busy
+    """An engine for ``url``. SQLite gets foreign keys on (off by default there), a busy
     timeout, so that two processes (ingest and a worker) wait for each other's write lock
-    instead of failing at once."""
+    instead of failing at once, and real transactions: pysqlite on its own runs each SELECT
+    outside any transaction, so a read-then-insert (is this clip stored?) could see a row
+    appear halfway through. ``BEGIN IMMEDIATE`` takes the write lock up front, which also
+    spares WAL's "snapshot is stale" failure when a reader later writes; SQLite serialises
+    writers anyway, and PostgreSQL (the stack) keeps its own concurrency."""
     if url.startswith("sqlite"):
         kwargs.setdefault("connect_args", {"check_same_thread": False, "timeout": 30})
         engine = create_engine(url, **kwargs)
@@ -22,6 +26,11 @@ def make_engine(url: str, **kwargs: Any) -> Engine:
             cur.execute("PRAGMA foreign_keys=ON")
             cur.execute("PRAGMA journal_mode=WAL")
             cur.close()
+            dbapi_conn.isolation_level = None  # SQLAlchemy's begin event emits BEGIN instead
+
+        @event.listens_for(engine, "begin")
+        def _sqlite_begin(conn: Any) -> None:
+            conn.exec_driver_sql("BEGIN IMMEDIATE")
 
         return engine
     kwargs.setdefault("pool_pre_ping", True)

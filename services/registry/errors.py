@@ -21,3 +21,7 @@ class AuthError(RegistryError):
     def __init__(self, message: str, *, forbidden: bool = False) -> None:
         super().__init__(message)
         self.forbidden = forbidden  # True: the bus is known but may not send (403, not 401)
+
+
+class SchemaMissingError(RegistryError):
+    """The database answers but holds no registry tables (never migrated)."""

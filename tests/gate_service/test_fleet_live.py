@@ -19,14 +19,6 @@ from services.ingest.fleet import FleetMonitor
 pytestmark = pytest.mark.timeout(90)
 
 
-@pytest.fixture
-def router():
-    from dtccl.protocol.router import InProcessRouter
-
-    with InProcessRouter() as r:
-        yield r
-
-
 def test_an_edge_agent_shows_up_on_the_fleet_page(router, world, tmp_path) -> None:
     from edge_agent.agent import EdgeAgent
     from edge_agent.settings import EdgeSettings

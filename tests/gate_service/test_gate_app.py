@@ -101,3 +101,16 @@ def test_the_version_rows_carry_the_gate_decisions(world) -> None:
     assert (gain.name, gain.passed, gain.candidate, gain.incumbent) == (
         "disengagement_gain", False, 0.622, 0.62,
     )  # fmt: skip
+
+
+def test_an_unmigrated_registry_is_a_503_naming_the_fix(tmp_path) -> None:
+    """A dashboard started before anyone migrated the database answers 503 with the reason
+    on every route (the page, the registry's routes, /fleet, /readyz), never a 500."""
+    url = f"sqlite:///{tmp_path / 'empty.db'}"
+    app = create_app(GateAppSettings(data_dir=tmp_path, database_url=url))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        assert c.get("/healthz").status_code == 200
+        for path in ("/readyz", "/", "/models", "/promotions", "/fleet"):
+            r = c.get(path)
+            assert r.status_code == 503, (path, r.status_code, r.text[:200])
+            assert "migrate" in r.text and "registry" in r.text, (path, r.text[:200])

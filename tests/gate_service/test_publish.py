@@ -22,14 +22,6 @@ VEHICLE_CLASS = "ebus-12m"
 
 
 @pytest.fixture
-def router():
-    from dtccl.protocol.router import InProcessRouter
-
-    with InProcessRouter() as r:
-        yield r
-
-
-@pytest.fixture
 def keys(tmp_path):
     return generate_keypair(tmp_path / "keys", "release")
 

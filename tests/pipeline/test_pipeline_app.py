@@ -42,6 +42,19 @@ def test_redis_transport_options():
                        "global_keyprefix": "p:"}  # fmt: skip
 
 
+def test_the_fine_tuning_cap_from_the_environment(monkeypatch):
+    import pytest
+    from pydantic import ValidationError
+
+    assert PipelineSettings().finetune_max_epochs == 25.0
+    for text, value in (("12.5", 12.5), ("none", None), ("", None)):
+        monkeypatch.setenv("DTCCL_FINETUNE_MAX_EPOCHS", text)
+        assert PipelineSettings().finetune_max_epochs == value
+    monkeypatch.setenv("DTCCL_FINETUNE_MAX_EPOCHS", "-1")
+    with pytest.raises(ValidationError, match="finetune_max_epochs"):
+        PipelineSettings()
+
+
 def _sent(settings: PipelineSettings) -> list[tuple[str, list]]:
     """Messages waiting in the filesystem broker (task name, args)."""
     out = []
