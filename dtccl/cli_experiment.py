@@ -42,7 +42,7 @@ def _finetune_config(args: argparse.Namespace):
         kw["steps"] = args.steps
     if args.batch_size is not None:
         kw["batch_size"] = args.batch_size
-    for name in ("w1", "w2", "w3", "tau", "lr"):
+    for name in ("w1", "w2", "w3", "tau", "lr", "max_epochs", "replay_ratio"):
         if getattr(args, name, None) is not None:
             kw[name] = getattr(args, name)
     return dataclasses.replace(base, **kw)
@@ -70,6 +70,8 @@ def cmd_paper_table(args: argparse.Namespace) -> int:
             ablations=not args.no_ablations,
             case_studies=not args.no_case_studies,
             only=tuple(args.only or ()),
+            jobs=args.jobs,
+            train_clips=args.train_clips,
         )
         doc = paper_table(
             _policy(args), config, args.out, progress=True, log=_log,
@@ -119,6 +121,14 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
         p.add_argument(f"--{name}", type=float, default=None, help=f"{what} weight (dtccl)")
     p.add_argument("--tau", type=float, default=None, help="InfoNCE temperature")
     p.add_argument("--lr", type=float, default=None, help="fine-tuning learning rate")
+    p.add_argument(
+        "--replay-ratio", dest="replay_ratio", type=float, default=None,
+        help="replayed pretraining samples per step, as a fraction of the batch",
+    )  # fmt: skip
+    p.add_argument(
+        "--max-epochs", dest="max_epochs", type=float, default=None,
+        help="cap the budget at this many passes over the triplets",
+    )  # fmt: skip
     p.add_argument("--json", action="store_true")
 
 
@@ -129,11 +139,19 @@ def add_experiment_parsers(sub) -> None:
     _common(e, "out/experiment/paper-table")
     e.add_argument("--seeds", type=int, default=3, help="training seeds per variant")
     e.add_argument("--train-passes", dest="train_passes", type=int, default=None)
+    e.add_argument(
+        "--train-clips", dest="train_clips", type=int, default=None,
+        help="train on a seeded sample of this many kept train clips (a small round)",
+    )  # fmt: skip
     e.add_argument("--route", action="append", help="only these routes (repeatable)")
     e.add_argument("--no-ablations", action="store_true")
     e.add_argument("--no-case-studies", action="store_true")
     e.add_argument("--only", action="append", help="run only this variant (repeatable)")
     e.add_argument("--work", default=None, help="data dir (default OUT/work; reused if it fits)")
+    e.add_argument(
+        "--jobs", type=int, default=1,
+        help="worker processes for the fine-tuning runs (same figures for any number)",
+    )  # fmt: skip
     e.set_defaults(func=cmd_paper_table)
     c = esub.add_parser("continual", help="rounds of drive, filter, augment, update, gate")
     _common(c, "out/experiment/continual")

@@ -6,6 +6,9 @@ a stop line at x = 120 m, a kerb on the left, a guardrail on the right (x = 40..
 stop at x = 20..40 m. The scenario (default 20 + 1 + 150 frames): the bus drives east at
 8 m/s behind a 6 m/s lead car; a pedestrian crosses from frame 30 on (NaN before); a static
 cone sits on the right; the light turns yellow at frame 80 and red at 110.
+
+Also ``router``: a started in-process Zenoh router per test (real Zenoh on 127.0.0.1), for
+the protocol, edge-agent, bridge and gate tests.
 """
 
 from __future__ import annotations
@@ -236,3 +239,11 @@ def tiny_run(tiny_dataset, tmp_path_factory):
 def tiny_policy(tiny_run):
     """The tiny pretrained policy's checkpoint dir (2 epochs: it fails for real)."""
     return tiny_run[0] / "last"
+
+
+@pytest.fixture
+def router():
+    from dtccl.protocol.router import InProcessRouter
+
+    with InProcessRouter() as r:
+        yield r

@@ -107,7 +107,8 @@ class FileClipStore:
 class ClipReceiver:
     """Subscribes to every bus's clips on ``link`` and stores / acks them into ``store``.
 
-    ``counters``: ``received``, ``stored``, ``duplicate``, ``rejected``, ``malformed``.
+    ``counters``: ``received``, ``stored``, ``duplicate``, ``rejected``, ``malformed``,
+    ``dropped_closing`` (a sample that arrived while ``close`` ran: not acked, so resent).
 
     ``workers``: with 0 each clip is handled in the Zenoh callback itself; with N > 0 by a
     pool of N threads, because Zenoh delivers one subscriber's samples from one link in
@@ -146,7 +147,11 @@ class ClipReceiver:
             finally:
                 self._slots.release()
 
-        self._pool.submit(work)
+        try:
+            self._pool.submit(work)
+        except RuntimeError:  # closing: a sample still in Zenoh's hands; the bus resends it
+            self._slots.release()
+            self._count("dropped_closing")
 
     def _count(self, name: str) -> None:
         with self._lock:

@@ -2,8 +2,8 @@
 
 Defaults are the full demo (``make demo``): 3 fake buses on hotspot-rich routes driving the
 shipped base policy over their routes' hotspot places, a precomputed held-out set, the
-pipeline's default fine-tuning budget (200 steps of 32), one round. ``small()`` is the test's
-size: recorded logs instead of driving, tiny steps.
+pipeline's default fine-tuning budget (200 steps of 32, capped at 25 passes), one round.
+``small()`` is the test's size: recorded logs instead of driving, tiny steps.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ class DemoConfig:
     train_min_clips: int = 8  # kept, augmented fleet clips before the round's training request
     replay_runs: int = 3
     finetune_steps: int = 200
+    finetune_max_epochs: float | None = 25.0  # the pipeline's default cap (PipelineSettings)
     finetune_batch_size: int = 32
     finetune_min_triplets: int = 4
     replay_samples: int = 1024  # L_stab buffer (pipeline default 256, offline experiment 3000)

@@ -165,6 +165,7 @@ def pipeline_values(config: DemoConfig, out: Path, key: Path) -> dict[str, Any]:
         "replay_runs": config.replay_runs,
         "seed": config.seed,
         "finetune_steps": config.finetune_steps,
+        "finetune_max_epochs": config.finetune_max_epochs,
         "finetune_batch_size": config.finetune_batch_size,
         "finetune_min_triplets": config.finetune_min_triplets,
         "replay_samples": config.replay_samples,

@@ -52,6 +52,11 @@ class PipelineSettings(IngestSettings):
     method: str = "dtccl"
     finetune_steps: PositiveInt = 200
     finetune_batch_size: PositiveInt = 32
+    # Caps the budget at this many passes over the round's triplets (None: no cap): 25 is
+    # what 200 steps of 32 give the offline experiment's ~260 triplets; a round of a few
+    # clips (~50 triplets) then takes ~40 steps instead of being drilled ~130 times over the
+    # same anchors, which cost nominal points in measured runs (docs/RESULTS.md).
+    finetune_max_epochs: float | None = Field(default=25.0, gt=0)
     finetune_min_triplets: PositiveInt = 4
     finetune_lr: float = Field(default=1e-4, gt=0)
     finetune_grad_clip: float = Field(default=5.0, gt=0)
@@ -91,6 +96,12 @@ class PipelineSettings(IngestSettings):
     @classmethod
     def _split(cls, v: object) -> object:
         return split_csv(v)  # comma-separated in the environment
+
+    @field_validator("finetune_max_epochs", mode="before")
+    @classmethod
+    def _no_cap(cls, v: object) -> object:
+        # DTCCL_FINETUNE_MAX_EPOCHS=none (or empty): no cap, the whole finetune_steps budget
+        return None if isinstance(v, str) and v.strip().lower() in ("", "none") else v
 
     # -- resolved paths -------------------------------------------------------------------------
     def resolved_broker_url(self) -> str:

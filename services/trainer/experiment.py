@@ -42,9 +42,10 @@ from services.gate.harness import (
     disengagement_scenarios,
     evaluate_policy,
 )
-from services.trainer.continual import FilterResult, build_triplets, filter_clips
-from services.trainer.finetune import FinetuneConfig, FinetuneError, finetune
+from services.trainer.continual import FilterResult, filter_clips
+from services.trainer.finetune import FinetuneConfig, FinetuneError
 from services.trainer.stats import COLUMNS, mean_ci, relative_gain
+from services.trainer.variant_jobs import groups_of, run_groups
 
 Log = Callable[[str], None]
 DATA_FILE = "data.json"  # the kept clips' ids and the configuration that made them
@@ -122,10 +123,20 @@ class PaperTableConfig:
     reactive: bool = True
 
     only: tuple[str, ...] = ()  # variant names to run (besides pretrained-il); () = all
+    # Worker processes for the fine-tuning runs (services/trainer/variant_jobs.py); the
+    # figures are the same for any number.
+    jobs: int = 1
+    # Train on a seeded sample of this many of the kept train clips (None: all of them): a
+    # small round, like one a few buses bring in (docs/RESULTS.md, "A small round").
+    train_clips: int | None = None
 
     def __post_init__(self) -> None:
         if self.seeds < 1:
             raise ValueError(f"PaperTableConfig.seeds must be >= 1, got {self.seeds}")
+        if self.jobs < 1:
+            raise ValueError(f"PaperTableConfig.jobs must be >= 1, got {self.jobs}")
+        if self.train_clips is not None and self.train_clips < 1:
+            raise ValueError(f"PaperTableConfig.train_clips must be >= 1, got {self.train_clips}")
         known = [v.name for v in variants(True)]
         unknown = [n for n in self.only if n not in known]
         if unknown:
@@ -325,6 +336,17 @@ def _kinds(records: Sequence[ClipRecord]) -> dict[str, int]:
     return dict(sorted(out.items()))
 
 
+def with_train_clips(data: ExperimentData, count: int | None, seed: int) -> ExperimentData:
+    """``data`` training on a seeded sample of ``count`` of its kept train clips (in their
+    sampled order; ``None`` or more than there are: all of them)."""
+    import random
+
+    if count is None or count >= len(data.train_clips):
+        return data
+    sample = random.Random(seed).sample(list(data.train_clips), count)
+    return dataclasses.replace(data, train_clips=tuple(sample))
+
+
 # ---------------------------------------------------------------------------------------------
 # The paper's table
 
@@ -356,7 +378,6 @@ def paper_table(
     configuration matches); writes ``OUT/paper-table.json``, ``paper-table.md``,
     ``paper-table.png``, the loss curves and the case studies; returns the JSON document."""
     from dtccl.planners.learned.planner import LearnedPlanner
-    from services.augment.triplets import write_shard
 
     out = Path(out_dir)
     work = Path(work_dir) if work_dir is not None else out / "work"
@@ -366,6 +387,7 @@ def paper_table(
     data = prepare_data(
         policy_dir, config.data, work, reactive=config.reactive, progress=progress, log=log
     )
+    data = with_train_clips(data, config.train_clips, config.data.seed)
     if not data.test_clips:
         raise FinetuneError(
             "paper-table: the test passes produced no kept disengagement clip: "
@@ -380,49 +402,21 @@ def paper_table(
     runs: list[RunRecord] = [RunRecord(PRETRAINED.name, 0, base_eval)]
     loss_curves: dict[str, list[dict[str, Any]]] = {}
     rows = [v for v in config.selected() if v.method is not None]
-    for seed in range(config.seeds):
-        shards: dict[tuple[str, ...] | None, tuple[Path, int]] = {}
-        for v in rows:
-            key = v.negative_operators
-            if key not in shards:
-                batch = build_triplets(
-                    data.train_clips, policy_dir, seed=seed, negative_operators=key
-                )
-                name = "all" if key is None else "-".join(key)
-                path = runs_dir / f"seed-{seed}" / f"triplets-{name}.safetensors"
-                shards[key] = (write_shard(batch, path), len(batch))
-            shard, n_trip = shards[key]
-            run_dir = runs_dir / f"seed-{seed}" / _slug(v.name)
-            t = time.perf_counter()
-            try:
-                if run_dir.exists():
-                    import shutil
-
-                    shutil.rmtree(run_dir)  # a rerun starts this variant afresh
-                result = finetune(
-                    policy_dir, [shard], [data.replay_dir], run_dir,
-                    v.finetune_config(config.finetune, seed), command=command,
-                )  # fmt: skip
-            except (FinetuneError, FloatingPointError) as exc:
-                runs.append(RunRecord(v.name, seed, None, str(exc), n_trip))
-                log(f"seed {seed} {v.name}: no candidate: {exc}")
-                continue
-            evaluation = evaluate_policy(
-                LearnedPlanner.from_checkpoint(result.candidate), data.sets,
-                reactive=config.reactive,
-            )  # fmt: skip
-            ft = {k: result.metrics[k] for k in ("final", "seconds", "samples_per_second")}
-            runs.append(
-                RunRecord(v.name, seed, evaluation, None, n_trip, ft, str(result.candidate))
-            )
-            if seed == 0:
-                loss_curves[v.name] = result.metrics["steps"]
-            dis = evaluation.means()[DISENGAGEMENT]["score"]
-            nom = evaluation.means()[NOMINAL]["score"]
-            log(
-                f"seed {seed} {v.name}: disengagement {100 * dis:.1f}, nominal {100 * nom:.1f} "
-                f"({time.perf_counter() - t:.0f} s)"
-            )
+    groups = groups_of(rows, config.seeds)
+    if config.jobs > 1:
+        log(f"fine-tuning runs: {len(groups)} groups in {config.jobs} worker processes")
+    outcomes = run_groups(
+        groups, jobs=config.jobs, policy_dir=policy_dir, data=data, data_config=config.data,
+        train_clips=config.train_clips,
+        work=work, finetune_base=config.finetune, runs_dir=runs_dir, reactive=config.reactive,
+        command=command, log=log,
+    )  # fmt: skip
+    row_index = {v.name: i for i, v in enumerate(rows)}  # the table's order: seed, then row
+    done = (r for o in outcomes for r in o.runs)
+    runs.extend(sorted(done, key=lambda r: (r.seed, row_index[r.variant])))
+    for g, o in zip(groups, outcomes, strict=True):
+        if g.seed == 0:
+            loss_curves.update(o.losses)
     doc = _table_doc(config, data, runs, base_eval, policy_dir, command)
     doc["seconds"] = round(time.perf_counter() - t0, 1)
     from services.trainer import report
@@ -510,6 +504,7 @@ def _table_doc(
             "finetune": config.finetune.to_dict(),
             "ablations": config.ablations,
             "only": list(config.only),
+            "train_clips": config.train_clips,
             "reactive": config.reactive,
         },
         "data": data.summary,
@@ -547,4 +542,5 @@ __all__ = [
     "quick_data",
     "quick_finetune",
     "variants",
+    "with_train_clips",
 ]

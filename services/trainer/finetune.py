@@ -56,9 +56,12 @@ class FinetuneConfig:
     """Fine-tuning configuration; validates itself (``ConfigError``).
 
     ``steps`` and ``batch_size`` (triplets per step, capped at the number of triplets) are
-    the budget, the same for every method; ``replay_ratio``: replayed pretraining samples
-    per step as a fraction of ``batch_size``; ``stab_l2``: weight of the L2 weight penalty
-    inside ``L_stab``; ``min_triplets``: fewer triplets is an error.
+    the budget, the same for every method; ``max_epochs`` (None: no cap) caps it at that
+    many passes over the triplets, ``ceil(max_epochs · triplets / batch)`` steps, so that a
+    small round (a handful of clips) is not drilled hundreds of times over the same anchors;
+    ``replay_ratio``: replayed pretraining samples per step as a fraction of ``batch_size``;
+    ``stab_l2``: weight of the L2 weight penalty inside ``L_stab``; ``min_triplets``: fewer
+    triplets is an error.
     """
 
     method: str = "dtccl"
@@ -70,6 +73,7 @@ class FinetuneConfig:
     stab_l2: float = 0.0
     steps: int = 200
     batch_size: int = 32
+    max_epochs: float | None = None
     lr: float = 1e-4
     weight_decay: float = 1e-4
     warmup_fraction: float = 0.05
@@ -100,6 +104,12 @@ class FinetuneConfig:
             raise ConfigError("FinetuneConfig.warmup_fraction must be in [0, 1)")
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ConfigError(f"FinetuneConfig.seed must be an integer >= 0, got {self.seed!r}")
+        if self.max_epochs is not None and not (
+            isinstance(self.max_epochs, int | float)
+            and math.isfinite(self.max_epochs)
+            and self.max_epochs > 0
+        ):
+            raise ConfigError(f"FinetuneConfig.max_epochs must be > 0, got {self.max_epochs!r}")
         if self.threads is not None and self.threads < 1:
             raise ConfigError("FinetuneConfig.threads must be >= 1 or None")
         if self.method == "dtccl" and self.w1 + self.w2 + self.w3 == 0:
@@ -109,6 +119,13 @@ class FinetuneConfig:
                 "FinetuneConfig: w3 > 0 but L_stab has nothing to act on "
                 "(replay_ratio = 0 and stab_l2 = 0)"
             )
+
+    def steps_for(self, triplets: int) -> int:
+        """The steps a run on ``triplets`` triplets takes: ``steps``, capped by ``max_epochs``."""
+        if self.max_epochs is None:
+            return self.steps
+        per_step = min(self.batch_size, triplets)
+        return max(1, min(self.steps, math.ceil(self.max_epochs * triplets / per_step)))
 
     def replay_per_step(self, triplets_per_step: int) -> int:
         return round(self.replay_ratio * triplets_per_step)
@@ -376,15 +393,16 @@ def _finetune(
     replay_cycle = _Cycler(replay.num_samples, rng) if replay is not None else None
 
     optimizer = adamw(model, config.lr, config.weight_decay)
-    warmup = int(config.warmup_fraction * config.steps)
+    steps = config.steps_for(n_trip)
+    warmup = int(config.warmup_fraction * steps)
     min_ratio = config.min_lr / config.lr
     scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: lr_factor(s, config.steps, warmup, min_ratio)
+        optimizer, lambda s: lr_factor(s, steps, warmup, min_ratio)
     )
     history: list[dict[str, Any]] = []
     model.train()
     t0 = time.perf_counter()
-    for step in range(config.steps):
+    for step in range(steps):
         idx = torch.from_numpy(trip_cycle.take(per_step)).to(device)
         parts = {role: {k: v[idx] for k, v in trip_t[role].items()} for role in wanted}
         if replay_cycle is not None:
@@ -421,7 +439,7 @@ def _finetune(
         scheduler.step()
     seconds = time.perf_counter() - t0
 
-    samples = config.steps * (per_step * len(wanted) + n_replay)
+    samples = steps * (per_step * len(wanted) + n_replay)
     metrics: dict[str, Any] = {
         "command": command,
         "method": config.method,
@@ -432,6 +450,7 @@ def _finetune(
         "triplet_shards": [str(s) for s in triplet_shards],
         "triplets": n_trip,
         "triplets_per_step": per_step,
+        "steps_run": steps,
         "replay": [str(d) for d in replay_dirs],
         "replay_samples": replay.num_samples if replay is not None else 0,
         "replay_per_step": n_replay,

@@ -1,4 +1,5 @@
-"""Edge-agent fixtures: the link-test helpers (tests/protocol/link_testing.py), a router."""
+"""Edge-agent fixtures: the link-test helpers (tests/protocol/link_testing.py); the
+router is the root conftest's."""
 
 from __future__ import annotations
 
@@ -8,14 +9,6 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "protocol"))
-
-
-@pytest.fixture
-def router():
-    from dtccl.protocol.router import InProcessRouter
-
-    with InProcessRouter() as r:
-        yield r
 
 
 @pytest.fixture(scope="session")

@@ -30,3 +30,16 @@ def test_prepare_data_saves_and_reuses_its_clips(tiny_policy, tmp_path):
     assert again.summary == first.summary
     other = {"config": {"seed": 3}, "policy_version": "x", "reactive": True}
     assert _cached_data(tmp_path, other) is None
+
+
+def test_a_small_round_trains_on_a_seeded_sample_of_the_train_clips():
+    from services.gate.harness import EvalSets
+    from services.trainer.experiment import ExperimentData, with_train_clips
+
+    data = ExperimentData(tuple(range(10)), (), EvalSets((), (), ()), None, {})  # type: ignore[arg-type]
+    five = with_train_clips(data, 5, seed=0)
+    assert len(five.train_clips) == 5 and set(five.train_clips) <= set(range(10))
+    assert five.train_clips == with_train_clips(data, 5, seed=0).train_clips  # seeded
+    assert five.train_clips != with_train_clips(data, 5, seed=1).train_clips
+    assert with_train_clips(data, None, seed=0) is data
+    assert with_train_clips(data, 50, seed=0) is data  # more than there are: all

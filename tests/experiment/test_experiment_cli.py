@@ -38,6 +38,14 @@ def test_paper_table_quick(tmp_path, capsys):
         assert Path(case["png"]).read_bytes().startswith(PNG)
     assert set(doc["headline"]) >= {"dtccl_vs_pretrained_pct", "dtccl_vs_direct_il_pct"}
 
+    # The fine-tuning runs in two worker processes (on the cached data): the same table.
+    rc = main(["experiment", "paper-table", "--quick", "--seeds", "1", "--threads", "1",
+               "--jobs", "2", "--work", str(out / "work"), "--no-case-studies",
+               "--out", str(tmp_path / "pt2"), "--json"])  # fmt: skip
+    assert rc == 0
+    doc2 = json.loads(capsys.readouterr().out)
+    assert doc2["table"] == doc["table"] and doc2["headline"] == doc["headline"]
+
 
 @pytest.mark.slow
 def test_continual_quick(tmp_path, capsys):
@@ -56,5 +64,7 @@ def test_continual_quick(tmp_path, capsys):
 def test_bad_arguments_are_user_errors(tmp_path, capsys):
     assert main(["experiment", "paper-table", "--seeds", "0", "--out", str(tmp_path)]) == 2
     assert "seeds must be >= 1" in capsys.readouterr().err
+    assert main(["experiment", "paper-table", "--jobs", "0", "--out", str(tmp_path)]) == 2
+    assert "jobs must be >= 1" in capsys.readouterr().err
     assert main(["experiment", "continual", "--rounds", "0", "--out", str(tmp_path)]) == 2
     assert "rounds must be >= 1" in capsys.readouterr().err

@@ -13,14 +13,6 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "protocol"))
 
 
-@pytest.fixture
-def router():
-    from dtccl.protocol.router import InProcessRouter
-
-    with InProcessRouter() as r:
-        yield r
-
-
 @pytest.fixture(scope="session")
 def clip_files(tmp_path_factory):
     """``clip_files(bus_id, n)``: paths of ``n`` real clips of ``bus_id`` (made once)."""

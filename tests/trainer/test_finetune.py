@@ -132,6 +132,22 @@ def test_bad_inputs(policy_dir, triplet_shard, tiny_dataset, tmp_path):
         finetune(policy_dir, [triplet_shard[0]], [tiny_dataset[0]], tmp_path / "e", cfg)
 
 
+def test_max_epochs_caps_the_budget_of_a_small_round():
+    cfg = FinetuneConfig(steps=200, batch_size=32, max_epochs=25)
+    assert cfg.steps_for(46) == 36  # ceil(25 * 46 / 32): 25 passes over 46 triplets
+    assert cfg.steps_for(260) == 200  # a large round keeps the whole budget
+    assert cfg.steps_for(4) == 25  # batches of 4: one pass per step
+    assert FinetuneConfig(steps=200).steps_for(46) == 200  # no cap by default
+
+
+def test_a_capped_run_takes_the_capped_steps(policy_dir, triplet_shard, tiny_dataset, tmp_path):
+    cfg = FinetuneConfig(method="dtccl", **{**FAST, "steps": 50, "max_epochs": 0.5})
+    res = finetune(policy_dir, [triplet_shard[0]], [tiny_dataset[0]], tmp_path / "ft", cfg)
+    expected = cfg.steps_for(res.metrics["triplets"])
+    assert expected < 50
+    assert res.metrics["steps_run"] == expected == len(res.metrics["steps"])
+
+
 @pytest.mark.parametrize(
     "kw",
     [
@@ -142,6 +158,8 @@ def test_bad_inputs(policy_dir, triplet_shard, tiny_dataset, tmp_path):
         {"batch_size": 0},
         {"replay_ratio": float("nan")},
         {"replay_ratio": 0.0, "stab_l2": 0.0},
+        {"max_epochs": 0.0},
+        {"max_epochs": float("inf")},
     ],
 )
 def test_config_validates(kw):

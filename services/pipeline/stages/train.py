@@ -59,7 +59,8 @@ def _train(ctx: Context, request_id: str, clip_ids: list[str]) -> StageResult:
     champion = ensure_champion(reg, ctx.store, s)
     config = FinetuneConfig(
         method=s.method, steps=s.finetune_steps, batch_size=s.finetune_batch_size,
-        min_triplets=s.finetune_min_triplets, lr=s.finetune_lr, seed=s.seed,
+        max_epochs=s.finetune_max_epochs, min_triplets=s.finetune_min_triplets,
+        lr=s.finetune_lr, seed=s.seed,
         grad_clip=s.finetune_grad_clip, warmup_fraction=s.finetune_warmup_fraction,
         threads=s.torch_threads,
     )  # fmt: skip
