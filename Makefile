@@ -25,10 +25,14 @@ demo: setup
 demo-sim: setup
 	$(BIN)/dtccl demo --out out/demo-sim
 
+# The suite on TEST_WORKERS processes (pytest-xdist; 2 = this machine's cores, 0 = in one
+# process): the tests keep their own databases, Redis keys, ports and folders.
+TEST_WORKERS ?= 2
+
 test: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 lint: setup
 	$(BIN)/ruff check .

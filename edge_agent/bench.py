@@ -5,6 +5,10 @@ Both runs use an in-process router and one client session per bus plus one for t
 
 - ``raw``: each bus puts its payloads (``CongestionControl.BLOCK``) to a subscriber that
   counts them; the clock stops when the last one has arrived
+- ``raw_sha256``: the same, but the subscriber also hashes each payload (sha256, on as many
+  threads as the receiver has workers) and the clock stops when the last one is hashed: what
+  any link that verifies every byte end to end can reach here, the receiver's sha256 being
+  as costly as the transfer itself on loopback
 - ``protocol``: the clips are spooled first (not timed: that is the bus's disk, not the link),
   then each bus's ``Forwarder`` sends them (header, BLOCK, at most ``max_in_flight`` awaiting
   an ack) to a ``ClipReceiver`` (key and header checks, sha256, dedupe, store in memory, ack);
@@ -22,9 +26,11 @@ import random
 import tempfile
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from dtccl.benchmarks import machine
 from dtccl.protocol.link import ZenohLink
 from dtccl.protocol.receiver import ClipReceiver, MemoryClipStore
 from dtccl.protocol.router import InProcessRouter
@@ -51,17 +57,33 @@ def _figures(n: int, size: int, seconds: float) -> dict[str, float]:
     }
 
 
-def _raw(router: InProcessRouter, buses: int, per_bus: int, payload: bytes) -> dict[str, Any]:
+def _raw(
+    router: InProcessRouter, buses: int, per_bus: int, payload: bytes, hash_workers: int = 0
+) -> dict[str, Any]:
+    """Raw puts to a counting subscriber. With ``hash_workers`` > 0 the subscriber also
+    sha256-hashes every payload on that many threads, as the receiver does, and a payload
+    counts once hashed: the floor any hash-verified link has on this machine."""
     got = [0]
     probes = [0]
     lock = threading.Lock()
+    pool = ThreadPoolExecutor(hash_workers) if hash_workers > 0 else None
+
+    def arrived() -> None:
+        with lock:
+            got[0] += 1
+
+    def hashed(data: bytes) -> None:
+        hashlib.sha256(data).hexdigest()
+        arrived()
 
     def count(sample) -> None:
-        with lock:
-            if sample.key.startswith("bench/raw/probe"):
+        if sample.key.startswith("bench/raw/probe"):
+            with lock:
                 probes[0] += 1
-            else:
-                got[0] += 1
+        elif pool is not None:
+            pool.submit(hashed, sample.payload)
+        else:
+            arrived()
 
     total = buses * per_bus
     with ZenohLink.connect([router.endpoint]) as cloud:
@@ -90,6 +112,8 @@ def _raw(router: InProcessRouter, buses: int, per_bus: int, payload: bytes) -> d
         finally:
             for link in links:
                 link.close()
+            if pool is not None:
+                pool.shutdown(wait=True)
     return {**_figures(got[0], len(payload), seconds), "received": got[0], "complete": complete}
 
 
@@ -162,9 +186,14 @@ def _protocol(
 
 
 def _median(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """The run with the median rate, and every run's rate beside it."""
+    """The run with the median rate, and every run's rate and completeness beside it (an
+    incomplete run is visible even when the median hides it)."""
     ordered = sorted(runs, key=lambda r: r["clips_per_s"])
-    return {**ordered[len(ordered) // 2], "runs_clips_per_s": [r["clips_per_s"] for r in runs]}
+    return {
+        **ordered[len(ordered) // 2],
+        "runs_clips_per_s": [r["clips_per_s"] for r in runs],
+        "runs_complete": [r["complete"] for r in runs],
+    }
 
 
 def bench_link(
@@ -188,13 +217,20 @@ def bench_link(
         payload = random.Random(seed).randbytes(payload_bytes)
     if repeats < 1:
         raise ValueError(f"--repeats must be >= 1, got {repeats}")
-    raws, protos = [], []
+    raws, hashed, protos = [], [], []
     with InProcessRouter() as router:
-        for _ in range(repeats):  # interleaved, so that a busy moment hits both
+        for _ in range(repeats):  # interleaved, so that a busy moment hits all three
             raws.append(_raw(router, buses, per_bus, payload))
+            hashed.append(_raw(router, buses, per_bus, payload, hash_workers=max(workers, 1)))
             protos.append(_protocol(router, buses, per_bus, payload, max_in_flight, workers))
-    raw, proto = _median(raws), _median(protos)
-    ratio = raw["clips_per_s"] / proto["clips_per_s"] if proto["clips_per_s"] else None
+    raw, raw_hashed, proto = _median(raws), _median(hashed), _median(protos)
+
+    def over_protocol(base: dict[str, Any]) -> float | None:
+        return (
+            round(base["clips_per_s"] / proto["clips_per_s"], 2) if proto["clips_per_s"] else None
+        )
+
+    ratio = over_protocol(raw)
     return {
         "buses": buses,
         "clips_per_bus": per_bus,
@@ -203,12 +239,15 @@ def bench_link(
         "receiver_workers": workers,
         "repeats": repeats,
         "raw_zenoh": raw,
+        "raw_zenoh_sha256": raw_hashed,
         "protocol": proto,
-        "raw_over_protocol": None if ratio is None else round(ratio, 2),
+        "raw_over_protocol": ratio,
+        "raw_sha256_over_protocol": over_protocol(raw_hashed),
         "goal": {"clips_per_s": 200, "within_x_of_raw": 2.0},
         "goal_met": bool(
             proto["complete"] and proto["clips_per_s"] >= 200 and (ratio or 99) <= 2.0
         ),
+        "machine": machine(),
     }
 
 

@@ -10,7 +10,10 @@ TINY = DatasetConfig(
     samples=96, hotspot_fraction=0.25, seed=3, frame_stride=10, scenarios_per_shard=2,
     routes=("corridor-main",), val_every=2,
 )  # fmt: skip
-TRAIN = PretrainConfig(epochs=2, batch_size=16, lr=2e-3, seed=5)
+# One torch thread in the config itself, not only in the fixture below: a wider-scoped
+# fixture's run (e.g. ``tiny_run``) starts before that fixture, under whatever thread
+# count the process has then, and a float sum's order depends on it.
+TRAIN = PretrainConfig(epochs=2, batch_size=16, lr=2e-3, seed=5, threads=1)
 
 
 @pytest.fixture(autouse=True)

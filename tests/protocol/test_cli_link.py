@@ -68,12 +68,14 @@ def test_user_errors_are_one_line(tmp_path, capsys, argv, message: str) -> None:
 
 
 @pytest.mark.timeout(120)
-def test_bench_link_reports_both_runs(capsys) -> None:
+def test_bench_link_reports_every_run(capsys) -> None:
     code, doc, _ = _run(
         capsys, "bench", "link", "--buses", "2", "--per-bus", "5", "--payload-kb", "50",
         "--repeats", "1", "--json",
     )  # fmt: skip
     assert code == 0
-    assert doc["raw_zenoh"]["complete"] and doc["protocol"]["complete"]
+    for run in ("raw_zenoh", "raw_zenoh_sha256", "protocol"):
+        assert doc[run]["complete"] and doc[run]["runs_complete"] == [True], run
+    assert doc["raw_zenoh_sha256"]["received"] == 10
     assert doc["protocol"]["acked"] == doc["protocol"]["stored"] == 10
     assert doc["protocol"]["clips_per_s"] > 0 and doc["payload_bytes"] == 50_000
