@@ -37,6 +37,8 @@ from pathlib import Path
 from typing import Any
 
 from services.demo.config import DemoConfig
+from services.demo.selection import PENDING, FleetClip, bus_quotas, round_clips
+from services.registry import MAX_PAGE
 
 REPO = Path(__file__).resolve().parents[2]
 MODEL = "planner"  # the registry's model name and the one the buses run
@@ -408,6 +410,26 @@ class _State:
             out[v] = reg.list_clips(verdict=v, limit=1).total
         return out
 
+    def round_clips(self, quotas: dict[str, int]) -> list[str] | None:
+        """The round's clips once every bus's share is settled (services/demo/selection.py)."""
+        from services.pipeline import queries
+        from services.pipeline.stages import is_held_out
+
+        reg, modulus = self.ctx.registry, self.ctx.settings.holdout_modulus
+        augmented = queries.clips_with_triplets(reg)
+        clips: list[FleetClip] = []
+        while True:
+            page = reg.list_clips(limit=MAX_PAGE, offset=len(clips))
+            clips += [
+                FleetClip(
+                    e.bus_id, e.id, e.verdict.verdict if e.verdict else PENDING, e.id in augmented
+                )
+                for e in page.items
+            ]
+            if not page.items or len(clips) >= page.total:
+                break
+        return round_clips(clips, quotas, lambda clip_id: is_held_out(clip_id, modulus))
+
     def fleet_line(self) -> str:
         latest = self.monitor.snapshot()[0]
         parts = []
@@ -424,9 +446,11 @@ class _State:
         from services.registry import CHAMPION
 
         c, reg = self.config, self.ctx.registry
+        quotas = bus_quotas(c.train_min_clips, c.bus_ids())
         self.stage, last, fleet_at = "clips", None, time.monotonic()
         while True:
             eligible, _ = ready_clips(self.ctx)
+            chosen = self.round_clips(quotas)
             now = self.counts()
             if time.monotonic() - fleet_at >= 30.0:
                 fleet_at = time.monotonic()
@@ -435,20 +459,26 @@ class _State:
                 self.log(
                     f"clips {now['clips']}: kept {now['kept']}, casual {now['casual']}, "
                     f"unusable {now['unusable']}, pending {now['pending']}; "
-                    f"augmented and ready {len(eligible)}/{c.train_min_clips}"
+                    f"augmented and ready {len(eligible)} (the round takes "
+                    f"{', '.join(f'{n} of {b}' for b, n in quotas.items())})"
                 )
                 last = now
                 if now["clips"] and "first_clip" not in self.timeline:
                     self.mark("first_clip")
             if self.prep_doc is None and self.prep is not None and not self.prep.alive():
                 self._wait_prep(tree, "the held-out set")
-            if len(eligible) >= c.train_min_clips and self.prep_doc is not None:
+            if chosen is not None and self.prep_doc is not None:
                 break
-            self.check(tree, f"{c.train_min_clips} kept, augmented clips (have {len(eligible)})")
+            self.check(
+                tree,
+                f"{c.train_min_clips} kept, augmented clips, the earliest of each bus "
+                f"({', '.join(f'{n} of {b}' for b, n in quotas.items())}; "
+                f"{len(eligible)} ready so far)",
+            )
             time.sleep(1.0)
-        self.app.send_task(TASK_TRAIN, args=[REQUEST_ID], kwargs={"clip_ids": eligible})
+        self.app.send_task(TASK_TRAIN, args=[REQUEST_ID], kwargs={"clip_ids": chosen})
         self.mark("train_requested")
-        self.log(f"training request {REQUEST_ID} on {len(eligible)} clips")
+        self.log(f"training request {REQUEST_ID} on {len(chosen)} clips: {', '.join(chosen)}")
         self.stage = "train"
         while True:
             runs = queries.runs_of_request(reg, MODEL, REQUEST_ID)

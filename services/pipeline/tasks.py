@@ -37,6 +37,10 @@ def register_tasks(app: Celery, settings: PipelineSettings, *, publisher: Any = 
 
     app.pipeline_context = context  # type: ignore[attr-defined]  (the CLI and tests use it)
     options: dict[str, Any] = {
+        # Not "shared" (Celery's default): a shared task is also registered on every app made
+        # later in the process, and the first registration wins, so a second app's tasks
+        # would run on the first app's context (its settings, registry and publish hook).
+        "shared": False,
         "bind": True,
         "acks_late": True,
         "reject_on_worker_lost": True,

@@ -34,6 +34,23 @@ def test_reliability_settings_and_queues(tmp_path):
     assert train.max_retries == 5 and train.autoretry_for
 
 
+def test_each_app_runs_its_own_tasks(tmp_path):
+    import warnings
+
+    from celery.exceptions import CeleryWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CeleryWarning)  # e.g. DuplicateTaskNameWarning
+        apps = [create_celery(PipelineSettings(data_dir=tmp_path / n)) for n in "ab"]
+        for app in apps:
+            for name in TASK_QUEUE:
+                # The task's function (Celery keeps it as ``__wrapped__``) closes over the
+                # context of the app it was registered on: this app's, not the first one's.
+                fn = type(app.tasks[name]).__wrapped__
+                cells = dict(zip(fn.__code__.co_freevars, fn.__closure__, strict=True))
+                assert cells["context"].cell_contents is app.pipeline_context, name
+
+
 def test_redis_transport_options():
     s = PipelineSettings(broker_url="redis://h:6379/0", redis_key_prefix="p:",
                          visibility_timeout_s=99)  # fmt: skip
