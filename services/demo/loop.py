@@ -37,8 +37,6 @@ from pathlib import Path
 from typing import Any
 
 from services.demo.config import DemoConfig
-from services.demo.selection import PENDING, FleetClip, bus_quotas, round_clips
-from services.registry import MAX_PAGE
 
 REPO = Path(__file__).resolve().parents[2]
 MODEL = "planner"  # the registry's model name and the one the buses run
@@ -48,6 +46,28 @@ OWNED = ("data", "buses", "keys", "logs", "heldout", "recorded", "summary.json",
 
 class Stalled(RuntimeError):
     """The budget ran out while a stage was still waiting."""
+
+
+class Terminated(Exception):
+    """SIGTERM reached the demo: stop the round, and every child with it."""
+
+
+@contextlib.contextmanager
+def _sigterm_stops_the_round():
+    """Turn SIGTERM into ``Terminated`` while the round runs, so that the cleanup below stops
+    the children (a plain SIGTERM would end this process and leave them running)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers belong to the main thread; a caller elsewhere keeps its own
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        raise Terminated(f"terminated ({signal.Signals(signum).name})")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def say(t0: float, msg: str) -> None:
@@ -194,17 +214,25 @@ def run(config: DemoConfig) -> dict[str, Any]:
         (out / sub).mkdir(parents=True, exist_ok=True)
     tree = Tree(out / "logs")
     state = _State(config, out, t0)
-    try:
-        state.setup(tree)
-        state.run_round(tree)
-    except Stalled as exc:
-        state.failure = str(exc)
-        say(t0, f"STOPPED: {exc}")
-    except KeyboardInterrupt:
-        state.failure = "interrupted (Ctrl-C)"
-        say(t0, state.failure)
-    finally:
-        summary = state.finish(tree)
+    with _sigterm_stops_the_round():
+        try:
+            state.setup(tree)
+            state.run_round(tree)
+        except Stalled as exc:
+            state.failure = str(exc)
+            say(t0, f"STOPPED: {exc}")
+        except Terminated as exc:
+            state.failure = str(exc)
+            say(t0, state.failure)
+        except KeyboardInterrupt:
+            state.failure = "interrupted (Ctrl-C)"
+            say(t0, state.failure)
+        finally:
+            # A second SIGTERM during the cleanup must not cut it short.
+            with contextlib.suppress(ValueError):
+                if threading.current_thread() is threading.main_thread():
+                    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            summary = state.finish(tree)
     return summary
 
 
@@ -410,26 +438,6 @@ class _State:
             out[v] = reg.list_clips(verdict=v, limit=1).total
         return out
 
-    def round_clips(self, quotas: dict[str, int]) -> list[str] | None:
-        """The round's clips once every bus's share is settled (services/demo/selection.py)."""
-        from services.pipeline import queries
-        from services.pipeline.stages import is_held_out
-
-        reg, modulus = self.ctx.registry, self.ctx.settings.holdout_modulus
-        augmented = queries.clips_with_triplets(reg)
-        clips: list[FleetClip] = []
-        while True:
-            page = reg.list_clips(limit=MAX_PAGE, offset=len(clips))
-            clips += [
-                FleetClip(
-                    e.bus_id, e.id, e.verdict.verdict if e.verdict else PENDING, e.id in augmented
-                )
-                for e in page.items
-            ]
-            if not page.items or len(clips) >= page.total:
-                break
-        return round_clips(clips, quotas, lambda clip_id: is_held_out(clip_id, modulus))
-
     def fleet_line(self) -> str:
         latest = self.monitor.snapshot()[0]
         parts = []
@@ -446,11 +454,9 @@ class _State:
         from services.registry import CHAMPION
 
         c, reg = self.config, self.ctx.registry
-        quotas = bus_quotas(c.train_min_clips, c.bus_ids())
         self.stage, last, fleet_at = "clips", None, time.monotonic()
         while True:
             eligible, _ = ready_clips(self.ctx)
-            chosen = self.round_clips(quotas)
             now = self.counts()
             if time.monotonic() - fleet_at >= 30.0:
                 fleet_at = time.monotonic()
@@ -459,26 +465,20 @@ class _State:
                 self.log(
                     f"clips {now['clips']}: kept {now['kept']}, casual {now['casual']}, "
                     f"unusable {now['unusable']}, pending {now['pending']}; "
-                    f"augmented and ready {len(eligible)} (the round takes "
-                    f"{', '.join(f'{n} of {b}' for b, n in quotas.items())})"
+                    f"augmented and ready {len(eligible)}/{c.train_min_clips}"
                 )
                 last = now
                 if now["clips"] and "first_clip" not in self.timeline:
                     self.mark("first_clip")
             if self.prep_doc is None and self.prep is not None and not self.prep.alive():
                 self._wait_prep(tree, "the held-out set")
-            if chosen is not None and self.prep_doc is not None:
+            if len(eligible) >= c.train_min_clips and self.prep_doc is not None:
                 break
-            self.check(
-                tree,
-                f"{c.train_min_clips} kept, augmented clips, the earliest of each bus "
-                f"({', '.join(f'{n} of {b}' for b, n in quotas.items())}; "
-                f"{len(eligible)} ready so far)",
-            )
+            self.check(tree, f"{c.train_min_clips} kept, augmented clips (have {len(eligible)})")
             time.sleep(1.0)
-        self.app.send_task(TASK_TRAIN, args=[REQUEST_ID], kwargs={"clip_ids": chosen})
+        self.app.send_task(TASK_TRAIN, args=[REQUEST_ID], kwargs={"clip_ids": eligible})
         self.mark("train_requested")
-        self.log(f"training request {REQUEST_ID} on {len(chosen)} clips: {', '.join(chosen)}")
+        self.log(f"training request {REQUEST_ID} on {len(eligible)} clips")
         self.stage = "train"
         while True:
             runs = queries.runs_of_request(reg, MODEL, REQUEST_ID)

@@ -12,7 +12,6 @@ versions with lineage, aliases and the append-only promotion log (docs/REGISTRY.
 
 from __future__ import annotations
 
-from services.registry._common import MAX_PAGE
 from services.registry.config import RegistrySettings
 from services.registry.errors import AuthError, ConflictError, NotFoundError, RegistryError
 from services.registry.migrate import upgrade_database
@@ -34,7 +33,6 @@ from services.registry.repository import CANDIDATE, CHAMPION, PENDING, Registry
 __all__ = [
     "CANDIDATE",
     "CHAMPION",
-    "MAX_PAGE",
     "PENDING",
     "AddClipResult",
     "AliasEntry",

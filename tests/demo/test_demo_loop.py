@@ -50,3 +50,37 @@ def test_one_round_of_the_whole_loop(tmp_path):
     assert summary["killed"] == [], summary["exit_codes"]
     codes = summary["exit_codes"]
     assert all(codes[n] == 0 for n in codes if n.startswith(("bus-", "worker-"))), codes
+
+
+def test_sigterm_stops_the_demo_and_every_child(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "demo"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.demo", "--small", "--json", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        deadline = time.monotonic() + 120
+        # Until the children are up: each writes its log under OUT/logs.
+        while len(list((out / "logs").glob("bus-*.log"))) < 3 and time.monotonic() < deadline:
+            assert proc.poll() is None, "the demo ended before its buses started"
+            time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        stdout, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1  # a round that did not complete
+    summary = json.loads(stdout)
+    assert summary["failure"] == "terminated (SIGTERM)", summary["failure"]
+    codes = summary["exit_codes"]
+    assert {n for n in codes if n.startswith("bus-")} == {"bus-1", "bus-2", "bus-3"}, codes
+    assert all(code is not None for code in codes.values()), codes  # every child ended
+    assert summary["killed"] == [], codes
