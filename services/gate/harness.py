@@ -10,13 +10,15 @@ Two held-out sets (``EvalSets``):
 
 ``evaluate_policy`` runs a planner on both (reactive traffic by default, as on the road),
 scores every run with the nuPlan-style metrics and keeps per-scenario scores as well as the
-``aggregate`` tables, so that callers can compare policies scene by scene. ``gate`` checks a
-candidate checkpoint (finite weights first: a NaN-weight candidate never drives), evaluates
-it and applies ``rules.decide`` against the incumbent's evaluation.
+``aggregate`` tables, so that callers can compare policies scene by scene; given an
+``EvaluationCache`` (eval_cache.py) it reuses a policy's figures on a split it drove before.
+``gate`` checks a candidate checkpoint (finite weights first: a NaN-weight candidate never
+drives), evaluates it and applies ``rules.decide`` against the incumbent's evaluation.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -30,6 +32,7 @@ from dtccl.evaluation import evaluate_planner
 from dtccl.metrics.score import ScenarioScore, aggregate
 from dtccl.planners.interface import Planner
 from dtccl.world.scenario import Scenario
+from services.gate.eval_cache import EvaluationCache, SplitKey
 from services.gate.rules import GateCheck, GateConfig, GateDecision, decide
 
 DISENGAGEMENT = "disengagement"
@@ -88,6 +91,7 @@ class PolicyEvaluation:
     tables: dict[str, dict[str, Any]]
     scores: dict[str, tuple[float, ...]]
     collisions: dict[str, int] = field(default_factory=dict)
+    cached: tuple[str, ...] = ()  # splits whose figures came from an ``EvaluationCache``
 
     def means(self) -> dict[str, dict[str, Any]]:
         """``{split: mean table}``: what ``rules.decide`` reads."""
@@ -127,25 +131,75 @@ def run_split(
     return [s for s in out if s is not None]
 
 
+@dataclass(frozen=True)
+class SplitEvaluation:
+    """A policy's figures on one split: ``aggregate`` table, composite score per scene (in
+    the set's order, NaN where invalid), scenes with an at-fault collision."""
+
+    table: dict[str, Any]
+    scores: tuple[float, ...]
+    collisions: int
+
+
+def evaluate_split(
+    planner: Planner, scenes: Sequence[Scenario], *, reactive: bool = True, batch_size: int = 64
+) -> SplitEvaluation:
+    """``planner`` closed loop on ``scenes``, scored."""
+    sc = run_split(planner, scenes, reactive=reactive, batch_size=batch_size)
+    collisions = sum(
+        1
+        for s in sc
+        if s.results["no_ego_at_fault_collisions"].valid
+        and s.results["no_ego_at_fault_collisions"].value < 1.0
+    )
+    return SplitEvaluation(
+        aggregate(sc, groups=[s.kind for s in scenes]),
+        tuple(float(s.score) if s.valid else math.nan for s in sc),
+        collisions,
+    )
+
+
 def evaluate_policy(
-    planner: Planner, sets: EvalSets, *, reactive: bool = True, batch_size: int = 64
+    planner: Planner,
+    sets: EvalSets,
+    *,
+    reactive: bool = True,
+    batch_size: int = 64,
+    cache: EvaluationCache | None = None,
+    policy_key: str | None = None,
 ) -> PolicyEvaluation:
-    """``planner`` closed loop on both held-out sets."""
-    tables, scores, collisions = {}, {}, {}
+    """``planner`` closed loop on both held-out sets. With a ``cache`` and the policy's
+    artifact sha256 as ``policy_key``, a split this policy was evaluated on before (the same
+    scenes, bit for bit) is taken from the cache; ``cached`` names those splits."""
+    if cache is not None and not policy_key:
+        raise ValueError("evaluate_policy: a cache needs the policy's key (its artifact sha256)")
+    tables, scores, collisions, cached = {}, {}, {}, []
     for split in SPLITS:
         scenes = sets.split(split)
         if not scenes:
             raise ValueError(f"evaluate_policy: the {split} set is empty")
-        sc = run_split(planner, scenes, reactive=reactive, batch_size=batch_size)
-        tables[split] = aggregate(sc, groups=[s.kind for s in scenes])
-        scores[split] = tuple(float(s.score) if s.valid else math.nan for s in sc)
-        collisions[split] = sum(
-            1
-            for s in sc
-            if s.results["no_ego_at_fault_collisions"].valid
-            and s.results["no_ego_at_fault_collisions"].value < 1.0
-        )
-    return PolicyEvaluation(tables, scores, collisions)
+        key = found = None
+        if cache is not None and policy_key:
+            key = _split_key(policy_key, scenes, reactive, batch_size)
+            found = cache.get(key)
+        if found is None:
+            found = evaluate_split(planner, scenes, reactive=reactive, batch_size=batch_size)
+            if cache is not None and key is not None:
+                cache.put(key, found)
+        else:
+            cached.append(split)
+        # a copy: what a caller does to its tables must not reach the cached ones
+        tables[split], scores[split] = copy.deepcopy(found.table), found.scores
+        collisions[split] = found.collisions
+    return PolicyEvaluation(tables, scores, collisions, tuple(cached))
+
+
+def _split_key(policy: str, scenes: Sequence[Scenario], reactive: bool, batch: int) -> SplitKey:
+    import torch
+
+    from dtccl.world.digest import set_digest
+
+    return SplitKey(policy, set_digest(scenes), reactive, batch, torch.get_num_threads())
 
 
 def nonfinite_weights(policy_dir: str | Path) -> list[str]:
@@ -185,9 +239,12 @@ def gate(
     config: GateConfig | None = None,
     *,
     reactive: bool = True,
+    cache: EvaluationCache | None = None,
+    policy_key: str | None = None,
 ) -> GateOutcome:
     """Judge the checkpoint at ``candidate_dir`` against ``incumbent`` (already evaluated on
-    the same ``sets``); never raises for a bad candidate: the decision says why."""
+    the same ``sets``); never raises for a bad candidate: the decision says why. ``cache`` /
+    ``policy_key`` (the candidate's artifact sha256): as in ``evaluate_policy``."""
     from dtccl.planners.learned.checkpoint import CheckpointError
     from dtccl.planners.learned.planner import LearnedPlanner
 
@@ -204,7 +261,9 @@ def gate(
         planner = LearnedPlanner.from_checkpoint(candidate_dir)
     except (CheckpointError, OSError, ValueError) as exc:
         return GateOutcome(rejected(f"rejected: candidate does not load: {exc}"), None)
-    evaluation = evaluate_policy(planner, sets, reactive=reactive)
+    evaluation = evaluate_policy(
+        planner, sets, reactive=reactive, cache=cache, policy_key=policy_key
+    )
     return GateOutcome(decide(evaluation.means(), incumbent.means(), config), evaluation)
 
 
@@ -215,8 +274,10 @@ __all__ = [
     "EvalSets",
     "GateOutcome",
     "PolicyEvaluation",
+    "SplitEvaluation",
     "disengagement_scenarios",
     "evaluate_policy",
+    "evaluate_split",
     "gate",
     "nonfinite_weights",
     "rejected",

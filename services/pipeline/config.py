@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import Field, NonNegativeFloat, PositiveInt, field_validator
+from pydantic import Field, NonNegativeFloat, NonNegativeInt, PositiveInt, field_validator
 from pydantic_settings import NoDecode
 
 from dtccl.protocol.settings_util import split_csv
@@ -76,6 +76,9 @@ class PipelineSettings(IngestSettings):
     gate_max_nominal_drop: NonNegativeFloat = 0.01
     gate_collision_tolerance: NonNegativeFloat = 0.0
     auto_gate: bool = True
+    # Split evaluations a gate worker keeps in memory (services/gate/eval_cache.py), so that an
+    # unchanged champion is not driven through the same scenes again; 0: no cache.
+    gate_cache_entries: NonNegativeInt = 32
     # -- publishing -----------------------------------------------------------------------------
     release_key: Path | None = None  # PEM ed25519 private key; None: promotions are not signed
     release_dir: Path | None = None  # signed releases go here (default <data_dir>/releases)

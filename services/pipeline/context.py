@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from services.gate.eval_cache import EvaluationCache
 from services.pipeline.config import PipelineSettings
 from services.pipeline.policies import PolicyResolver
 from services.pipeline.publish import Publisher, publisher_from_settings
@@ -20,9 +21,13 @@ class Context:
     store: FilesystemObjectStore
     publisher: Publisher
     resolver: PolicyResolver = field(init=False)
+    # The gate's split evaluations in this process (None: settings.gate_cache_entries == 0)
+    evaluations: EvaluationCache | None = field(init=False)
 
     def __post_init__(self) -> None:
         self.resolver = PolicyResolver(self.registry, self.store, self.settings)
+        n = self.settings.gate_cache_entries
+        self.evaluations = EvaluationCache(n) if n else None
 
     @classmethod
     def from_settings(

@@ -52,6 +52,7 @@ def test_one_round_of_the_whole_loop(tmp_path):
     assert all(codes[n] == 0 for n in codes if n.startswith(("bus-", "worker-"))), codes
 
 
+@pytest.mark.timeout(600)
 def test_sigterm_stops_the_demo_and_every_child(tmp_path):
     import os
     import signal
@@ -67,16 +68,22 @@ def test_sigterm_stops_the_demo_and_every_child(tmp_path):
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
-        deadline = time.monotonic() + 120
-        # Until the children are up: each writes its log under OUT/logs.
-        while len(list((out / "logs").glob("bus-*.log"))) < 3 and time.monotonic() < deadline:
+        # Until the children are up: each writes its log under OUT/logs (the buses start
+        # last, after the prep child; on the loaded 2-core machine that took over 2 min).
+        deadline = time.monotonic() + 360
+        while len(list((out / "logs").glob("bus-*.log"))) < 3:
             assert proc.poll() is None, "the demo ended before its buses started"
+            assert time.monotonic() < deadline, "the demo's buses did not start within 360 s"
             time.sleep(0.5)
         proc.send_signal(signal.SIGTERM)
         stdout, _ = proc.communicate(timeout=120)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        if proc.poll() is None:  # a failed assertion above: the demo stops its own children
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=120)
+            except subprocess.TimeoutExpired:
+                proc.kill()
     assert proc.returncode == 1  # a round that did not complete
     summary = json.loads(stdout)
     assert summary["failure"] == "terminated (SIGTERM)", summary["failure"]

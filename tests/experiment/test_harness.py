@@ -79,3 +79,42 @@ def test_identical_candidate_gains_nothing(tiny_policy, held_out, tmp_path):
     assert not out.decision.promote and not checks["disengagement_gain"].passed
     assert checks["nominal_drop"].passed and checks["valid"].passed
     assert all(math.isfinite(v) for v in out.candidate.scores[NOMINAL])
+
+
+def test_a_cached_split_gives_the_figures_of_a_fresh_run(held_out):
+    from services.gate.eval_cache import EvaluationCache
+
+    cache = EvaluationCache(4)
+    fresh = evaluate_policy(ExpertPlanner(), held_out)
+    first = evaluate_policy(ExpertPlanner(), held_out, cache=cache, policy_key="expert")
+    again = evaluate_policy(ExpertPlanner(), held_out, cache=cache, policy_key="expert")
+    assert first.cached == () and again.cached == (DISENGAGEMENT, NOMINAL)
+    assert again.as_dict() == first.as_dict() == fresh.as_dict()
+    assert again.scores == fresh.scores and again.tables == fresh.tables
+
+    # One scene fewer: the disengagement split is driven again, the nominal one is not.
+    fewer = EvalSets(held_out.disengagement[:1], held_out.nominal, held_out.disengagement_ids[:1])
+    part = evaluate_policy(ExpertPlanner(), fewer, cache=cache, policy_key="expert")
+    assert part.cached == (NOMINAL,) and len(part.scores[DISENGAGEMENT]) == 1
+    assert part.scores[DISENGAGEMENT][0] == fresh.scores[DISENGAGEMENT][0]
+    # Another policy never reads this one's figures.
+    other = evaluate_policy(ExpertPlanner(), held_out, cache=cache, policy_key="other")
+    assert other.cached == ()
+    assert len(cache) == 4 and cache.hits == 3
+
+    with pytest.raises(ValueError, match="needs the policy's key"):
+        evaluate_policy(ExpertPlanner(), held_out, cache=cache)
+
+
+def test_the_cache_forgets_the_least_recently_used():
+    from services.gate.eval_cache import EvaluationCache, SplitKey
+
+    cache = EvaluationCache(2)
+    keys = [SplitKey(f"p{i}", "scenes", True, 64, 1) for i in range(3)]
+    cache.put(keys[0], "a")
+    cache.put(keys[1], "b")
+    assert cache.get(keys[0]) == "a"  # now the most recent
+    cache.put(keys[2], "c")
+    assert cache.get(keys[1]) is None and cache.get(keys[0]) == "a" and cache.get(keys[2]) == "c"
+    with pytest.raises(ValueError, match="max_entries"):
+        EvaluationCache(0)

@@ -17,7 +17,10 @@ from base64 import b64decode
 import pytest
 from pipeline_setup import REPO, make_pipeline
 
-pytestmark = pytest.mark.timeout(120)
+# pytest-timeout counts fixture setup: the first test of a worker builds the session's tiny
+# policy and its corridor clips (1-3 min on the loaded 2-core machine), and a timed-out
+# session fixture fails every pipeline test after it. The waits below have their own bounds.
+pytestmark = pytest.mark.timeout(600)
 
 
 def _free_port() -> int:

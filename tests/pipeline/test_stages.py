@@ -221,3 +221,47 @@ def test_two_deliveries_of_one_request_at_once_give_one_version(pipeline, monkey
     versions = [v for v in reg.list_model_versions(model_name=name).items
                 if v.config.get("request_id") == "req-twice"]  # fmt: skip
     assert len(versions) == 1
+
+
+def test_a_second_gate_call_reuses_the_champions_figures(pipeline):
+    """Two candidates in a row against the same champion, on the same held-out sets: the
+    second gate call drives only the candidate, and records the same incumbent figures."""
+    p = pipeline.with_settings(gate_min_gain=1.0)  # an unreachable gain: both are rejected
+    ctx, reg, name = p.ctx, p.ctx.registry, p.settings.model_name
+    first = train(ctx, "req-a")
+    assert first.ok, first.reason
+    clips = list(reg.get_model_version(name, first.data["version"]).clip_ids)
+    assert not gate(ctx, first.data["version"]).ok
+    second = train(ctx, "req-b", clips)  # the same clips: the same held-out sets
+    assert second.ok and second.data["version"] != first.data["version"], second.reason
+    assert not gate(ctx, second.data["version"]).ok
+
+    decisions = {
+        e.to_version: e.decision
+        for e in reg.promotions(model_name=name).items
+        if e.actor == "gate" and e.alias == REJECTED
+    }
+    a, b = decisions[first.data["version"]], decisions[second.data["version"]]
+    assert a["reused_evaluations"] == {"incumbent": [], "candidate": []}
+    assert b["reused_evaluations"]["incumbent"] == ["disengagement", "nominal"]
+    assert b["incumbent"] == a["incumbent"] and b["incumbent_version"] == a["incumbent_version"]
+    assert b["sets"] == a["sets"]
+    # Training is deterministic: the same clips give the same weights, and then the second
+    # candidate's figures are the first's as well (the key is the artifact, not the version).
+    same = {reg.get_model_version(name, r.data["version"]).artifact_sha256 for r in (first, second)}
+    reused = ["disengagement", "nominal"] if len(same) == 1 else []
+    assert b["reused_evaluations"]["candidate"] == reused
+    if reused:
+        assert b["candidate"] == a["candidate"]
+    assert ctx.evaluations is not None and ctx.evaluations.hits == 2 + len(reused)
+
+
+def test_without_the_cache_every_gate_call_drives_the_champion(pipeline):
+    p = pipeline.with_settings(gate_min_gain=1.0, gate_cache_entries=0)
+    ctx = p.ctx
+    assert ctx.evaluations is None
+    v = train(ctx, "req-a").data["version"]
+    gate(ctx, v)
+    entry = next(e for e in ctx.registry.promotions(model_name=p.settings.model_name).items
+                 if e.actor == "gate" and e.alias == REJECTED)  # fmt: skip
+    assert entry.decision["reused_evaluations"] == {"incumbent": [], "candidate": []}

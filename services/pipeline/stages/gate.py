@@ -6,6 +6,11 @@ most ``holdout_max_clips``, newest kept first) and ``nominal_count`` generated n
 scenes (fixed seed). Idempotent by version: a version with a gate decision in the promotion
 log (alias ``champion`` or ``rejected`` moved to it by the gate) returns that decision; a
 promoted one is published again (publishers are idempotent per version).
+
+The worker keeps each policy's figures per split (``ctx.evaluations``,
+services/gate/eval_cache.py): the champion is driven through a split only when its scenes
+changed since the last gate call; ``reused_evaluations`` in the decision names the splits
+taken from that cache.
 """
 
 from __future__ import annotations
@@ -116,15 +121,27 @@ def _judge(ctx, candidate, champion, sets, ids) -> dict[str, Any]:
         min_gain=s.gate_min_gain, max_nominal_drop=s.gate_max_nominal_drop,
         collision_tolerance=s.gate_collision_tolerance,
     )  # fmt: skip
+    cache = ctx.evaluations
     incumbent_dir = ctx.resolver.materialize(champion)
-    incumbent = evaluate_policy(LearnedPlanner.from_checkpoint(incumbent_dir), sets)
-    outcome = gate_candidate(ctx.resolver.materialize(candidate), incumbent, sets, config)
+    incumbent = evaluate_policy(
+        LearnedPlanner.from_checkpoint(incumbent_dir), sets,
+        cache=cache, policy_key=champion.artifact_sha256,
+    )  # fmt: skip
+    outcome = gate_candidate(
+        ctx.resolver.materialize(candidate), incumbent, sets, config,
+        cache=cache, policy_key=candidate.artifact_sha256,
+    )  # fmt: skip
     return jsonable(
         {
             **outcome.as_dict(),
             "incumbent": incumbent.as_dict(),
             "incumbent_version": champion.version,
             "candidate_version": candidate.version,
+            # splits whose figures this worker had from an earlier gate call (eval_cache.py)
+            "reused_evaluations": {
+                "incumbent": list(incumbent.cached),
+                "candidate": list(outcome.candidate.cached) if outcome.candidate else [],
+            },
             "sets": {**sets.summary(), "disengagement_ids": ids},
             "config": {"min_gain": config.min_gain, "max_nominal_drop": config.max_nominal_drop,
                        "collision_tolerance": config.collision_tolerance},
