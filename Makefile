@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TORCH_WHEEL_VERSION := 2.13.0
 
-.PHONY: all setup demo demo-sim test lint format bench clean
+.PHONY: all setup demo demo-sim test lint typecheck format bench clean
 
 all: setup
 
@@ -29,10 +29,19 @@ demo-sim: setup
 # process): the tests keep their own databases, Redis keys, ports and folders.
 TEST_WORKERS ?= 2
 
+# Type-checked where it pays: the services, the wire protocol and the bus's agent (the
+# numpy-heavy domain code is left to its tests; its modules are followed silently).
+TYPED = services/pipeline services/registry services/ingest services/gate services/store \
+	services/demo dtccl/protocol edge_agent
+
 test: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy --follow-imports=silent $(TYPED)
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
+
+typecheck: setup
+	$(BIN)/mypy --follow-imports=silent $(TYPED)
 
 lint: setup
 	$(BIN)/ruff check .

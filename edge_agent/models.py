@@ -58,7 +58,9 @@ class ModelStore:
             return StoreState(self.base)
         doc = json.loads(self._state_path.read_text())
         return StoreState(
-            _model(doc["current"]), _model(doc.get("previous")), tuple(doc.get("failed", ()))
+            _model(doc["current"]) or self.base,  # none recorded: the shipped base policy
+            _model(doc.get("previous")),
+            tuple(doc.get("failed", ())),
         )
 
     def _save(self, state: StoreState) -> None:

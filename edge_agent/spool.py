@@ -21,6 +21,7 @@ cap is always refused.
 
 from __future__ import annotations
 
+import builtins
 import contextlib
 import json
 import logging
@@ -111,7 +112,9 @@ class Spool:
     def get(self, clip_id: str) -> SpoolEntry | None:
         return self._entries.get(clip_id)
 
-    def put(self, clip_id: str, data: bytes, sha256: str, policy_version: str = "") -> list[str]:
+    def put(
+        self, clip_id: str, data: builtins.bytes, sha256: str, policy_version: str = ""
+    ) -> list[str]:
         """Spool a clip (durably, before returning); returns the ids dropped to make room.
         ``SpoolFull`` if it does not fit (``reject_new``, or larger than the cap)."""
         check_id(clip_id, "clip id")
@@ -140,7 +143,7 @@ class Spool:
             self._entries[clip_id] = entry
             return dropped
 
-    def read(self, clip_id: str) -> bytes:
+    def read(self, clip_id: str) -> builtins.bytes:  # (``bytes`` is a method here)
         return (self.root / f"{clip_id}.mcap").read_bytes()
 
     def remove(self, clip_id: str) -> bool:

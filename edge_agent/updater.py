@@ -33,6 +33,7 @@ from dtccl.protocol.manifest import Manifest, utc_now
 from dtccl.protocol.messages import (
     MessageError,
     ModelAnnouncement,
+    UpdateOutcome,
     UpdateReport,
     decode,
     encode,
@@ -182,7 +183,7 @@ class Updater:
         self._report(m, "installed", "", "")
         return policy
 
-    def _report(self, m: Manifest, outcome: str, reason: str, detail: str) -> None:
+    def _report(self, m: Manifest, outcome: UpdateOutcome, reason: str, detail: str) -> None:
         report = UpdateReport(
             bus_id=self.bus_id,
             model=m.model,

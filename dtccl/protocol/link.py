@@ -24,7 +24,7 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Self
 
 from dtccl.protocol.keys import key_matches
 from dtccl.protocol.messages import JSON_ENCODING
@@ -128,7 +128,7 @@ class Link(ABC):
     def _close_session(self) -> None:
         return None
 
-    def __enter__(self) -> Link:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -27,7 +27,7 @@ from typing import Protocol
 
 from dtccl.protocol.keys import ALL_CLIPS, KeyExprError, ack_key, parse_fleet_key
 from dtccl.protocol.link import Link, Sample
-from dtccl.protocol.messages import ClipAck, ClipHeader, MessageError, decode, encode
+from dtccl.protocol.messages import AckStatus, ClipAck, ClipHeader, MessageError, decode, encode
 
 log = logging.getLogger(__name__)
 
@@ -147,6 +147,7 @@ class ClipReceiver:
             finally:
                 self._slots.release()
 
+        assert self._pool is not None  # this callback is subscribed only with workers
         try:
             self._pool.submit(work)
         except RuntimeError:  # closing: a sample still in Zenoh's hands; the bus resends it
@@ -171,7 +172,7 @@ class ClipReceiver:
         self.link.put(ack_key(bus_id, clip_id), encode(ack), block=True)
 
     def _handle_clip(self, bus_id: str, clip_id: str, header: ClipHeader, data: bytes) -> ClipAck:
-        def ack(status: str, **kw) -> ClipAck:
+        def ack(status: AckStatus, **kw) -> ClipAck:
             return ClipAck(bus_id=bus_id, clip_id=clip_id, status=status, **kw)
 
         if (header.bus_id, header.clip_id) != (bus_id, clip_id):

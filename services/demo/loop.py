@@ -575,7 +575,7 @@ class _State:
         latest = self.monitor.snapshot()[0] if self.monitor is not None else {}
         with self.updates_lock:
             updates = list(self.updates)
-        buses = []
+        buses: list[dict[str, Any]] = []
         for b in c.bus_ids():
             s = latest.get(b)
             buses.append(

@@ -32,7 +32,8 @@ ARTIFACT_FILE = "artifact.tar"
 
 
 class Publisher(Protocol):
-    def publish(self, version: ModelVersionEntry, artifact_path: Path) -> None: ...
+    # What it returns is the publisher's own (an announcement, a path, nothing); unused here.
+    def publish(self, version: ModelVersionEntry, artifact_path: Path) -> object: ...
 
 
 class NullPublisher:

@@ -35,7 +35,8 @@ def register_tasks(app: Celery, settings: PipelineSettings, *, publisher: Any = 
                 holder["ctx"] = Context.from_settings(settings, publisher=publisher)
             return holder["ctx"]
 
-    app.pipeline_context = context  # type: ignore[attr-defined]  (the CLI and tests use it)
+    # the CLI and the tests use it
+    app.pipeline_context = context  # type: ignore[attr-defined]
     options: dict[str, Any] = {
         # Not "shared" (Celery's default): a shared task is also registered on every app made
         # later in the process, and the first registration wins, so a second app's tasks

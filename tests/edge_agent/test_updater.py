@@ -219,3 +219,10 @@ def test_a_good_release_is_fetched_over_zenoh(net, tmp_path) -> None:
     finally:
         u.close()
         pub.close()
+
+
+def test_a_state_file_without_a_current_model_drives_the_base_policy(tmp_path) -> None:
+    store = ModelStore(tmp_path, MODEL, BASE_POLICY)
+    (tmp_path / "state.json").write_text('{"current": null, "previous": null, "failed": [3]}')
+    reloaded = ModelStore(tmp_path, MODEL, BASE_POLICY)
+    assert reloaded.state.current == store.base and reloaded.state.failed_counters == (3,)
