@@ -13,7 +13,8 @@ Reliability settings, and why (shared/ANCHORS.md §5):
 
 Redis redelivers an unacked message only after ``visibility_timeout`` (here
 ``DTCCL_VISIBILITY_TIMEOUT_S``, default 4 h), which must exceed the longest task. The
-``filesystem://`` broker (the embedded default) removes a message when a worker takes it:
+``filesystem://`` broker (the embedded default; kombu's transport with atomic message files,
+``services.pipeline.fs_broker``) removes a message when a worker takes it:
 a worker killed mid-task loses it; ``python -m services.pipeline reconcile`` re-sends the
 work such a loss leaves undone (docs/PIPELINE.md).
 """
@@ -26,6 +27,7 @@ from celery import Celery
 from kombu import Queue
 
 from services.pipeline.config import PipelineSettings
+from services.pipeline.fs_broker import TRANSPORT_PATH as FS_TRANSPORT
 
 REPLAY, AUGMENT, TRAIN, GATE = "replay", "augment", "train", "gate"
 QUEUES = (REPLAY, AUGMENT, TRAIN, GATE)
@@ -74,8 +76,11 @@ def create_celery(settings: PipelineSettings | None = None, *, publisher: Any = 
     settings = settings or PipelineSettings()
     app = Celery("dtccl")
     transport = broker_transport_options(settings)
+    url = settings.resolved_broker_url()
     app.conf.update(
-        broker_url=settings.resolved_broker_url(),
+        broker_url=url,
+        # filesystem://: kombu's transport with atomic message files (services.pipeline.fs_broker)
+        broker_transport=FS_TRANSPORT if url.startswith("filesystem://") else None,
         result_backend=settings.resolved_result_backend(),
         broker_transport_options=transport,
         result_backend_transport_options=(
