@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import json
 import shutil
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -25,6 +26,7 @@ from dtccl.planners.learned.dataset import (
     dataset_summary,
     load_dataset,
     sample_frames,
+    write_json_atomic,
 )
 from dtccl.planners.learned.planner import LearnedPlanner
 from services.trainer.pretrain import PretrainConfig, lr_factor, pretrain
@@ -73,11 +75,26 @@ def test_targets_match_the_expert_log_seen_from_the_bus(tiny_dataset):
 
 
 def test_rebuild_resumes_without_regenerating(tiny_dataset):
+    # A complete build is only read, its manifest included: the experiment's variant workers
+    # open one at the same time (two processes rewriting the manifest once collided).
     out, manifest = tiny_dataset
-    stamps = {p.name: p.stat().st_mtime_ns for p in out.glob("shard-*.npz")}
+    stamps = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
     again = build_dataset(out, TINY)
     assert again["shards"] == manifest["shards"]
-    assert stamps == {p.name: p.stat().st_mtime_ns for p in out.glob("shard-*.npz")}
+    assert stamps == {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+
+
+def test_writers_of_one_json_file_do_not_collide(tmp_path):
+    path = tmp_path / "dataset.json"
+
+    def write(writer: int) -> None:
+        for j in range(200):
+            write_json_atomic(path, {"writer": writer, "j": j})
+
+    with ThreadPoolExecutor(4) as pool:
+        list(pool.map(write, range(4)))  # re-raises a writer's error
+    assert json.loads(path.read_text())["j"] == 199
+    assert [p.name for p in tmp_path.iterdir()] == ["dataset.json"]  # no temp files left
 
 
 def test_rebuild_with_another_config_is_refused(tiny_dataset, tmp_path):

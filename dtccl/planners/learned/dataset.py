@@ -21,7 +21,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
 import zipfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -31,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from dtccl import TRAJECTORY_STEPS
+from dtccl.atomic import atomic_file
 from dtccl.planners.learned import batch_keys as K
 from dtccl.planners.learned.config import ConfigError, FeatureConfig, ModelConfig
 from dtccl.world.route_types import NOMINAL, SCENARIO_KINDS
@@ -151,19 +151,15 @@ def _sha256(path: Path) -> str:
 
 
 def _write_shard(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
+    with atomic_file(path) as f:
         np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def write_json_atomic(path: Path, doc: dict) -> None:
-    """Write ``doc`` as indented JSON via a temp file and rename: never a half-written file."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=2) + "\n")
-    os.replace(tmp, path)
+    """Write ``doc`` as indented JSON via a temp file and rename: never a half-written file.
+    The temp file's name is unique, so processes writing the same file do not collide."""
+    with atomic_file(path, "w", encoding="utf-8") as f:
+        f.write(json.dumps(doc, indent=2) + "\n")
 
 
 def _manifest_header(
@@ -273,7 +269,10 @@ def run_shards(
     if bar is not None:
         bar.close()
     doc = {**header, "shards": _sorted(shards)}
-    write_json_atomic(manifest_path, doc)
+    if jobs or not manifest_path.exists():
+        # A complete build is only read: several processes may open it at once (the
+        # experiment's variant workers do).
+        write_json_atomic(manifest_path, doc)
     return doc
 
 
