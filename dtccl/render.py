@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from dtccl.atomic import atomic_file
 from dtccl.geometry import FloatArray, box_corners, polyline_lengths
 from dtccl.vehicle import BUS, VehicleParams, footprint_corners
 from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_UNKNOWN, LIGHT_YELLOW, RoadMap
@@ -176,14 +177,10 @@ def render_gif(
     out = Path(out_gif)
     out.parent.mkdir(parents=True, exist_ok=True)
     duration = max(round(1000 * every * scenario.dt), 20)  # ms per frame: real time
-    tmp = out.with_name(f".{out.name}.tmp")
-    try:
+    with atomic_file(out) as f:
         images[0].save(
-            tmp, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0
+            f, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0
         )
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
     return out
 
 
@@ -561,15 +558,11 @@ def _figure(width_px: int, height_px: int, dpi: int = 100):
 
 
 def _save_png(fig, canvas, out_png: str | os.PathLike[str]) -> Path:
-    """Write the figure atomically (temp file + ``os.replace``)."""
+    """Write the figure atomically (``dtccl.atomic``)."""
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    try:
-        canvas.print_png(str(tmp))
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_file(out) as f:
+        canvas.print_png(f)
     return out
 
 

@@ -22,6 +22,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from dtccl.atomic import atomic_file
 from dtccl.protocol.keys import alive_key, status_key
 from dtccl.protocol.link import Link
 from dtccl.protocol.manifest import load_trusted_keys
@@ -43,9 +44,8 @@ def next_boot(spool_dir: Path) -> int:
     path = spool_dir / ".boot"
     boot = int(path.read_text()) + 1 if path.is_file() else 0
     spool_dir.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(str(boot))
-    tmp.replace(path)
+    with atomic_file(path, "w", encoding="utf-8") as f:
+        f.write(str(boot))
     return boot
 
 

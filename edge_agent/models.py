@@ -9,14 +9,13 @@ policy (version ``"0"``, release counter 0).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import shutil
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from dtccl.atomic import atomic_file
 from dtccl.protocol.artifact import unpack_artifact
 from dtccl.protocol.manifest import Manifest
 from dtccl.protocol.release import Installed
@@ -69,17 +68,8 @@ class ModelStore:
             "previous": None if state.previous is None else asdict(state.previous),
             "failed": list(state.failed_counters),
         }
-        fd, tmp = tempfile.mkstemp(prefix=".state.", suffix=".tmp", dir=self.root)
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(doc, f, indent=1)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self._state_path)
-        except BaseException:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-            raise
+        with atomic_file(self._state_path, "w", permissions=None) as f:  # 0600, private
+            json.dump(doc, f, indent=1)
         self.state = state
 
     def unpack(self, manifest: Manifest, artifact: bytes) -> Path:

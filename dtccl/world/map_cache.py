@@ -18,10 +18,11 @@ import os
 import pickle
 import re
 import sys
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import TypeVar
+
+from dtccl.atomic import atomic_file
 
 CACHE_ENV = "DTCCL_CACHE_DIR"
 T = TypeVar("T")
@@ -79,19 +80,10 @@ def load_entry(path: Path, expected_type: type[T]) -> T | None:
 
 
 def store_entry(path: Path, obj: object) -> None:
-    """Pickle ``obj`` to ``path`` atomically (temp file in the same folder + ``os.replace``)."""
+    """Pickle ``obj`` to ``path`` atomically (``dtccl.atomic``; a 0600 file, as before)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path, permissions=None) as f:
+        pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 def cached(kind: str, name: str, key: str, build: Callable[[], T], expected_type: type[T]) -> T:

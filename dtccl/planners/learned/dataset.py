@@ -269,7 +269,7 @@ def run_shards(
     if bar is not None:
         bar.close()
     doc = {**header, "shards": _sorted(shards)}
-    if jobs or not manifest_path.exists():
+    if not manifest_path.exists():  # no shard to build; otherwise ``done`` wrote it last
         # A complete build is only read: several processes may open it at once (the
         # experiment's variant workers do).
         write_json_atomic(manifest_path, doc)

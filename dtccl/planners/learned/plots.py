@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
+
+from dtccl.atomic import atomic_file
 
 
 def _figure():
@@ -17,9 +18,8 @@ def _figure():
 
 def _save(fig, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
+    with atomic_file(path) as f:
+        fig.savefig(f, format="png", dpi=110)
 
 
 def plot_training_curves(history: list[dict], path: str | Path) -> Path:
