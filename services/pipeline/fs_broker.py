@@ -9,14 +9,27 @@ a whole message or none; kombu's reader skips the temp files (their names do not
 ``.<queue>.msg``).
 
 A payload that still fails to decode (a file dropped in by another writer) is logged and
-skipped instead of ending the worker's consumer loop.
+skipped instead of ending the worker's consumer loop. A worker takes a message by renaming it
+into the broker's ``processed`` folder (one winner), not by kombu's move to the system temp
+folder (a copy and a delete when that lies on another filesystem).
+
+The exchange tables (``control/<exchange>.exchange``: which queues an exchange routes to, read
+on every publish) had the same flaw: kombu creates the file empty, and only then locks it and
+writes. A second worker binding its queues at the same moment opened the empty file, read it
+and died on the JSON error (seen in CI: the gate worker exited at start-up beside the replay
+worker). Here a change to a table is a read-modify-write under an exclusive lock on a separate
+``<exchange>.exchange.lock`` file, and the new table is renamed into place, so a reader (which
+takes no lock) always sees a whole table.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import logging
 import os
 import uuid
+from collections.abc import Iterator
 from json import JSONDecodeError
 from queue import Empty
 from time import monotonic
@@ -24,8 +37,8 @@ from typing import Any
 
 from kombu.exceptions import ChannelError
 from kombu.transport import filesystem
-from kombu.utils.encoding import str_to_bytes
-from kombu.utils.json import dumps
+from kombu.utils.encoding import bytes_to_str, str_to_bytes
+from kombu.utils.json import dumps, loads
 
 from dtccl.atomic import atomic_file
 
@@ -48,11 +61,97 @@ class Channel(filesystem.Channel):
             raise ChannelError(f"Cannot add file {name!r} to directory") from exc
 
     def _get(self, queue: str, timeout: float | None = None) -> Any:
+        """Take the oldest message of ``queue``. kombu moves the file to the system temp
+        folder, which on another filesystem is a copy and a delete: not one step, and a
+        second worker with its own temp folder could take the same message. A rename into
+        the broker's own ``processed`` folder has exactly one winner."""
+        wanted = f"{queue}.msg"
+        # A missing processed folder would read as "another worker took it" below.
+        os.makedirs(self.processed_folder, exist_ok=True)
+        for name in sorted(os.listdir(self.data_folder_in)):
+            if name.partition(".")[2] != wanted:
+                continue
+            taken = os.path.join(self.processed_folder, name)
+            try:
+                os.rename(os.path.join(self.data_folder_in, name), taken)
+            except FileNotFoundError:
+                continue  # another worker took it first
+            except OSError as exc:
+                raise ChannelError(f"Cannot take {name!r} from the queue folder") from exc
+            try:
+                with open(taken, "rb") as f:
+                    payload = f.read()
+                os.remove(taken)
+            except OSError as exc:
+                raise ChannelError(f"Cannot read {taken!r}") from exc
+            try:
+                return loads(bytes_to_str(payload))
+            except (JSONDecodeError, UnicodeDecodeError) as exc:
+                log.error("dropped an undecodable message on queue %r: %s", queue, exc)
+                continue
+        raise Empty()
+
+    # -- exchange tables ------------------------------------------------------------------
+    @contextlib.contextmanager
+    def _table_lock(self, exchange: str) -> Iterator[None]:
+        """Hold the exchange's writer lock; the lock lives in its own file because the table
+        file itself is replaced on every change."""
+        table = self._exchange_file(exchange)
+        self.control_folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(f"{table}.lock", os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            return super()._get(queue)
-        except (JSONDecodeError, UnicodeDecodeError) as exc:
-            log.error("dropped an undecodable message on queue %r: %s", queue, exc)
-            raise Empty() from exc
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            os.close(fd)  # closing releases the lock
+
+    def _read_table(self, exchange: str) -> list[filesystem.exchange_queue_t]:
+        file = self._exchange_file(exchange)
+        try:
+            raw = file.read_bytes()
+        except FileNotFoundError:
+            return []
+        except OSError as exc:
+            raise ChannelError(f"Cannot open {file}") from exc
+        try:
+            return [filesystem.exchange_queue_t(*q) for q in loads(bytes_to_str(raw))]
+        except (JSONDecodeError, UnicodeDecodeError, TypeError) as exc:
+            # Only a foreign writer (kombu's stock transport on the same folder) leaves this;
+            # the queues bound through it are lost, and the workers' next bind restores them.
+            log.error("exchange table %s is unreadable (%s); treating it as empty", file, exc)
+            return []
+
+    def _write_table(self, exchange: str, queues: list[filesystem.exchange_queue_t]) -> None:
+        file = self._exchange_file(exchange)
+        try:
+            with atomic_file(file) as f:
+                f.write(str_to_bytes(dumps(queues)))
+        except OSError as exc:
+            raise ChannelError(f"Cannot write {file}") from exc
+
+    def get_table(self, exchange: str) -> list[filesystem.exchange_queue_t]:
+        return self._read_table(exchange)
+
+    def _queue_bind(self, exchange: str, routing_key: str, pattern: str, queue: str) -> None:
+        entry = filesystem.exchange_queue_t(routing_key or "", pattern or "", queue or "")
+        with self._table_lock(exchange):
+            queues = self._read_table(exchange)
+            if entry not in queues:
+                self._write_table(exchange, [entry, *queues])
+
+    def _delete(  # type: ignore[override]
+        self, queue: str, exchange: str, routing_key: str, pattern: str, *args: Any, **kwargs: Any
+    ) -> None:
+        # The grandparent drops the queue's own state; kombu's parent would then edit the
+        # table in place.
+        super(filesystem.Channel, self)._delete(
+            queue, exchange, routing_key, pattern, *args, **kwargs
+        )
+        entry = filesystem.exchange_queue_t(routing_key or "", pattern or "", queue or "")
+        with self._table_lock(exchange):
+            queues = self._read_table(exchange)
+            if entry in queues:
+                self._write_table(exchange, [q for q in queues if q != entry])
 
 
 class Transport(filesystem.Transport):
