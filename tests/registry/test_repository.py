@@ -57,6 +57,38 @@ def test_clip_dedupe(registry):
     assert registry.find_clip_by_sha256("e" * 64) is None
 
 
+def test_a_resend_committed_between_the_two_lookups_is_the_same_clip(registry, db_url):
+    """Two ingest replicas take the same clip: the other commits it after this one's lookup
+    by sha256 found nothing and before its lookup by id. Not a conflict: the same bytes.
+    (Seen in CI on PostgreSQL, whose READ COMMITTED gives each statement a fresh snapshot.
+    SQLite's writers take the database lock first, so the window does not exist there.)"""
+    if not db_url.startswith("postgresql"):
+        pytest.skip("SQLite serialises writers: the interleaving cannot happen")
+    from sqlalchemy import event
+
+    from services.registry import Registry
+
+    registry.register_bus("bus-07")
+    other = Registry(db_url)
+    fired: list[str] = []
+
+    def commit_the_other_copy(conn, cursor, statement, *args):
+        if not fired and "sha256" in statement and statement.lstrip().upper().startswith("SELECT"):
+            fired.append(statement)
+            other.add_clip(new_clip(1))  # its own connection and transaction, committed
+
+    event.listen(registry.engine, "after_cursor_execute", commit_the_other_copy)
+    try:
+        result = registry.add_clip(new_clip(1))
+    finally:
+        event.remove(registry.engine, "after_cursor_execute", commit_the_other_copy)
+        other.dispose()
+    assert fired, "the lookup by sha256 never ran"
+    assert not result.created
+    assert result.clip.sha256 == new_clip(1).sha256
+    assert registry.list_clips().total == 1
+
+
 def test_verdicts_and_clip_queries(registry):
     registry.register_bus("bus-07")
     registry.register_bus("bus-08")
