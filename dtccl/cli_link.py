@@ -167,6 +167,7 @@ def bench_link_doc(args: argparse.Namespace) -> dict[str, Any]:
             workers=args.receiver_workers,
             repeats=args.repeats,
             seed=args.seed,
+            spool_dir=args.spool_dir,
         )
     except ValueError as exc:
         raise _user_error(str(exc)) from None
@@ -218,6 +219,7 @@ def add_link_parsers(sub: argparse._SubParsersAction) -> None:
             ("--max-in-flight", {"type": int, "default": 16, "help": "link: unacked per bus"}),
             ("--receiver-workers", {"type": int, "default": 2, "help": "link: hash threads"}),
             ("--repeats", {"type": int, "default": 3, "help": "link: runs; median shown"}),
+            ("--spool-dir", {"default": None, "help": "link: the buses' spools (default: temp)"}),
         ):
             if flag not in taken:
                 b.add_argument(flag, **kw)

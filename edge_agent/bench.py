@@ -124,11 +124,12 @@ def _protocol(
     payload: bytes,
     max_in_flight: int,
     workers: int,
+    spool_dir: str | None = None,
 ) -> dict[str, Any]:
     digest = hashlib.sha256(payload).hexdigest()
     total = buses * per_bus
     with (
-        tempfile.TemporaryDirectory(prefix="dtccl-bench-") as tmp,
+        tempfile.TemporaryDirectory(prefix="dtccl-bench-", dir=spool_dir) as tmp,
         ZenohLink.connect([router.endpoint]) as cloud,
     ):
         store = MemoryClipStore(keep_bytes=False)
@@ -206,7 +207,10 @@ def bench_link(
     workers: int = 2,
     repeats: int = 3,
     seed: int = 0,
+    spool_dir: str | None = None,
 ) -> dict[str, Any]:
+    """``spool_dir``: the folder the buses' spools go under (default: the system temp
+    folder), to see what the bus's disk costs (docs/BENCHMARKS.md, "Link")."""
     if buses < 1 or per_bus < 1:
         raise ValueError(f"--buses and --per-bus must be >= 1, got {buses} and {per_bus}")
     if clip_file:
@@ -217,12 +221,16 @@ def bench_link(
         payload = random.Random(seed).randbytes(payload_bytes)
     if repeats < 1:
         raise ValueError(f"--repeats must be >= 1, got {repeats}")
+    if spool_dir is not None and not Path(spool_dir).is_dir():
+        raise ValueError(f"--spool-dir {spool_dir!r} is not a folder")
     raws, hashed, protos = [], [], []
     with InProcessRouter() as router:
         for _ in range(repeats):  # interleaved, so that a busy moment hits all three
             raws.append(_raw(router, buses, per_bus, payload))
             hashed.append(_raw(router, buses, per_bus, payload, hash_workers=max(workers, 1)))
-            protos.append(_protocol(router, buses, per_bus, payload, max_in_flight, workers))
+            protos.append(
+                _protocol(router, buses, per_bus, payload, max_in_flight, workers, spool_dir)
+            )
     raw, raw_hashed, proto = _median(raws), _median(hashed), _median(protos)
 
     def over_protocol(base: dict[str, Any]) -> float | None:
@@ -238,6 +246,7 @@ def bench_link(
         "max_in_flight": max_in_flight,
         "receiver_workers": workers,
         "repeats": repeats,
+        "spool_dir": str(Path(spool_dir or tempfile.gettempdir()).resolve()),
         "raw_zenoh": raw,
         "raw_zenoh_sha256": raw_hashed,
         "protocol": proto,

@@ -114,7 +114,9 @@ class ClipReceiver:
     pool of N threads, because Zenoh delivers one subscriber's samples from one link in
     sequence and hashing a 650 kB clip (~0.9 ms here) would then cap the receiver at ~1000
     clips/s whatever the cores. At most ``4 * N`` clips wait for a worker; beyond that the
-    callback blocks, which pushes back on the senders (their puts use ``BLOCK``).
+    callback blocks, which pushes back on the senders (their puts use ``BLOCK``). With 0 the
+    ack's BLOCK put runs inside the Zenoh callback, which under sustained load with large
+    send windows stalls the link (docs/PROTOCOL.md): 0 is for tests.
     """
 
     def __init__(

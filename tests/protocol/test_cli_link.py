@@ -55,6 +55,7 @@ def test_generate_sign_and_verify(tmp_path, capsys) -> None:
         (("release", "sign", str(BASE_POLICY), "--version", "v1", "--key", "KEY"), "version"),
         (("release", "verify", "/nonexistent.json", "--trusted", "x"), "no such file"),
         (("bench", "link", "--buses", "0"), "--buses"),
+        (("bench", "link", "--spool-dir", "/nonexistent"), "--spool-dir"),
     ],
 )
 def test_user_errors_are_one_line(tmp_path, capsys, argv, message: str) -> None:
@@ -68,10 +69,10 @@ def test_user_errors_are_one_line(tmp_path, capsys, argv, message: str) -> None:
 
 
 @pytest.mark.timeout(120)
-def test_bench_link_reports_every_run(capsys) -> None:
+def test_bench_link_reports_every_run(capsys, tmp_path) -> None:
     code, doc, _ = _run(
         capsys, "bench", "link", "--buses", "2", "--per-bus", "5", "--payload-kb", "50",
-        "--repeats", "1", "--json",
+        "--repeats", "1", "--spool-dir", str(tmp_path), "--json",
     )  # fmt: skip
     assert code == 0
     for run in ("raw_zenoh", "raw_zenoh_sha256", "protocol"):
@@ -79,3 +80,23 @@ def test_bench_link_reports_every_run(capsys) -> None:
     assert doc["raw_zenoh_sha256"]["received"] == 10
     assert doc["protocol"]["acked"] == doc["protocol"]["stored"] == 10
     assert doc["protocol"]["clips_per_s"] > 0 and doc["payload_bytes"] == 50_000
+    assert doc["spool_dir"] == str(tmp_path.resolve())
+    assert list(tmp_path.iterdir()) == []  # the spools are gone with the run
+
+
+@pytest.mark.timeout(180)
+def test_the_link_gap_experiment_runs_every_variant_to_completion() -> None:
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "bench" / "link_gap.py"
+    out = subprocess.run(
+        [sys.executable, str(script), "--buses", "1", "--per-bus", "3", "--rounds", "1"],
+        capture_output=True, text=True, timeout=170, check=True,
+    )  # fmt: skip
+    doc = json.loads(out.stdout)
+    assert {"raw", "protocol", "no_hash", "window_64", "in_callback"} <= set(doc["complete"])
+    assert all(runs == [True] for runs in doc["complete"].values()), doc["complete"]
+    assert set(doc["raw_over_variant"]) == set(doc["complete"]) - {"raw"}
