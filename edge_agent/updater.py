@@ -50,6 +50,9 @@ from edge_agent.models import ModelStore
 log = logging.getLogger(__name__)
 
 LATEST_PERIOD_S = 60.0
+# A "latest" query nobody answered (the gate not up yet, or its queryable not yet known to the
+# router) is asked again after 2 s, doubling up to LATEST_PERIOD_S.
+LATEST_RETRY_S = 2.0
 
 # Loads a checkpoint directory as a planner and smoke-checks it; raises if it is unusable.
 PolicyLoader = Callable[[Path], Any]
@@ -73,6 +76,7 @@ class Updater:
         max_bytes: int,
         fetch_timeout_s: float = 30.0,
         now: Callable[[], datetime] = utc_now,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.link, self.store, self.bus_id = link, store, bus_id
         self.vehicle_class, self.trusted_keys = vehicle_class, dict(trusted_keys)
@@ -83,7 +87,9 @@ class Updater:
         self._queue: list[ModelAnnouncement] = []
         self._refused: set[tuple[str, int]] = set()  # (signature, counter) already judged
         self._lock = threading.Lock()
-        self._next_latest = 0.0  # monotonic time of the next "latest" query
+        self.clock = clock
+        self._next_latest = 0.0  # clock time of the next "latest" query
+        self._latest_retry_s = LATEST_RETRY_S
         self._handle = link.subscribe(announce_key(vehicle_class), self.on_announcement)
 
     def close(self) -> None:
@@ -102,11 +108,18 @@ class Updater:
     def process(self) -> None:
         """Handle queued announcements. Every ``LATEST_PERIOD_S`` (and first thing once
         connected) ask for the latest release too: an announcement put while this bus was off
-        or its router down is never delivered again."""
-        now = time.monotonic()
+        or its router down is never delivered again. An unanswered ask is repeated sooner
+        (``LATEST_RETRY_S``, doubling): a bus that starts beside a gate that is starting too
+        would otherwise wait a minute for a release it could have had."""
+        now = self.clock()
         if now >= self._next_latest and self.link.connected:
-            self._next_latest = now + LATEST_PERIOD_S
-            for s in self.link.query(latest_key(self.vehicle_class), timeout_s=2.0):
+            replies = self.link.query(latest_key(self.vehicle_class), timeout_s=2.0)
+            if replies:
+                self._next_latest, self._latest_retry_s = now + LATEST_PERIOD_S, LATEST_RETRY_S
+            else:
+                self._next_latest = now + self._latest_retry_s
+                self._latest_retry_s = min(2 * self._latest_retry_s, LATEST_PERIOD_S)
+            for s in replies:
                 self.on_announcement(s)
         with self._lock:
             queue, self._queue = self._queue, []

@@ -16,7 +16,7 @@ from link_testing import (
     wait_for,
 )
 
-from dtccl.protocol.keys import ALL_UPDATES, announce_key
+from dtccl.protocol.keys import ALL_UPDATES, announce_key, latest_key
 from dtccl.protocol.link import MemoryHub, ZenohLink
 from dtccl.protocol.messages import UpdateReport, decode
 from dtccl.protocol.publisher import ModelPublisher
@@ -115,6 +115,33 @@ def test_missing_artifact_and_malformed_announcements(tmp_path) -> None:
     pub.publish(signed, data)  # there now: the next announcement gets it
     u.process()
     assert u.staged is not None
+
+
+def test_an_unanswered_latest_query_is_asked_again_soon_then_once_a_minute(tmp_path) -> None:
+    """A bus that starts while its gate starts too (nobody answers "latest" yet) asks again
+    after 2 s, 4 s, 8 s ... and, once answered, every 60 s. Seen in CI as a flaky test: the
+    restarted gate's queryable had not reached the router when the bus first asked."""
+    hub = MemoryHub()
+    asked: list[float] = []
+    t = [0.0]
+    hub.link().serve(latest_key(VEHICLE_CLASS), lambda _k: asked.append(t[0]))  # no reply
+    u = _updater(hub.link(), tmp_path, clock=lambda: t[0])
+    for now in (0.0, 1.0, 2.0, 5.0, 6.0):
+        t[0] = now
+        u.process()
+    assert asked == [0.0, 2.0, 6.0]
+    pub = ModelPublisher(hub.link(), VEHICLE_CLASS)
+    pub.publish(*make_release("1.1", 11), announce=False)  # served, never announced here
+    t[0] = 13.9
+    u.process()
+    assert u.staged is None
+    t[0] = 14.0
+    u.process()
+    assert u.staged is not None and u.staged.manifest.version == "1.1"
+    for now in (14.0 + 59.9, 14.0 + 60.0):
+        t[0] = now
+        u.process()
+    assert asked == [0.0, 2.0, 6.0, 14.0, 74.0]
 
 
 # --- the attacks, over real Zenoh --------------------------------------------------------------
