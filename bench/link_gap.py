@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import json
 import os
 import random
@@ -69,8 +70,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-
-    import hashlib
 
     payload = random.Random(args.seed).randbytes(DEFAULT_PAYLOAD)
     digest = hashlib.sha256(payload).hexdigest()

@@ -29,7 +29,8 @@ import fcntl
 import logging
 import os
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from functools import cached_property
 from json import JSONDecodeError
 from queue import Empty
 from time import monotonic
@@ -43,6 +44,8 @@ from kombu.utils.json import dumps, loads
 from dtccl.atomic import atomic_file
 
 log = logging.getLogger(__name__)
+
+Table = list[filesystem.exchange_queue_t]
 
 # What Celery's ``broker_transport`` names for a ``filesystem://`` broker URL.
 TRANSPORT_PATH = "services.pipeline.fs_broker:Transport"
@@ -66,12 +69,10 @@ class Channel(filesystem.Channel):
         second worker with its own temp folder could take the same message. A rename into
         the broker's own ``processed`` folder has exactly one winner."""
         wanted = f"{queue}.msg"
-        # A missing processed folder would read as "another worker took it" below.
-        os.makedirs(self.processed_folder, exist_ok=True)
         for name in sorted(os.listdir(self.data_folder_in)):
             if name.partition(".")[2] != wanted:
                 continue
-            taken = os.path.join(self.processed_folder, name)
+            taken = os.path.join(self._taken_folder, name)
             try:
                 os.rename(os.path.join(self.data_folder_in, name), taken)
             except FileNotFoundError:
@@ -91,6 +92,13 @@ class Channel(filesystem.Channel):
                 continue
         raise Empty()
 
+    @cached_property
+    def _taken_folder(self) -> str:
+        """The processed folder, made once: were it missing, every rename in ``_get`` would
+        fail as if another worker had taken the message."""
+        os.makedirs(self.processed_folder, exist_ok=True)
+        return self.processed_folder
+
     # -- exchange tables ------------------------------------------------------------------
     @contextlib.contextmanager
     def _table_lock(self, exchange: str) -> Iterator[None]:
@@ -105,7 +113,8 @@ class Channel(filesystem.Channel):
         finally:
             os.close(fd)  # closing releases the lock
 
-    def _read_table(self, exchange: str) -> list[filesystem.exchange_queue_t]:
+    def get_table(self, exchange: str) -> Table:
+        """The table as last renamed into place (no lock: it is never half-written)."""
         file = self._exchange_file(exchange)
         try:
             raw = file.read_bytes()
@@ -121,23 +130,27 @@ class Channel(filesystem.Channel):
             log.error("exchange table %s is unreadable (%s); treating it as empty", file, exc)
             return []
 
-    def _write_table(self, exchange: str, queues: list[filesystem.exchange_queue_t]) -> None:
-        file = self._exchange_file(exchange)
-        try:
-            with atomic_file(file) as f:
-                f.write(str_to_bytes(dumps(queues)))
-        except OSError as exc:
-            raise ChannelError(f"Cannot write {file}") from exc
+    def _edit_table(self, exchange: str, edit: Callable[[Table], Table]) -> None:
+        """Replace the table with ``edit(table)`` under the writer lock (unless unchanged)."""
+        with self._table_lock(exchange):
+            queues = self.get_table(exchange)
+            edited = edit(queues)
+            if edited == queues:
+                return
+            file = self._exchange_file(exchange)
+            try:
+                with atomic_file(file) as f:
+                    f.write(str_to_bytes(dumps(edited)))
+            except OSError as exc:
+                raise ChannelError(f"Cannot write {file}") from exc
 
-    def get_table(self, exchange: str) -> list[filesystem.exchange_queue_t]:
-        return self._read_table(exchange)
+    @staticmethod
+    def _entry(routing_key: str, pattern: str, queue: str) -> filesystem.exchange_queue_t:
+        return filesystem.exchange_queue_t(routing_key or "", pattern or "", queue or "")
 
     def _queue_bind(self, exchange: str, routing_key: str, pattern: str, queue: str) -> None:
-        entry = filesystem.exchange_queue_t(routing_key or "", pattern or "", queue or "")
-        with self._table_lock(exchange):
-            queues = self._read_table(exchange)
-            if entry not in queues:
-                self._write_table(exchange, [entry, *queues])
+        entry = self._entry(routing_key, pattern, queue)
+        self._edit_table(exchange, lambda qs: qs if entry in qs else [entry, *qs])
 
     def _delete(  # type: ignore[override]
         self, queue: str, exchange: str, routing_key: str, pattern: str, *args: Any, **kwargs: Any
@@ -147,11 +160,8 @@ class Channel(filesystem.Channel):
         super(filesystem.Channel, self)._delete(
             queue, exchange, routing_key, pattern, *args, **kwargs
         )
-        entry = filesystem.exchange_queue_t(routing_key or "", pattern or "", queue or "")
-        with self._table_lock(exchange):
-            queues = self._read_table(exchange)
-            if entry in queues:
-                self._write_table(exchange, [q for q in queues if q != entry])
+        entry = self._entry(routing_key, pattern, queue)
+        self._edit_table(exchange, lambda qs: [q for q in qs if q != entry])
 
 
 class Transport(filesystem.Transport):

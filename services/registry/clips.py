@@ -80,11 +80,11 @@ class ClipOps(RegistryBase):
         if same_bytes is not None:
             return same_bytes
         same_id = s.get(Clip, new.id)
-        if same_id is not None and same_id.sha256 == new.sha256:
-            # The same bytes after all: a concurrent writer committed them between the two
-            # reads (PostgreSQL's READ COMMITTED gives each statement a fresh snapshot).
-            return same_id
         if same_id is not None:
+            if same_id.sha256 == new.sha256:
+                # The same bytes after all: a concurrent writer committed them between the two
+                # reads (PostgreSQL's READ COMMITTED gives each statement a fresh snapshot).
+                return same_id
             raise ConflictError(
                 f"clip id {new.id!r} is stored already with other content (sha256 "
                 f"{same_id.sha256[:12]}..., this one {new.sha256[:12]}...)"
