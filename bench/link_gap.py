@@ -93,12 +93,14 @@ def main(argv: list[str] | None = None) -> int:
     variants["no_hash"] = no_hash
 
     runs: dict[str, list[float]] = {k: [] for k in variants}
+    cpu: dict[str, list[float]] = {k: [] for k in variants}
     complete: dict[str, list[bool]] = {k: [] for k in variants}
     with InProcessRouter() as router:
         for i in range(args.rounds):
             for name, run in variants.items():
                 result = run(router)
                 runs[name].append(result["clips_per_s"])
+                cpu[name].append(result["cpu_ms_per_clip"])
                 complete[name].append(bool(result["complete"]))
                 print(f"round {i + 1}: {name:22s} {result['clips_per_s']:8.1f} clips/s",
                       file=sys.stderr)  # fmt: skip
@@ -111,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         "clips_per_s": runs,
         "complete": complete,
         "median_clips_per_s": medians,
+        "cpu_ms_per_clip": cpu,
+        "median_cpu_ms_per_clip": {k: statistics.median(v) for k, v in cpu.items()},
         "raw_over_variant": {
             k: round(medians["raw"] / v, 2) for k, v in medians.items() if k != "raw" and v
         },

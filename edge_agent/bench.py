@@ -49,11 +49,17 @@ def _wait(pred, timeout_s: float) -> bool:
     return pred()
 
 
-def _figures(n: int, size: int, seconds: float) -> dict[str, float]:
+def _figures(n: int, size: int, seconds: float, cpu_s: float) -> dict[str, float | None]:
+    """Rates over the timed phase, and the CPU the whole process (buses, router and cloud:
+    all in-process) spent in it: ``cores_busy`` near the machine's core count means the run
+    was bound by CPU, not by waiting."""
     return {
         "seconds": round(seconds, 4),
         "clips_per_s": round(n / seconds, 1),
         "mb_per_s": round(n * size / seconds / 1e6, 1),
+        "cpu_s": round(cpu_s, 4),
+        "cpu_ms_per_clip": round(1e3 * cpu_s / n, 3) if n else None,
+        "cores_busy": round(cpu_s / seconds, 2),
     }
 
 
@@ -101,20 +107,24 @@ def _raw(
                 for j in range(per_bus):
                     links[i].put(f"bench/raw/b{i}/{j}", payload, block=True)
 
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             threads = [threading.Thread(target=send, args=(i,)) for i in range(buses)]
             for t in threads:
                 t.start()
             for t in threads:
                 t.join()
             complete = _wait(lambda: got[0] >= total, 60.0)
-            seconds = time.perf_counter() - t0
+            seconds, cpu_s = time.perf_counter() - t0, time.process_time() - c0
         finally:
             for link in links:
                 link.close()
             if pool is not None:
                 pool.shutdown(wait=True)
-    return {**_figures(got[0], len(payload), seconds), "received": got[0], "complete": complete}
+    return {
+        **_figures(got[0], len(payload), seconds, cpu_s),
+        "received": got[0],
+        "complete": complete,
+    }
 
 
 def _protocol(
@@ -161,14 +171,14 @@ def _protocol(
                     if not f.pump():
                         f.wake.wait(0.05)  # until an ack frees a slot
 
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             threads = [threading.Thread(target=run, args=(f,)) for f in forwarders]
             for t in threads:
                 t.start()
             for t in threads:
                 t.join(timeout=120)
             _wait(lambda: sum(f.counters["acked"] for f in forwarders) >= total, 10.0)
-            seconds = time.perf_counter() - t0
+            seconds, cpu_s = time.perf_counter() - t0, time.process_time() - c0
             acked = sum(f.counters["acked"] for f in forwarders)
             resent = sum(f.counters["resent"] for f in forwarders)
         finally:
@@ -178,7 +188,7 @@ def _protocol(
             for f in forwarders:
                 f.spool.close()
     return {
-        **_figures(acked, len(payload), seconds),
+        **_figures(acked, len(payload), seconds, cpu_s),
         "acked": acked,
         "stored": receiver.counters["stored"],
         "resent": resent,
@@ -252,6 +262,18 @@ def bench_link(
         "protocol": proto,
         "raw_over_protocol": ratio,
         "raw_sha256_over_protocol": over_protocol(raw_hashed),
+        # The median runs' CPU per clip. clips/s = cores busy / CPU per clip, so raw / protocol
+        # = (protocol's CPU per clip / raw's) x (raw's cores busy / protocol's): on a machine
+        # whose cores both runs keep busy, the CPU ratio is the rate ratio (docs/BENCHMARKS.md,
+        # "Link", "CPU per clip").
+        "cpu_ms_per_clip": {
+            name: run["cpu_ms_per_clip"]
+            for name, run in (
+                ("raw_zenoh", raw),
+                ("raw_zenoh_sha256", raw_hashed),
+                ("protocol", proto),
+            )
+        },
         "goal": {"clips_per_s": 200, "within_x_of_raw": 2.0},
         "goal_met": bool(
             proto["complete"] and proto["clips_per_s"] >= 200 and (ratio or 99) <= 2.0

@@ -70,7 +70,8 @@ class Spool:
         self.root.mkdir(parents=True, exist_ok=True)
         self.dropped = 0
         self._lock = threading.RLock()
-        self._entries: dict[str, SpoolEntry] = {}
+        self._entries: dict[str, SpoolEntry] = {}  # oldest first
+        self._bytes = 0  # the sum of the entries' lengths
         self._doomed: queue.SimpleQueue[tuple[Path, ...] | None] = queue.SimpleQueue()
         self._reaper: threading.Thread | None = None
         self._recover()
@@ -80,6 +81,7 @@ class Spool:
         for pattern in (".*.tmp", ".*.gone"):
             for p in self.root.glob(pattern):
                 p.unlink(missing_ok=True)
+        found: list[SpoolEntry] = []
         for meta in self.root.glob("*.json"):
             try:
                 entry = SpoolEntry(**json.loads(meta.read_text()))
@@ -90,7 +92,10 @@ class Spool:
                 log.warning("spool: removing unreadable entry %s (%s)", meta.name, exc)
                 meta.unlink(missing_ok=True)
                 continue
-            self._entries[entry.clip_id] = entry
+            found.append(entry)
+        # Kept oldest first (puts append in sequence order), so listing needs no sort.
+        self._entries = {e.clip_id: e for e in sorted(found, key=lambda e: e.seq)}
+        self._bytes = sum(e.length for e in found)
         for data in self.root.glob("*.mcap"):
             if data.stem not in self._entries:  # never committed
                 data.unlink(missing_ok=True)
@@ -101,13 +106,12 @@ class Spool:
 
     @property
     def bytes(self) -> int:
-        with self._lock:
-            return sum(e.length for e in self._entries.values())
+        return self._bytes
 
     def entries(self) -> list[SpoolEntry]:
-        """Oldest first."""
+        """Oldest first (a snapshot)."""
         with self._lock:
-            return sorted(self._entries.values(), key=lambda e: e.seq)
+            return list(self._entries.values())
 
     def get(self, clip_id: str) -> SpoolEntry | None:
         return self._entries.get(clip_id)
@@ -131,7 +135,7 @@ class Spool:
                     raise SpoolFull(
                         f"spool full ({self.bytes} of {self.max_bytes} B): clip {clip_id} refused"
                     )
-                oldest = self.entries()[0]
+                oldest = next(iter(self._entries.values()))
                 self.remove(oldest.clip_id)
                 self.dropped += 1
                 dropped.append(oldest.clip_id)
@@ -141,6 +145,7 @@ class Spool:
             _write_atomic(self.root / f"{clip_id}.mcap", data)
             _write_atomic(self.root / f"{clip_id}.json", json.dumps(asdict(entry)).encode())
             self._entries[clip_id] = entry
+            self._bytes += entry.length
             return dropped
 
     def read(self, clip_id: str) -> builtins.bytes:  # (``bytes`` is a method here)
@@ -150,8 +155,10 @@ class Spool:
         """Delete a clip (acked or dropped); ``False`` if it was not spooled. The files go in
         the background (module docstring); ``close`` waits for them."""
         with self._lock:
-            if self._entries.pop(clip_id, None) is None:
+            entry = self._entries.pop(clip_id, None)
+            if entry is None:
                 return False
+            self._bytes -= entry.length
             gone = self.root / f".{clip_id}.gone"
             with contextlib.suppress(FileNotFoundError):
                 os.replace(self.root / f"{clip_id}.json", gone)

@@ -85,3 +85,32 @@ def test_acks_that_do_not_fit_are_counted_and_ignored(tmp_path) -> None:
     final = ClipAck(bus_id="bus-1", clip_id="bus-1-c0", status="rejected", reason="invalid")
     link.put(ack_key("bus-1", "bus-1-c0"), encode(final))
     assert spool.depth == 0 and f.counters["rejected"] == 1 and f.counters["acked"] == 0
+
+
+def test_unacked_clips_are_resent_oldest_first_before_newer_ones(tmp_path) -> None:
+    hub, clock, receiver, spool, f = _setup(tmp_path, n=6, max_in_flight=2)
+    sent: list[str] = []
+    hub.link().subscribe("dtccl/fleet/bus-1/clips/*", lambda s: sent.append(s.key.rsplit("/")[-1]))
+    hub.online = False
+    assert f.pump() == 2  # c0, c1 into the void
+    clock.t = 1.3  # both due again: they go before c2
+    hub.online = True
+    assert f.pump() == 2 and f.pump() == 2 and f.pump() == 2 and spool.depth == 0
+    assert sent == [f"bus-1-c{i}" for i in range(6)]  # what reached the cloud, in order
+    assert f.counters["resent"] == 2 and receiver.counters["stored"] == 6
+
+
+def test_the_pump_cost_bench_runs() -> None:
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "bench" / "forwarder_pump.py"
+    out = subprocess.run(
+        [sys.executable, str(script), "--sizes", "3", "40", "--pumps", "5"],
+        capture_output=True, text=True, timeout=60, check=True,
+    )  # fmt: skip
+    doc = json.loads(out.stdout)
+    costs = doc["us_per_pump"]
+    assert set(costs) == {"3", "40"} and all(v > 0 for v in costs.values())

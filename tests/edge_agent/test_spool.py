@@ -85,3 +85,19 @@ def test_removal_is_atomic_then_the_files_go_in_the_background(tmp_path) -> None
     (tmp_path / ".c1.gone").write_text("{}")  # a crash between the rename and the unlink
     Spool(tmp_path, 10_000)
     assert not (tmp_path / ".c1.gone").exists()
+
+
+def test_a_restart_keeps_the_order_of_arrival_and_the_byte_count(tmp_path) -> None:
+    s = Spool(tmp_path, 100_000)
+    ids = [f"{chr(ord('z') - i)}-{i:02d}" for i in range(20)]  # names sort the other way
+    for i, clip_id in enumerate(ids):
+        _put(s, clip_id, 100 + i)
+    s.remove(ids[3])
+    s.close()
+    again = Spool(tmp_path, 100_000)
+    kept = [c for c in ids if c != ids[3]]
+    assert [e.clip_id for e in again.entries()] == kept
+    assert again.bytes == sum(100 + i for i, c in enumerate(ids) if c != ids[3])
+    capped = Spool(tmp_path, again.bytes + 50, "drop_oldest")  # a smaller cap after the restart
+    assert _put(capped, "new", 151) == kept[:2]  # 151 needs 101 bytes freed: 100 + 101
+    assert capped.bytes == sum(e.length for e in capped.entries())

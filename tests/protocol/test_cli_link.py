@@ -81,22 +81,42 @@ def test_bench_link_reports_every_run(capsys, tmp_path) -> None:
     assert doc["protocol"]["acked"] == doc["protocol"]["stored"] == 10
     assert doc["protocol"]["clips_per_s"] > 0 and doc["payload_bytes"] == 50_000
     assert doc["spool_dir"] == str(tmp_path.resolve())
+    for run in ("raw_zenoh", "protocol"):  # the CPU the whole process spent in the timed phase
+        figures = doc[run]
+        assert figures["cpu_ms_per_clip"] == pytest.approx(1e3 * figures["cpu_s"] / 10, abs=0.01)
+        assert figures["cpu_s"] > 0 and figures["cores_busy"] > 0
+        assert doc["cpu_ms_per_clip"][run] == figures["cpu_ms_per_clip"]
     assert list(tmp_path.iterdir()) == []  # the spools are gone with the run
 
 
-@pytest.mark.timeout(180)
-def test_the_link_gap_experiment_runs_every_variant_to_completion() -> None:
-    import json
+def _bench_script(name: str) -> dict:
+    """Run ``bench/<name>`` at its smallest size (1 bus, 3 clips, 1 round); its JSON."""
     import subprocess
     import sys
     from pathlib import Path
 
-    script = Path(__file__).resolve().parents[2] / "bench" / "link_gap.py"
+    script = Path(__file__).resolve().parents[2] / "bench" / name
     out = subprocess.run(
         [sys.executable, str(script), "--buses", "1", "--per-bus", "3", "--rounds", "1"],
         capture_output=True, text=True, timeout=170, check=True,
     )  # fmt: skip
-    doc = json.loads(out.stdout)
+    return json.loads(out.stdout)
+
+
+@pytest.mark.timeout(180)
+def test_the_link_gap_experiment_runs_every_variant_to_completion() -> None:
+    doc = _bench_script("link_gap.py")
     assert {"raw", "protocol", "no_hash", "window_64", "in_callback"} <= set(doc["complete"])
     assert all(runs == [True] for runs in doc["complete"].values()), doc["complete"]
     assert set(doc["raw_over_variant"]) == set(doc["complete"]) - {"raw"}
+    assert all(ms > 0 for ms in doc["median_cpu_ms_per_clip"].values())
+
+
+@pytest.mark.timeout(180)
+def test_the_split_process_experiment_measures_both_sides() -> None:
+    doc = _bench_script("link_processes.py")
+    for mode in ("raw", "protocol"):
+        (run,) = doc["runs"][mode]
+        assert run["complete"], mode
+        assert run["cpu_ms_per_clip_buses"] > 0 and run["cpu_ms_per_clip_cloud"] > 0
+    assert doc["raw_over_protocol"] > 0

@@ -1,0 +1,186 @@
+"""The link with the buses in their own process: ``python bench/link_processes.py``.
+
+An experiment beside ``dtccl bench link``: the same in-process router, cloud session and
+payloads, but the buses' four sessions (and, for ``protocol``, their spools and forwarders)
+run in a child process, as they would on other machines. Each side's CPU during the timed
+phase is measured apart (``time.process_time`` in each process), so the CPU per clip splits
+into the buses' and the cloud's (router included):
+
+- ``raw``: the buses put their payloads (``BLOCK``) to a subscriber that counts them
+- ``protocol``: spooled clips, forwarders, the ``ClipReceiver`` on 2 threads, acks; the clock
+  stops when every spool is empty (every clip acked)
+
+Rounds are interleaved; prints one JSON document (docs/BENCHMARKS.md, "Link", "CPU per clip").
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import multiprocessing as mp
+import random
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from dtccl.benchmarks import machine
+from dtccl.protocol.router import InProcessRouter
+from edge_agent.bench import DEFAULT_PAYLOAD
+
+MODES = ("raw", "protocol")
+
+
+def _buses(endpoint: str, mode: str, buses: int, per_bus: int, seed: int, ready, go, out) -> None:
+    """The child: connect, spool (untimed), wait for ``go``, send, report (end, CPU s)."""
+    from dtccl.protocol.link import ZenohLink
+    from edge_agent.sender import Backoff, Forwarder
+    from edge_agent.spool import Spool
+
+    payload = random.Random(seed).randbytes(DEFAULT_PAYLOAD)
+    digest = hashlib.sha256(payload).hexdigest()
+    links = [ZenohLink.connect([endpoint]) for _ in range(buses)]
+    forwarders: list[Forwarder] = []
+    with tempfile.TemporaryDirectory(prefix="dtccl-buses-") as tmp:
+        try:
+            for link in links:
+                link.wait_connected(30.0)
+            if mode == "protocol":
+                for i, link in enumerate(links):
+                    spool = Spool(Path(tmp) / f"bus-{i:03d}", buses * per_bus * len(payload) + 1)
+                    for j in range(per_bus):
+                        spool.put(f"bus-{i:03d}-c{j:05d}", payload, digest)
+                    forwarders.append(
+                        Forwarder(link, spool, f"bus-{i:03d}", backoff=Backoff(5.0, 5.0), seed=i)
+                    )
+            time.sleep(0.5)  # let the subscriptions reach the router
+            ready.set()
+            go.wait()
+            c0 = time.process_time()
+
+            def drain(f: Forwarder) -> None:
+                while f.spool.depth:
+                    f.wake.clear()
+                    if not f.pump():
+                        f.wake.wait(0.05)
+
+            def put_all(i: int) -> None:
+                for j in range(per_bus):
+                    links[i].put(f"bench/raw/b{i}/{j}", payload, block=True)
+
+            threads = (
+                [threading.Thread(target=drain, args=(f,)) for f in forwarders]
+                if mode == "protocol"
+                else [threading.Thread(target=put_all, args=(i,)) for i in range(buses)]
+            )
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            out.put((time.perf_counter(), time.process_time() - c0))
+        finally:
+            for f in forwarders:
+                f.spool.close()
+            for link in links:
+                link.close()
+
+
+def run_once(
+    router: InProcessRouter, mode: str, buses: int, per_bus: int, seed: int = 0
+) -> dict[str, Any]:
+    from dtccl.protocol.link import ZenohLink
+    from dtccl.protocol.receiver import ClipReceiver, MemoryClipStore
+
+    ctx = mp.get_context("spawn")  # a fresh interpreter: no state shared with this one
+    ready, go, out = ctx.Event(), ctx.Event(), ctx.Queue()
+    total = buses * per_bus
+    got, last = [0], [0.0]
+    lock = threading.Lock()
+
+    def count(_sample) -> None:
+        with lock:
+            got[0] += 1
+            last[0] = time.perf_counter()
+
+    with ZenohLink.connect([router.endpoint]) as cloud:
+        cloud.wait_connected(30.0)
+        receiver = None
+        if mode == "raw":
+            cloud.subscribe("bench/raw/**", count)
+        else:
+            receiver = ClipReceiver(cloud, MemoryClipStore(keep_bytes=False), workers=2)
+        child = ctx.Process(
+            target=_buses, args=(router.endpoint, mode, buses, per_bus, seed, ready, go, out)
+        )
+        child.start()
+        try:
+            if not ready.wait(120):
+                raise RuntimeError("the buses' process did not get ready in 120 s")
+            time.sleep(0.3)
+            t0, c0 = time.perf_counter(), time.process_time()
+            go.set()
+            end, bus_cpu = out.get(timeout=180)
+            if mode == "raw":  # the last put has returned; wait for it to arrive
+                deadline = time.monotonic() + 30.0
+                while got[0] < total and time.monotonic() < deadline:
+                    time.sleep(0.001)
+                end = max(end, last[0])
+            cloud_cpu = time.process_time() - c0
+        finally:
+            child.join(30)
+            if child.is_alive():
+                child.kill()
+            if receiver is not None:
+                receiver.close()
+    seconds = end - t0
+    arrived = got[0] if mode == "raw" else (receiver.counters["stored"] if receiver else 0)
+    return {
+        "clips_per_s": round(total / seconds, 1),
+        "complete": arrived == total,
+        "cpu_ms_per_clip_buses": round(1e3 * bus_cpu / total, 3),
+        "cpu_ms_per_clip_cloud": round(1e3 * cloud_cpu / total, 3),  # the router included
+        "cores_busy": round((bus_cpu + cloud_cpu) / seconds, 2),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--buses", type=int, default=4)
+    ap.add_argument("--per-bus", type=int, default=25)
+    ap.add_argument("--rounds", type=int, default=3)
+    args = ap.parse_args(argv)
+    if min(args.buses, args.per_bus, args.rounds) < 1:
+        ap.error("--buses, --per-bus and --rounds must be >= 1")
+    runs: dict[str, list[dict[str, Any]]] = {m: [] for m in MODES}
+    with InProcessRouter() as router:
+        for i in range(args.rounds):
+            for mode in MODES:
+                r = run_once(router, mode, args.buses, args.per_bus)
+                runs[mode].append(r)
+                print(f"round {i + 1}: {mode:8s} {r['clips_per_s']:8.1f} clips/s", file=sys.stderr)
+
+    def median(mode: str, key: str) -> float:
+        return statistics.median(r[key] for r in runs[mode])
+
+    medians = {m: {k: median(m, k) for k in runs[m][0] if k != "complete"} for m in MODES}
+    doc = {
+        "buses": args.buses,
+        "clips_per_bus": args.per_bus,
+        "payload_bytes": DEFAULT_PAYLOAD,
+        "runs": runs,
+        "median": medians,
+        "raw_over_protocol": round(
+            medians["raw"]["clips_per_s"] / medians["protocol"]["clips_per_s"], 2
+        ),
+        "machine": machine(),
+    }
+    print(json.dumps(doc, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
