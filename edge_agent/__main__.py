@@ -12,6 +12,7 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 
 def build(settings):
@@ -82,5 +83,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def run() -> NoReturn:
+    """``dtccl-edge`` and ``python -m edge_agent``: ``main``, then out without the interpreter's
+    finalization (the links are closed by then; ``dtccl.protocol.link.exit_after_close``)."""
+    from dtccl.protocol.link import exit_after_close
+
+    exit_after_close(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

@@ -25,7 +25,7 @@ class EdgeSettings(BaseSettings):
     bus_id: str = "bus-000"
     route: str = "corridor-main"
     vehicle_class: str = "ebus-12m"
-    model_name: str = "base-policy"
+    model_name: str = "planner"  # the pipeline's model name (services/pipeline/config.py)
     zenoh_connect: CommaList = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     spool_dir: Path = Path("var/edge/spool")
     spool_max_bytes: int = Field(default=512 << 20, ge=1)

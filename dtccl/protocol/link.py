@@ -19,12 +19,14 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
+import sys
 import threading
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Self
+from typing import Any, NoReturn, Self
 
 from dtccl.protocol.keys import key_matches
 from dtccl.protocol.messages import JSON_ENCODING
@@ -410,6 +412,25 @@ class ZenohLink(Link):
                 session.close()
 
 
+def exit_after_close(code: int) -> NoReturn:
+    """End a process whose Zenoh links are all closed, without the interpreter's finalization.
+
+    zenoh-python runs each callback on a Zenoh thread under ``Python::with_gil``. A sample
+    that arrives as the process stops (a bus's liveliness ending, a last resend) can leave
+    such a thread waiting for the GIL past the moment CPython starts finalizing; CPython then
+    ends the thread with a forced unwind, Rust's panic guard catches it, and glibc aborts the
+    whole process ("FATAL: exception not rethrown", SIGABRT: seen once in CI, the ingest
+    bridge stopping on SIGTERM). Closing the sessions first (the callers do) and then leaving
+    with ``os._exit`` gives that thread no finalizing interpreter to meet. Logs and standard
+    streams are flushed first; nothing else runs at exit (no ``atexit`` handlers).
+    """
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
+
+
 __all__ = [
     "Handle",
     "Link",
@@ -418,6 +439,7 @@ __all__ = [
     "Sample",
     "ZenohLink",
     "client_config",
+    "exit_after_close",
     "open_session",
     "router_config",
 ]

@@ -5,7 +5,6 @@ fleet's Zenoh routers for liveliness and bus statuses (the session is closed on 
 from __future__ import annotations
 
 import argparse
-import sys
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,4 +29,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from dtccl.protocol.link import exit_after_close
+
+    exit_after_close(main())  # its links are closed: no interpreter finalization (see there)

@@ -245,9 +245,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    import sys
+    from dtccl.protocol.link import exit_after_close
 
-    sys.exit(main())
+    exit_after_close(main())  # its links are closed: no interpreter finalization (see there)
 
 
 __all__ = ["BridgeSettings", "ClipBridge", "IntakeStore", "main", "open_bridge", "serve"]

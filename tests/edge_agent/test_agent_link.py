@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
-from link_testing import BASE_POLICY, VEHICLE_CLASS, make_release, public_pem, wait_for
+from link_testing import BASE_POLICY, MODEL, VEHICLE_CLASS, make_release, public_pem, wait_for
 
 from dtccl.protocol.keys import ALL_ALIVE, ALL_STATUS
 from dtccl.protocol.link import ZenohLink
@@ -27,6 +27,7 @@ pytestmark = pytest.mark.timeout(90)
 def _settings(tmp_path: Path, endpoint: str, **kw) -> EdgeSettings:
     base = {
         "bus_id": "bus-001",
+        "model_name": MODEL,  # the test releases' model
         "zenoh_connect": [endpoint],
         "spool_dir": tmp_path / "spool",
         "models_dir": tmp_path / "models",

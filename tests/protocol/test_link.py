@@ -3,6 +3,7 @@ liveliness, guarded callbacks, and no hang at exit."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import threading
@@ -119,3 +120,30 @@ def test_a_client_opens_without_a_router_and_the_process_exits() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=45)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "closed"
+
+
+@pytest.mark.timeout(60)
+def test_exit_after_close_keeps_the_exit_code_and_flushes_what_was_written(router) -> None:
+    """``exit_after_close`` leaves by ``os._exit`` (no interpreter finalization for a Zenoh
+    thread to meet): what sat in the stdout buffer (a pipe: block-buffered) and in a logging
+    handler still comes out, and the code is the process's exit status."""
+    code = (
+        "import logging, sys\n"
+        "from dtccl.protocol.link import ZenohLink, exit_after_close\n"
+        "logging.basicConfig(stream=sys.stderr, level=logging.INFO)\n"
+        f"link = ZenohLink.connect([{router.endpoint!r}])\n"
+        "assert link.wait_connected(20)\n"
+        "link.subscribe('a/**', lambda s: None)\n"
+        "link.close()\n"
+        "print('closed')\n"
+        "logging.getLogger('t').info('logged before the exit')\n"
+        "exit_after_close(3)\n"
+        "print('not reached')\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # buffered stdout
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=45, env=env
+    )
+    assert out.returncode == 3, out.stderr
+    assert out.stdout == "closed\n"
+    assert "logged before the exit" in out.stderr
