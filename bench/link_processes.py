@@ -183,4 +183,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from dtccl.protocol.link import exit_after_close
+
+    exit_after_close(main())  # its links are closed: no interpreter finalization (see there)
