@@ -35,8 +35,16 @@ from edge_agent.bench import DEFAULT_PAYLOAD
 MODES = ("raw", "protocol")
 
 
-def _buses(endpoint: str, mode: str, buses: int, per_bus: int, seed: int, ready, go, out) -> None:
-    """The child: connect, spool (untimed), wait for ``go``, send, report (end, CPU s)."""
+def _buses(
+    endpoint: str, mode: str, buses: int, per_bus: int, seed: int, probed, ready, go, done, out
+) -> None:
+    """The child: connect, spool (untimed), wait for ``go``, send, report (end, CPU s), and
+    keep the sessions open until the parent is ``done`` counting: a ``BLOCK`` put returns once
+    queued, so closing at once could drop the last puts still in the session's queue.
+
+    ``probed[i]`` is set by the parent when bus ``i``'s probe arrived: raw puts have no
+    resend, so each bus probes until its puts have a route to the subscriber (a sleep was
+    not enough under load: CI lost a raw put)."""
     from dtccl.protocol.link import ZenohLink
     from edge_agent.sender import Backoff, Forwarder
     from edge_agent.spool import Spool
@@ -49,6 +57,10 @@ def _buses(endpoint: str, mode: str, buses: int, per_bus: int, seed: int, ready,
         try:
             for link in links:
                 link.wait_connected(30.0)
+            if mode == "raw":
+                for i, link in enumerate(links):
+                    while not probed[i].wait(0.2):
+                        link.put(f"bench/raw/probe/{i}", b"?")
             if mode == "protocol":
                 for i, link in enumerate(links):
                     spool = Spool(Path(tmp) / f"bus-{i:03d}", buses * per_bus * len(payload) + 1)
@@ -82,6 +94,7 @@ def _buses(endpoint: str, mode: str, buses: int, per_bus: int, seed: int, ready,
             for t in threads:
                 t.join()
             out.put((time.perf_counter(), time.process_time() - c0))
+            done.wait(60)
         finally:
             for f in forwarders:
                 f.spool.close()
@@ -96,12 +109,16 @@ def run_once(
     from dtccl.protocol.receiver import ClipReceiver, MemoryClipStore
 
     ctx = mp.get_context("spawn")  # a fresh interpreter: no state shared with this one
-    ready, go, out = ctx.Event(), ctx.Event(), ctx.Queue()
+    ready, go, done, out = ctx.Event(), ctx.Event(), ctx.Event(), ctx.Queue()
+    probed = [ctx.Event() for _ in range(buses)]
     total = buses * per_bus
     got, last = [0], [0.0]
     lock = threading.Lock()
 
-    def count(_sample) -> None:
+    def count(sample) -> None:
+        if sample.key.startswith("bench/raw/probe/"):
+            probed[int(sample.key.rsplit("/", 1)[1])].set()
+            return
         with lock:
             got[0] += 1
             last[0] = time.perf_counter()
@@ -114,7 +131,8 @@ def run_once(
         else:
             receiver = ClipReceiver(cloud, MemoryClipStore(keep_bytes=False), workers=2)
         child = ctx.Process(
-            target=_buses, args=(router.endpoint, mode, buses, per_bus, seed, ready, go, out)
+            target=_buses,
+            args=(router.endpoint, mode, buses, per_bus, seed, probed, ready, go, done, out),
         )
         child.start()
         try:
@@ -131,6 +149,7 @@ def run_once(
                 end = max(end, last[0])
             cloud_cpu = time.process_time() - c0
         finally:
+            done.set()
             child.join(30)
             if child.is_alive():
                 child.kill()

@@ -13,7 +13,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 EXIT_USER_ERROR = 2
 
@@ -984,5 +984,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USER_ERROR
 
 
+def run() -> NoReturn:
+    """The ``dtccl`` console entry: ``main``, then the exit. A command that opened a Zenoh
+    session (``bench link``, ``bench ingest``, the demo) has closed its links by the time
+    ``main`` returns, and leaves through ``exit_after_close`` so that no Zenoh thread meets
+    the finalizing interpreter (a SIGABRT at exit, see there); any other command exits
+    normally. The link module is looked up, not imported: a command that never imported it
+    opened no session."""
+    code = main()
+    link = sys.modules.get("dtccl.protocol.link")
+    if link is not None and link.zenoh_was_used():
+        link.exit_after_close(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

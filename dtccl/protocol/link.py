@@ -240,10 +240,21 @@ def router_config(listen: Sequence[str], *, multicast: bool = False) -> dict[str
     }
 
 
+_sessions_opened = False  # set by the first open_session: see ``zenoh_was_used``
+
+
 def open_session(config: dict[str, Any]):
     import zenoh
 
+    global _sessions_opened
+    _sessions_opened = True  # before the call: a session that failed to open ran threads too
     return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
+
+
+def zenoh_was_used() -> bool:
+    """Whether this process has opened a Zenoh session (a router included): such a process
+    ends through ``exit_after_close`` once its links are closed."""
+    return _sessions_opened
 
 
 class _Declared(Handle):
@@ -442,4 +453,5 @@ __all__ = [
     "exit_after_close",
     "open_session",
     "router_config",
+    "zenoh_was_used",
 ]

@@ -120,3 +120,38 @@ def test_the_split_process_experiment_measures_both_sides() -> None:
         assert run["complete"], mode
         assert run["cpu_ms_per_clip_buses"] > 0 and run["cpu_ms_per_clip_cloud"] > 0
     assert doc["raw_over_protocol"] > 0
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(
+    ("argv", "opens_zenoh"),
+    [
+        (("bench", "link", "--buses", "1", "--per-bus", "2", "--payload-kb", "10",
+          "--repeats", "1", "--json"), True),
+        (("keys", "generate", "--out", "KEYS", "--json"), False),
+    ],
+)  # fmt: skip
+def test_the_console_entry_skips_finalization_only_after_zenoh(tmp_path, argv, opens_zenoh):
+    """``dtccl.cli:run`` (the ``dtccl`` script) leaves a command that opened a Zenoh session
+    through ``exit_after_close``: no interpreter finalization (an ``atexit`` hook does not
+    run), yet the exit code and the whole JSON document (stdout is a pipe: block-buffered)
+    come out. Any other command exits the usual way, its ``atexit`` hooks run."""
+    import os
+    import subprocess
+    import sys
+
+    argv = tuple(str(tmp_path / "keys") if a == "KEYS" else a for a in argv)
+    code = (
+        "import atexit, sys\n"
+        "atexit.register(lambda: print('finalized', file=sys.stderr))\n"
+        "from dtccl.cli import run\n"
+        f"sys.argv = ['dtccl', *{argv!r}]\n"
+        "run()\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=100, env=env
+    )
+    assert out.returncode == 0, out.stderr
+    assert isinstance(json.loads(out.stdout), dict)
+    assert ("finalized" in out.stderr) is not opens_zenoh, out.stderr
