@@ -70,7 +70,7 @@ def _raw(
     sha256-hashes every payload on that many threads, as the receiver does, and a payload
     counts once hashed: the floor any hash-verified link has on this machine."""
     got = [0]
-    probes = [0]
+    probed: set[int] = set()  # the buses whose probe arrived: their puts have a route
     lock = threading.Lock()
     pool = ThreadPoolExecutor(hash_workers) if hash_workers > 0 else None
 
@@ -83,9 +83,9 @@ def _raw(
         arrived()
 
     def count(sample) -> None:
-        if sample.key.startswith("bench/raw/probe"):
+        if sample.key.startswith("bench/raw/probe/"):
             with lock:
-                probes[0] += 1
+                probed.add(int(sample.key.rsplit("/", 1)[1]))
         elif pool is not None:
             pool.submit(hashed, sample.payload)
         else:
@@ -98,9 +98,10 @@ def _raw(
         try:
             for link in (cloud, *links):
                 link.wait_connected(30.0)
-            for i, link in enumerate(links):  # until every bus's puts have a route
-                probes[0] = 0
-                while not _wait(lambda: probes[0] > 0, 0.2):
+            # Until every bus's puts have a route. Per bus: a late probe of the bus before
+            # must not pass for this one's (its first puts would be dropped, not blocked).
+            for i, link in enumerate(links):
+                while not _wait(lambda i=i: i in probed, 0.2):
                     link.put(f"bench/raw/probe/{i}", b"?")
 
             def send(i: int) -> None:
