@@ -30,7 +30,16 @@ from typing import Any
 
 from dtccl.benchmarks import machine
 from dtccl.protocol.router import InProcessRouter
-from edge_agent.bench import DEFAULT_PAYLOAD
+from edge_agent.bench import (
+    DEFAULT_PAYLOAD,
+    RAW_KEYS,
+    _wait,
+    drain,
+    probe_key,
+    probed_bus,
+    put_raw,
+    spooled_forwarder,
+)
 
 MODES = ("raw", "protocol")
 
@@ -46,8 +55,7 @@ def _buses(
     resend, so each bus probes until its puts have a route to the subscriber (a sleep was
     not enough under load: CI lost a raw put)."""
     from dtccl.protocol.link import ZenohLink
-    from edge_agent.sender import Backoff, Forwarder
-    from edge_agent.spool import Spool
+    from edge_agent.sender import Forwarder
 
     payload = random.Random(seed).randbytes(DEFAULT_PAYLOAD)
     digest = hashlib.sha256(payload).hexdigest()
@@ -60,34 +68,25 @@ def _buses(
             if mode == "raw":
                 for i, link in enumerate(links):
                     while not probed[i].wait(0.2):
-                        link.put(f"bench/raw/probe/{i}", b"?")
+                        link.put(probe_key(i), b"?")
             if mode == "protocol":
+                max_bytes = buses * per_bus * len(payload) + 1
                 for i, link in enumerate(links):
-                    spool = Spool(Path(tmp) / f"bus-{i:03d}", buses * per_bus * len(payload) + 1)
-                    for j in range(per_bus):
-                        spool.put(f"bus-{i:03d}-c{j:05d}", payload, digest)
                     forwarders.append(
-                        Forwarder(link, spool, f"bus-{i:03d}", backoff=Backoff(5.0, 5.0), seed=i)
+                        spooled_forwarder(link, Path(tmp), i, per_bus, payload, digest, max_bytes)
                     )
             time.sleep(0.5)  # let the subscriptions reach the router
             ready.set()
             go.wait()
             c0 = time.process_time()
 
-            def drain(f: Forwarder) -> None:
-                while f.spool.depth:
-                    f.wake.clear()
-                    if not f.pump():
-                        f.wake.wait(0.05)
-
-            def put_all(i: int) -> None:
-                for j in range(per_bus):
-                    links[i].put(f"bench/raw/b{i}/{j}", payload, block=True)
-
             threads = (
                 [threading.Thread(target=drain, args=(f,)) for f in forwarders]
                 if mode == "protocol"
-                else [threading.Thread(target=put_all, args=(i,)) for i in range(buses)]
+                else [
+                    threading.Thread(target=put_raw, args=(link, i, per_bus, payload))
+                    for i, link in enumerate(links)
+                ]
             )
             for t in threads:
                 t.start()
@@ -116,8 +115,9 @@ def run_once(
     lock = threading.Lock()
 
     def count(sample) -> None:
-        if sample.key.startswith("bench/raw/probe/"):
-            probed[int(sample.key.rsplit("/", 1)[1])].set()
+        bus = probed_bus(sample.key)
+        if bus is not None:
+            probed[bus].set()
             return
         with lock:
             got[0] += 1
@@ -127,7 +127,7 @@ def run_once(
         cloud.wait_connected(30.0)
         receiver = None
         if mode == "raw":
-            cloud.subscribe("bench/raw/**", count)
+            cloud.subscribe(RAW_KEYS, count)
         else:
             receiver = ClipReceiver(cloud, MemoryClipStore(keep_bytes=False), workers=2)
         child = ctx.Process(
@@ -143,9 +143,7 @@ def run_once(
             go.set()
             end, bus_cpu = out.get(timeout=180)
             if mode == "raw":  # the last put has returned; wait for it to arrive
-                deadline = time.monotonic() + 30.0
-                while got[0] < total and time.monotonic() < deadline:
-                    time.sleep(0.001)
+                _wait(lambda: got[0] >= total, 30.0)
                 end = max(end, last[0])
             cloud_cpu = time.process_time() - c0
         finally:

@@ -63,6 +63,60 @@ def _figures(n: int, size: int, seconds: float, cpu_s: float) -> dict[str, float
     }
 
 
+RAW_KEYS = "bench/raw/**"  # the raw runs' subscription: the puts and the probes
+_PROBE = "bench/raw/probe/"  # + the bus's index
+
+
+def probe_key(bus: int) -> str:
+    """Bus ``bus``'s probe: once one arrives, that bus's puts have a route (raw puts have no
+    resend: one sent before the route is dropped, not blocked)."""
+    return f"{_PROBE}{bus}"
+
+
+def probed_bus(key: str) -> int | None:
+    """The bus whose probe ``key`` is, or None for a payload."""
+    return int(key[len(_PROBE) :]) if key.startswith(_PROBE) else None
+
+
+def put_raw(link: ZenohLink, bus: int, per_bus: int, payload: bytes) -> None:
+    """Bus ``bus``'s raw puts (``BLOCK``)."""
+    for j in range(per_bus):
+        link.put(f"bench/raw/b{bus}/{j}", payload, block=True)
+
+
+def spooled_forwarder(
+    link: ZenohLink,
+    root: Path,
+    bus: int,
+    per_bus: int,
+    payload: bytes,
+    digest: str,
+    max_bytes: int,
+    max_in_flight: int = 16,
+) -> Forwarder:
+    """Bus ``bus``'s spool under ``root``, holding ``per_bus`` clips of ``payload``, and its
+    forwarder."""
+    spool = Spool(root / f"bus-{bus:03d}", max_bytes=max_bytes)
+    for j in range(per_bus):
+        spool.put(f"bus-{bus:03d}-c{j:05d}", payload, digest)
+    return Forwarder(
+        link,
+        spool,
+        f"bus-{bus:03d}",
+        backoff=Backoff(5.0, 5.0),  # no resend unless an ack is really lost
+        max_in_flight=max_in_flight,
+        seed=bus,
+    )
+
+
+def drain(forwarder: Forwarder) -> None:
+    """Pump until the spool is empty (every clip acked)."""
+    while forwarder.spool.depth:
+        forwarder.wake.clear()
+        if not forwarder.pump():
+            forwarder.wake.wait(0.05)  # until an ack frees a slot
+
+
 def _raw(
     router: InProcessRouter, buses: int, per_bus: int, payload: bytes, hash_workers: int = 0
 ) -> dict[str, Any]:
@@ -83,9 +137,10 @@ def _raw(
         arrived()
 
     def count(sample) -> None:
-        if sample.key.startswith("bench/raw/probe/"):
+        bus = probed_bus(sample.key)
+        if bus is not None:
             with lock:
-                probed.add(int(sample.key.rsplit("/", 1)[1]))
+                probed.add(bus)
         elif pool is not None:
             pool.submit(hashed, sample.payload)
         else:
@@ -93,23 +148,22 @@ def _raw(
 
     total = buses * per_bus
     with ZenohLink.connect([router.endpoint]) as cloud:
-        cloud.subscribe("bench/raw/**", count)
+        cloud.subscribe(RAW_KEYS, count)
         links = [ZenohLink.connect([router.endpoint]) for _ in range(buses)]
         try:
             for link in (cloud, *links):
                 link.wait_connected(30.0)
             # Until every bus's puts have a route. Per bus: a late probe of the bus before
-            # must not pass for this one's (its first puts would be dropped, not blocked).
+            # must not pass for this one's.
             for i, link in enumerate(links):
                 while not _wait(lambda i=i: i in probed, 0.2):
-                    link.put(f"bench/raw/probe/{i}", b"?")
-
-            def send(i: int) -> None:
-                for j in range(per_bus):
-                    links[i].put(f"bench/raw/b{i}/{j}", payload, block=True)
+                    link.put(probe_key(i), b"?")
 
             t0, c0 = time.perf_counter(), time.process_time()
-            threads = [threading.Thread(target=send, args=(i,)) for i in range(buses)]
+            threads = [
+                threading.Thread(target=put_raw, args=(link, i, per_bus, payload))
+                for i, link in enumerate(links)
+            ]
             for t in threads:
                 t.start()
             for t in threads:
@@ -149,31 +203,18 @@ def _protocol(
         forwarders: list[Forwarder] = []
         try:
             for i, link in enumerate(links):
-                spool = Spool(Path(tmp) / f"bus-{i:03d}", max_bytes=total * len(payload) + 1)
-                for j in range(per_bus):
-                    spool.put(f"bus-{i:03d}-c{j:05d}", payload, digest)
                 forwarders.append(
-                    Forwarder(
-                        link,
-                        spool,
-                        f"bus-{i:03d}",
-                        backoff=Backoff(5.0, 5.0),  # no resend unless an ack is really lost
-                        max_in_flight=max_in_flight,
-                        seed=i,
+                    spooled_forwarder(
+                        link, Path(tmp), i, per_bus, payload, digest,
+                        max_bytes=total * len(payload) + 1, max_in_flight=max_in_flight,
                     )
-                )
+                )  # fmt: skip
             for link in (cloud, *links):
                 link.wait_connected(30.0)
             time.sleep(0.5)  # let the subscriptions reach the router
 
-            def run(f: Forwarder) -> None:
-                while f.spool.depth:
-                    f.wake.clear()
-                    if not f.pump():
-                        f.wake.wait(0.05)  # until an ack frees a slot
-
             t0, c0 = time.perf_counter(), time.process_time()
-            threads = [threading.Thread(target=run, args=(f,)) for f in forwarders]
+            threads = [threading.Thread(target=drain, args=(f,)) for f in forwarders]
             for t in threads:
                 t.start()
             for t in threads:
