@@ -408,7 +408,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.target == "sim":
         from dtccl.benchmarks import bench_sim
 
-        doc = bench_sim(scenarios=args.scenarios, single=args.single, seed=args.seed)
+        if args.rounds < 1:
+            raise UserError(f"--rounds must be >= 1, got {args.rounds}")
+        if not 1 <= args.single <= args.scenarios:
+            raise UserError(
+                f"--single must be between 1 and --scenarios ({args.scenarios}), got {args.single}"
+            )
+        doc = bench_sim(
+            scenarios=args.scenarios, single=args.single, seed=args.seed, rounds=args.rounds
+        )
     elif args.target == "policy":
         from dtccl.planners.learned.bench import bench_policy
 
@@ -906,6 +914,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default=None, help="policy: checkpoint dir (default: shipped)")
     p.add_argument("--scenarios", type=int, default=256)
     p.add_argument("--single", type=int, default=8, help="scenarios run one at a time")
+    p.add_argument("--rounds", type=int, default=1, help="sim: batched / one-at-a-time pairs")
     p.add_argument("--clips", default=None, help="augment: clip folder (made by a drive if empty)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")

@@ -105,6 +105,32 @@ def test_metrics_command_rejects_bad_files_without_a_traceback(tmp_path):
     assert proc.returncode == EXIT_USER_ERROR and str(missing) in proc.stderr
 
 
+def test_bench_sim_pairs_each_round_and_reports_the_medians(capsys):
+    """A tiny ``dtccl bench sim``: every round's batched and one-at-a-time rates, their
+    ratio from the same round, and the medians on top (not the speed: see BENCHMARKS)."""
+    argv = ["bench", "sim", "--scenarios", "2", "--single", "1", "--rounds", "3", "--json"]
+    assert main(argv) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["scenarios_batched"] == 2 and doc["scenarios_single"] == 1
+    rounds = doc["rounds"]
+    assert len(rounds) == 3
+    for r in rounds:
+        assert r["batched_scenario_steps_per_s"] > 0 and r["single_scenario_steps_per_s"] > 0
+        ratio = r["batched_scenario_steps_per_s"] / r["single_scenario_steps_per_s"]
+        assert r["speedup_batched_over_single"] == pytest.approx(ratio, rel=0.01)
+    for key in ("speedup_batched_over_single", "batched_scenario_steps_per_cpu_s"):
+        assert doc[key] == pytest.approx(sorted(r[key] for r in rounds)[1], abs=0.01)
+    assert doc["expert_latency_ms_batch1_p50"] > 0 and doc["expert_latency_ms_batch2_p50"] > 0
+
+
+@pytest.mark.parametrize(
+    ("flags", "named"), [(["--rounds", "0"], "--rounds"), (["--single", "3"], "--single")]
+)
+def test_bench_sim_bad_sizes_are_user_errors(capsys, flags, named):
+    assert main(["bench", "sim", "--scenarios", "2", *flags]) == EXIT_USER_ERROR
+    assert named in capsys.readouterr().err
+
+
 def test_unknown_split_is_a_user_error(capsys):
     assert main(["sim", "--split", "rush_hour", "--scenarios", "1"]) == EXIT_USER_ERROR
     assert "rush_hour" in capsys.readouterr().err

@@ -482,8 +482,17 @@ def _build_paths(
     def _held(x_q: FloatArray) -> FloatArray:
         return x_q[held_at].transpose(0, 2, 1)
 
-    excess = _held(np.maximum(d_c - left, -d_c - right).max(-1))
-    shortfall = _held(np.maximum(d_c + need_l - left, -d_c + need_r - right).max(-1))
+    if kernels is not None:  # compiled, the same values
+        corner = tuple(
+            np.ascontiguousarray(np.broadcast_to(x, d_c.shape)).reshape(-1, d_c.shape[-1])
+            for x in (d_c, left, right, need_l, need_r)
+        )
+        ex_q, short_q = np.empty(d_c.shape[:-1]), np.empty(d_c.shape[:-1])
+        kernels.corner_margins(*corner, ex_q.reshape(-1), short_q.reshape(-1))
+    else:
+        ex_q = np.maximum(d_c - left, -d_c - right).max(-1)
+        short_q = np.maximum(d_c + need_l - left, -d_c + need_r - right).max(-1)
+    excess, shortfall = _held(ex_q), _held(short_q)
 
     return _Paths(
         d=d,

@@ -24,7 +24,7 @@ Where each is used (the numpy reference is the code next to the call):
 - ``project_points``, ``sample_fields``, ``nearest_columns``, ``project_poses``,
   ``uniform_interp_rows``: ``route_frame.RouteFrame`` projections, lookups, the nearest
   sample search, ``project_ego``; ``route_frame.uniform_interp_many``
-- ``lateral_blend_grid``, ``envelope_rows``: ``expert._build_paths``
+- ``lateral_blend_grid``, ``envelope_rows``, ``corner_margins``: ``expert._build_paths``
 - ``travel_rows``: ``expert.travel``; ``crossing_zones``: ``expert._build_obstacles``
 - ``collision_bounds``, ``collision_broadphase``, ``box_broadphase``:
   ``expert._collision_candidates`` and ``expert._collisions``
@@ -107,11 +107,25 @@ def idm_advance(
     down_emergency = jerk_emergency * dt
     scaled = v_scale.shape[0] > 0
     stretched = jac.shape[0] > 0
+    g_count = o_s.shape[1]
+    # Each step's obstacles, interpolated once per group: a group's ``fan`` rows share them.
+    step_ahead = np.empty((g_count, j_count))
+    step_s = np.empty((g_count, j_count))
     # Steps outer, rows inner: the rows are independent, so the processor overlaps their
     # long dependency chains (a row's step is one chain of divisions and lookups).
     for k in range(steps):
         m = bins[k]
         w = weights[k]
+        for g in range(g_count):
+            for j in range(j_count):
+                if w != 0.0:
+                    step_ahead[g, j] = (o_ahead[m, g, j] if o_on[m, g, j] else -_INF) + w * (
+                        o_ahead[m + 1, g, j] - o_ahead[m, g, j]
+                    )
+                    step_s[g, j] = o_s[m, g, j] + w * (o_s[m + 1, g, j] - o_s[m, g, j])
+                else:
+                    step_ahead[g, j] = o_ahead[m, g, j] if o_on[m, g, j] else -_INF
+                    step_s[g, j] = o_s[m, g, j]
         for r in range(r_count):
             grp = r // fan
             base = v_base[r]
@@ -152,15 +166,7 @@ def idm_advance(
             best = _INF
             jbest = 0
             for j in range(j_count):
-                if w != 0.0:
-                    ahead = (o_ahead[m, grp, j] if o_on[m, grp, j] else -_INF) + w * (
-                        o_ahead[m + 1, grp, j] - o_ahead[m, grp, j]
-                    )
-                    cand_s = o_s[m, grp, j] + w * (o_s[m + 1, grp, j] - o_s[m, grp, j])
-                else:
-                    ahead = o_ahead[m, grp, j] if o_on[m, grp, j] else -_INF
-                    cand_s = o_s[m, grp, j]
-                cand = cand_s if ahead > sg else _INF
+                cand = step_s[grp, j] if step_ahead[grp, j] > sg else _INF
                 if cand < best:
                     best = cand
                     jbest = j
@@ -568,22 +574,56 @@ def travel_rows(
 def envelope_rows(v_cap: np.ndarray, ds: float, decel: float, w: int, out: np.ndarray) -> None:
     """``idm.speed_envelope`` of each row of ``v_cap (R, M)`` (grid ``ds``, braking
     ``decel``), then ``expert._forward_min`` over ``w`` samples (``w`` = 1: none) -> ``out
-    (R, M)``."""
+    (R, M)``; for finite limits (as the reference: a NaN would be compared differently)."""
     r_count, m = v_cap.shape
     two_d = 2.0 * decel
     env = np.empty(m)
+    # Running minima from the start of each block of ``w`` samples (``head``) and to its
+    # end (``tail``): the window [i, i + w - 1] spans at most two blocks, so its minimum is
+    # min(tail[i], head[i + w - 1]) (van Herk / Gil-Werman: 3 comparisons per sample
+    # instead of w - 1). A minimum is exact whatever the order, so the result is the same.
+    head = np.empty(m)
+    tail = np.empty(m)
     for r in range(r_count):
         low = _INF
         for i in range(m - 1, -1, -1):
             v = v_cap[r, i]
             low = min(low, v * v + two_d * (ds * i))
             env[i] = np.sqrt(max(low - two_d * (ds * i), 0.0))
-        # Minimum over [i, i + w - 1], the last value held beyond the end.
         for i in range(m):
-            best = env[i]
-            for j in range(i + 1, min(i + w, m)):
-                best = min(best, env[j])
-            out[r, i] = best
+            head[i] = env[i] if i % w == 0 else min(head[i - 1], env[i])
+        for i in range(m - 1, -1, -1):
+            tail[i] = env[i] if (i % w == w - 1 or i == m - 1) else min(tail[i + 1], env[i])
+        for i in range(m):
+            j = min(i + w - 1, m - 1)
+            out[r, i] = tail[i] if i // w == j // w else min(tail[i], head[j])
+
+
+@njit(cache=True, nogil=True)
+def corner_margins(
+    d: np.ndarray,
+    left: np.ndarray,
+    right: np.ndarray,
+    need_l: np.ndarray,
+    need_r: np.ndarray,
+    excess: np.ndarray,
+    shortfall: np.ndarray,
+) -> None:
+    """``expert._build_paths``'s clearances of the footprint corners: offsets ``d (N, C)``
+    against the room ``left, right (N, C)`` -> the largest overreach ``excess (N,)`` and the
+    largest shortfall ``shortfall (N,)`` of the margins ``need_l, need_r (N, C)``
+    (finite values, as the reference's)."""
+    for n in range(d.shape[0]):
+        ex = -_INF
+        sh = -_INF
+        for c in range(d.shape[1]):
+            dc = d[n, c]
+            lo, ro = dc - left[n, c], -dc - right[n, c]
+            ex = max(ex, lo if lo >= ro else ro)
+            ls, rs = dc + need_l[n, c] - left[n, c], -dc + need_r[n, c] - right[n, c]
+            sh = max(sh, ls if ls >= rs else rs)
+        excess[n] = ex
+        shortfall[n] = sh
 
 
 @njit(cache=True, nogil=True)

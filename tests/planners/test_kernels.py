@@ -16,8 +16,8 @@ from planner_scenes import Agent, Scene, stack
 from test_expert_route_frame import _frame
 
 import dtccl.planners.compiled as compiled
-from dtccl.planners.expert import plan_expert, travel
-from dtccl.planners.idm import IDMParams, IDMRollout
+from dtccl.planners.expert import _forward_min, plan_expert, travel
+from dtccl.planners.idm import IDMParams, IDMRollout, speed_envelope
 from dtccl.planners.route_frame import uniform_interp_many
 from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
 from dtccl.world.scenario import AGENT_PEDESTRIAN
@@ -105,6 +105,23 @@ def test_uniform_interp_many_and_travel_match_numpy(monkeypatch):
         lambda: (uniform_interp_many(values, 1.0, sigma), travel(v0, accel, taus)), monkeypatch
     )
     _same(fast, ref)
+
+
+@pytest.mark.parametrize("m", [1, 5, 11, 22, 240, 241])
+@pytest.mark.parametrize("w", [1, 2, 3, 11, 12, 300])
+def test_speed_envelope_and_forward_min_match_numpy(m, w):
+    """``envelope_rows``'s windowed minimum by blocks against the reference, at window
+    widths below, at and above the row length."""
+    kernels = compiled.kernels()
+    rng = np.random.default_rng(m * 1000 + w)
+    v_cap = rng.uniform(0.5, 16.0, (7, m))
+    v_cap[2] = v_cap[2, 0]  # constant: ties everywhere
+    v_cap[4, m // 2 :] = 0.5  # a floor: the minimum then comes from one side
+    out = np.empty_like(v_cap)
+    kernels.envelope_rows(v_cap, 1.0, 1.5, w, out)
+    env = speed_envelope(v_cap, 1.0, 1.5)
+    ref = _forward_min(env, w) if w > 1 else env
+    _same(out, ref)
 
 
 @pytest.mark.parametrize("record_gaps", [True, False])
