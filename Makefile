@@ -32,7 +32,9 @@ TEST_WORKERS ?= 2
 # Type-checked where it pays: the services, the wire protocol and the bus's agent (the
 # numpy-heavy domain code is left to its tests; its modules are followed silently).
 TYPED = services/pipeline services/registry services/ingest services/gate services/store \
-	services/demo dtccl/protocol edge_agent
+	services/demo dtccl/protocol edge_agent \
+	dtccl/metrics dtccl/sim dtccl/clips dtccl/geometry.py dtccl/vehicle.py dtccl/cli.py \
+	dtccl/demo.py dtccl/planners/expert.py dtccl/planners/idm.py dtccl/planners/learned
 
 test: setup
 	$(BIN)/ruff check .

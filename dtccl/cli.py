@@ -60,7 +60,7 @@ def cmd_routes(args: argparse.Namespace) -> int:
     from dtccl.world.networks import load_network
     from dtccl.world.routes import list_routes, route_length
 
-    docs = []
+    docs: list[dict[str, Any]] = []
     for route in list_routes():
         road_map = load_network(route.network)
         docs.append(
@@ -220,7 +220,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         keep_rollouts=bool(args.render),
         progress=True,
     )
-    extra = {"seconds": round(time.perf_counter() - t0, 2)}
+    extra: dict[str, Any] = {"seconds": round(time.perf_counter() - t0, 2)}
     if args.render:
         extra["renders"] = _render(report, Path(args.render))
     doc = _report_doc(report, args, extra)

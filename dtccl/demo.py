@@ -20,6 +20,7 @@ def run_demo(out: Path, *, scenarios: int = 6, seed: int = 0, route: str | None 
     from dtccl.cli import metric_table_text
     from dtccl.evaluation import evaluate_planner
     from dtccl.planners.expert import ExpertPlanner
+    from dtccl.planners.interface import Planner
     from dtccl.planners.learned.planner import LearnedPlanner, default_policy_path
     from dtccl.planners.learned.plots import plot_score_by_kind
     from dtccl.render import render_scenario
@@ -37,7 +38,7 @@ def run_demo(out: Path, *, scenarios: int = 6, seed: int = 0, route: str | None 
     doc: dict = {"route": chosen.name, "network": chosen.network, "splits": {}, "files": []}
     doc["files"].append(str(out / f"route_{chosen.name}.png"))
     text = [f"Closed loop on route {chosen.name} ({chosen.network}); map {road_map.attribution}"]
-    planners = {"expert": ExpertPlanner()}
+    planners: dict[str, Planner] = {"expert": ExpertPlanner()}
     policy = default_policy_path()
     if (policy / "config.json").exists():
         planners["learned"] = LearnedPlanner.from_checkpoint(policy)

@@ -90,7 +90,11 @@ def interpolate_polyline(
 
 
 def box_corners(
-    x: FloatArray, y: FloatArray, yaw: FloatArray, length: FloatArray, width: FloatArray
+    x: FloatArray,
+    y: FloatArray,
+    yaw: FloatArray,
+    length: FloatArray | float,
+    width: FloatArray | float,
 ) -> FloatArray:
     """Corners of oriented boxes centred at ``(x, y)`` -> ``(..., 4, 2)``.
 

@@ -54,7 +54,8 @@ def metadata_strings(m: ClipMetadata) -> dict[str, str]:
 
 def metadata_from_dict(d: Mapping[str, Any]) -> ClipMetadata:
     """From the (schema-checked) ``metadata`` object of a Scene message."""
-    return ClipMetadata(**{k: int(v) if k in _INT_FIELDS else str(v) for k, v in d.items()})
+    fields: dict[str, Any] = {k: int(v) if k in _INT_FIELDS else str(v) for k, v in d.items()}
+    return ClipMetadata(**fields)
 
 
 # --------------------------------------------------------------------------------------------

@@ -197,7 +197,7 @@ def objects_update(
     ego = sc.ego_log[i]
     (cx, cy), yaw = footprint_center(ego, vehicle)
     bus_cube = {
-        "pose": _pose(cx, cy, BUS_HEIGHT / 2, yaw),
+        "pose": _pose(cx, cy, BUS_HEIGHT / 2, float(yaw)),
         "size": {"x": vehicle.length, "y": vehicle.width, "z": BUS_HEIGHT},
         "color": _color(BUS_COLOR, 0.95),
     }

@@ -38,9 +38,9 @@ def relative_angle(ego_pose: FloatArray, points: FloatArray) -> FloatArray:
 def rect_overlap(
     offset: FloatArray,
     yaw_a: FloatArray,
-    half_a: tuple[FloatArray, FloatArray],
+    half_a: tuple[FloatArray | float, FloatArray | float],
     yaw_b: FloatArray,
-    half_b: tuple[FloatArray, FloatArray],
+    half_b: tuple[FloatArray | float, FloatArray | float],
 ) -> np.ndarray:
     """Separating-axis test of two rectangles from their centre offset, vectorised.
 

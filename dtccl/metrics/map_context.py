@@ -81,7 +81,11 @@ def map_index(road_map: RoadMap) -> MapIndex:
     if hit is not None and hit[0]() is road_map:
         return hit[1]
     index = MapIndex.build(road_map)
-    ref = weakref.ref(road_map, lambda _r, k=key: _INDEX_CACHE.pop(k, None))
+
+    def forget(_ref: object, k: int = key) -> None:  # when the map is collected
+        _INDEX_CACHE.pop(k, None)
+
+    ref = weakref.ref(road_map, forget)
     _INDEX_CACHE[key] = (ref, index)
     return index
 
@@ -293,7 +297,7 @@ class EgoMapContext:
             center_xy=center,
             corners=corners,
             corner_hits=np.stack([k_pt, k_lane]),
-            off_lane=off_lane,
+            off_lane=np.asarray(off_lane),
             multiple_lanes=multiple,
             within_lanes=within,
             in_intersection=in_inter,

@@ -152,10 +152,11 @@ def aggregate(
         }
 
     out = table(scores)
-    out["groups"] = {}
+    per_group: dict[Hashable, object] = {}
     if groups is not None:
         for g in dict.fromkeys(groups):
-            out["groups"][g] = table([s for s, lab in zip(scores, groups, strict=True) if lab == g])
+            per_group[g] = table([s for s, lab in zip(scores, groups, strict=True) if lab == g])
+    out["groups"] = per_group
     return out
 
 

@@ -473,7 +473,7 @@ def _build_paths(
         left, right = frame.sample_segments(
             s_c, g_c, ("left_clearance", "right_clearance"), rows=q_rows
         )
-        need_l = need_r = cfg.clearance_margin
+        need_l = need_r = np.array(cfg.clearance_margin)
 
     # (Q, P) -> (B, P, Mc), held per scenario beyond its last sample: the pairs are each
     # scenario's first n_sub samples, in order.
@@ -573,7 +573,7 @@ def _agents_in_frame(
     kind = np.asarray(inputs.agent_kind)
     b, a = valid.shape
     mt = round(cfg.agent_horizon / cfg.agent_dt) + 1
-    taus = cfg.agent_dt * np.arange(mt)
+    taus = cfg.agent_dt * np.arange(mt, dtype=np.float64)
     if a == 0:
         z = np.zeros((b, 0, mt))
         z2 = np.zeros((b, 0))
@@ -668,7 +668,7 @@ def _predict_crossing(
     ``s_now``, -1 if not known) moving at constant velocity (or their braking) along their
     heading, per prediction bin; ``s_min, s_max (B,)`` the search window per scenario."""
     mt = round(cfg.agent_horizon / cfg.agent_dt) + 1
-    taus = cfg.agent_dt * np.arange(mt)
+    taus = cfg.agent_dt * np.arange(mt, dtype=np.float64)
     c_yaw = yaw
     dist_q = travel(speed[:, None], accel[:, None], taus)[0]
     # (Q, Mt, 2), x and y each contiguous (a view of (2, Q, Mt)): faster to project.
@@ -802,7 +802,7 @@ def _build_obstacles(
     b = s0.shape[0]
     p_count = paths.d.shape[1]
     mt = round(cfg.agent_horizon / cfg.agent_dt) + 1
-    taus = cfg.agent_dt * np.arange(mt)
+    taus = cfg.agent_dt * np.arange(mt, dtype=np.float64)
     idm = cfg.idm
     v0 = np.maximum(inputs.ego[:, EGO_V], 0.0)
     half_w = 0.5 * vehicle.width
@@ -1027,12 +1027,12 @@ def _build_obstacles(
 
     n_static = sum(x.shape[1] for x in st_s)
     if not a and not n_static:
-        shape = (b, p_count, 1, mt)
+        none = (b, p_count, 1, mt)
         return _Obstacles(
-            np.zeros(shape),
-            np.zeros(shape),
-            np.zeros(shape),
-            np.zeros(shape, dtype=bool),
+            np.zeros(none),
+            np.zeros(none),
+            np.zeros(none),
+            np.zeros(none, dtype=bool),
             stop_light,
             stop_cw,
             yielding,
@@ -1077,14 +1077,14 @@ def _build_obstacles(
         if nq
         else tuple(np.zeros((0, p_count, mt), dtype=t) for t in (float, float, float, bool))
     )
-    st_on = sv_on.reshape(-1, 1)
+    static_on = sv_on.reshape(-1, 1)
     for ag_x, st_x in zip(ag_rows[:3], (sv_s, sv_ahead, None), strict=True):
         st = np.zeros((b * n_static, mt)) if st_x is None else st_x.reshape(-1, 1)
         tables.append(
             np.concatenate(
                 [
                     np.where(ag_rows[3], ag_x, 0.0).reshape(n_ag, mt),
-                    np.broadcast_to(np.where(st_on, st, 0.0), (b * n_static, mt)),
+                    np.broadcast_to(np.where(static_on, st, 0.0), (b * n_static, mt)),
                     np.zeros((1, mt)),
                 ]
             )
@@ -1093,7 +1093,7 @@ def _build_obstacles(
         np.concatenate(
             [
                 ag_rows[3].reshape(n_ag, mt),
-                np.broadcast_to(st_on, (b * n_static, mt)),
+                np.broadcast_to(static_on, (b * n_static, mt)),
                 np.zeros((1, mt), dtype=bool),
             ]
         )

@@ -351,6 +351,7 @@ class IDMRollout:
         if self.v_scale is not None:  # one row each now: scaled once (the same products)
             new.v_des = self.v_scale[idx, None] * new.v_des
         if self.jac is not None:
+            assert self.j_base is not None  # set together with jac
             new.jac, new.j_base = self.jac[self.j_base[idx] // m], rows_m
 
         def _rows(hist: list[np.ndarray]) -> list[np.ndarray]:

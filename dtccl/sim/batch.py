@@ -101,7 +101,8 @@ def _pad(arrays: Sequence[np.ndarray], axis_sizes: Sequence[int], fill: object) 
     out = np.full((len(arrays), *axis_sizes), fill, dtype=first.dtype)
     for i, arr in enumerate(arrays):
         arr = np.asarray(arr)
-        out[(i, *tuple(slice(0, n) for n in arr.shape))] = arr
+        index: tuple[int | slice, ...] = (i, *(slice(0, n) for n in arr.shape))
+        out[index] = arr
     return out
 
 

@@ -310,9 +310,10 @@ class Simulator:
         def roll(hist: np.ndarray, new: np.ndarray, axis: int) -> np.ndarray:
             """A new history: the oldest frame dropped, ``new`` appended (one copy)."""
             out = np.empty_like(hist, dtype=np.result_type(hist, new))
-            lead = (slice(None),) * axis
+            lead: tuple[slice, ...] = (slice(None),) * axis
             out[(*lead, slice(0, -1))] = hist[(*lead, slice(1, None))]
-            out[(*lead, -1)] = new
+            last: tuple[slice | int, ...] = (*lead, -1)
+            out[last] = new
             return out
 
         return replace(

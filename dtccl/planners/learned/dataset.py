@@ -152,7 +152,7 @@ def _sha256(path: Path) -> str:
 
 def _write_shard(path: Path, arrays: dict[str, np.ndarray]) -> None:
     with atomic_file(path) as f:
-        np.savez(f, **arrays)
+        np.savez(f, **arrays)  # type: ignore[arg-type]  # numpy's stub: a kwarg may be allow_pickle
 
 
 def write_json_atomic(path: Path, doc: dict) -> None:
