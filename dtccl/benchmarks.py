@@ -55,6 +55,8 @@ def bench_sim(*, scenarios: int = 256, single: int = 8, seed: int = 0, rounds: i
 
     if rounds < 1:
         raise ValueError(f"rounds must be >= 1, got {rounds}")
+    if not 1 <= single <= scenarios:
+        raise ValueError(f"single must be between 1 and scenarios ({scenarios}), got {single}")
     # The allocator keeps freed pages (process-wide; the library leaves it to programs).
     keep_freed_memory()
     half = scenarios // 2

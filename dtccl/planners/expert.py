@@ -197,6 +197,12 @@ class ExpertConfig:
         if self.agent_horizon < TRAJECTORY_STEPS * DT:
             raise ValueError("ExpertConfig.agent_horizon must cover the 8 s trajectory")
 
+    def agent_bin_times(self) -> FloatArray:
+        """Times (s) of the agents' prediction bins ``(Mt,)``: 0, ``agent_dt``, ... up to
+        ``agent_horizon``."""
+        mt = round(self.agent_horizon / self.agent_dt) + 1
+        return self.agent_dt * np.arange(mt, dtype=np.float64)
+
     @property
     def num_proposals(self) -> int:
         """Proposals per scenario: paths x (speed fractions + the emergency stop)."""
@@ -572,8 +578,8 @@ def _agents_in_frame(
     size = np.where(valid[..., None], np.maximum(size_raw, 0.1), 0.1)
     kind = np.asarray(inputs.agent_kind)
     b, a = valid.shape
-    mt = round(cfg.agent_horizon / cfg.agent_dt) + 1
-    taus = cfg.agent_dt * np.arange(mt, dtype=np.float64)
+    taus = cfg.agent_bin_times()
+    mt = taus.size
     if a == 0:
         z = np.zeros((b, 0, mt))
         z2 = np.zeros((b, 0))
@@ -667,8 +673,8 @@ def _predict_crossing(
     (scenario ``rows``, now at ``xy``, ``yaw``, ...; ``seg_now`` the route segment of
     ``s_now``, -1 if not known) moving at constant velocity (or their braking) along their
     heading, per prediction bin; ``s_min, s_max (B,)`` the search window per scenario."""
-    mt = round(cfg.agent_horizon / cfg.agent_dt) + 1
-    taus = cfg.agent_dt * np.arange(mt, dtype=np.float64)
+    taus = cfg.agent_bin_times()
+    mt = taus.size
     c_yaw = yaw
     dist_q = travel(speed[:, None], accel[:, None], taus)[0]
     # (Q, Mt, 2), x and y each contiguous (a view of (2, Q, Mt)): faster to project.
@@ -801,8 +807,8 @@ def _build_obstacles(
 ) -> _Obstacles:
     b = s0.shape[0]
     p_count = paths.d.shape[1]
-    mt = round(cfg.agent_horizon / cfg.agent_dt) + 1
-    taus = cfg.agent_dt * np.arange(mt, dtype=np.float64)
+    taus = cfg.agent_bin_times()
+    mt = taus.size
     idm = cfg.idm
     v0 = np.maximum(inputs.ego[:, EGO_V], 0.0)
     half_w = 0.5 * vehicle.width

@@ -574,7 +574,8 @@ def travel_rows(
 def envelope_rows(v_cap: np.ndarray, ds: float, decel: float, w: int, out: np.ndarray) -> None:
     """``idm.speed_envelope`` of each row of ``v_cap (R, M)`` (grid ``ds``, braking
     ``decel``), then ``expert._forward_min`` over ``w`` samples (``w`` = 1: none) -> ``out
-    (R, M)``; for finite limits (as the reference: a NaN would be compared differently)."""
+    (R, M)``. For finite limits only: with a NaN the kernel's comparisons and the
+    reference's give different values (as they did before the minimum by blocks)."""
     r_count, m = v_cap.shape
     two_d = 2.0 * decel
     env = np.empty(m)
