@@ -433,9 +433,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from services.ingest.bench import bench_ingest_doc
 
         doc = bench_ingest_doc(args)
+    elif args.target == "bombs":
+        from services.ingest.bench_bombs import bench_bombs_doc
+
+        doc = bench_bombs_doc(args)
     else:
         raise UserError(
-            f"unknown benchmark {args.target!r}; available: sim, policy, augment, link, ingest"
+            f"unknown benchmark {args.target!r}; "
+            "available: sim, policy, augment, link, ingest, bombs"
         )
     text = "\n".join(f"{k}: {v}" for k, v in doc.items() if not isinstance(v, dict | list))
     _emit(args, doc, text)
@@ -676,12 +681,20 @@ def cmd_augment(args: argparse.Namespace) -> int:
         "render": None,
     }
     if args.out and clip.triplets:
+        from dtccl.paths import UnsafeNameError, child_path
         from services.augment.triplets import save_variants, write_shard
 
         out = Path(args.out)
-        doc["shard"] = str(write_shard(result.batch, out / f"{clip.clip_id}.triplets.safetensors"))
-        save_variants(clip.triplets, out / clip.clip_id)
-        doc["variants"] = str(out / clip.clip_id)
+        try:  # the clip id names the outputs: they must stay in --out
+            shard, variants = (
+                child_path(out, clip.clip_id, ".triplets.safetensors"),
+                child_path(out, clip.clip_id),
+            )
+        except UnsafeNameError as e:
+            raise UserError(f"clip id {clip.clip_id!r} cannot name outputs in --out: {e}") from None
+        doc["shard"] = str(write_shard(result.batch, shard))
+        save_variants(clip.triplets, variants)
+        doc["variants"] = str(variants)
     if args.render:
         if not clip.triplets:
             print(f"nothing to render: {clip.verdict}", file=sys.stderr)
@@ -910,11 +923,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_metrics)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
-    p.add_argument("target", choices=["sim", "policy", "augment", "link", "ingest"])
+    p.add_argument("target", choices=["sim", "policy", "augment", "link", "ingest", "bombs"])
     p.add_argument("--policy", default=None, help="policy: checkpoint dir (default: shipped)")
     p.add_argument("--scenarios", type=int, default=256)
     p.add_argument("--single", type=int, default=8, help="scenarios run one at a time")
-    p.add_argument("--rounds", type=int, default=1, help="sim: batched / one-at-a-time pairs")
+    p.add_argument(
+        "--rounds", type=int, default=1, help="sim: batched / one-at-a-time pairs; bombs: rounds"
+    )
     p.add_argument("--clips", default=None, help="augment: clip folder (made by a drive if empty)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")

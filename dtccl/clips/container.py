@@ -180,7 +180,18 @@ def _message(c: _Cursor) -> MessageRecord:
     return MessageRecord(cid, seq, log_time, pub, c.rest())
 
 
-def _decompress(compression: str, payload: memoryview, size: int) -> bytes:
+_INFLATE_STEP = 1 << 20  # inflate 1 MiB at a time, so a budget is checked as bytes appear
+
+
+class _OverBudget(Exception):
+    """A chunk inflates past what the scan may still decompress."""
+
+
+def _decompress(compression: str, payload: memoryview, size: int, budget: int) -> bytes | bytearray:
+    """The chunk's ``size`` bytes. Inflated step by step and refused (``_OverBudget``) as soon
+    as the output passes ``budget``, whatever the headers claim: a lying frame header or chunk
+    size costs at most ``min(size, budget)`` + one step of memory."""
+    out: bytes | bytearray
     if compression == "":
         out = bytes(payload)
     elif compression == "zstd":
@@ -191,7 +202,26 @@ def _decompress(compression: str, payload: memoryview, size: int) -> bytes:
             declared = zstandard.frame_content_size(bytes(payload[:18]))
             if declared not in (-1, size):
                 raise _Malformed(f"zstd frame declares {declared} bytes, the chunk {size}")
-            out = zstandard.ZstdDecompressor().decompress(bytes(payload), max_output_size=size)
+            limit = min(size, budget)
+            # A frame may also claim a huge window (allocated up front): allow no more than
+            # the power of two above what this chunk may inflate to.
+            window = 1 << max(20, limit.bit_length())
+            inflater = zstandard.ZstdDecompressor(max_window_size=window)
+            buf = bytearray(limit + 1)  # one buffer, filled in steps: no second copy to join
+            view, got = memoryview(buf), 0
+            with inflater.stream_reader(bytes(payload)) as reader:
+                while got <= limit:
+                    n = reader.readinto(view[got : min(got + _INFLATE_STEP, limit + 1)])
+                    if not n:
+                        break
+                    got += n
+            view.release()
+            if got > budget:
+                raise _OverBudget
+            if got > size:  # stopped there: it would have gone on
+                raise _Malformed(f"chunk decompresses to more than its header's {size} bytes")
+            del buf[got:]
+            out = buf
         except zstandard.ZstdError as e:
             raise _Malformed(f"zstd data does not decompress ({e})") from None
     else:
@@ -201,7 +231,7 @@ def _decompress(compression: str, payload: memoryview, size: int) -> bytes:
     return out
 
 
-def _chunk_records(data: bytes, state: _State) -> int:
+def _chunk_records(data: bytes | bytearray, state: _State) -> int:
     """Parse a chunk's records into a scratch list; commit them only if all parse."""
     schemas, channels, messages = [], [], []
     buf, pos = memoryview(data), 0
@@ -278,14 +308,18 @@ def scan_mcap(data: bytes, *, source: str, max_uncompressed: int) -> McapScan:
                 _t0, _t1, size, crc = c.u64(), c.u64(), c.u64(), c.u32()
                 compression = c.string()
                 payload = c.take(c.u64())
-                if size > budget:
+                try:
+                    if size > budget:
+                        raise _OverBudget
+                    raw = _decompress(compression, payload, size, budget)
+                except _OverBudget:
                     raise ClipError(
                         source,
-                        f"chunks decompress to more than {max_uncompressed} bytes (limit)",
+                        f"chunks decompress to more than {max_uncompressed} bytes, the "
+                        f"decompression budget of this {n}-byte file (a zip bomb?)",
                         SIZE,
-                    )
+                    ) from None
                 budget -= size
-                raw = _decompress(compression, payload, size)
                 if crc and zlib.crc32(raw) != crc:
                     raise _Malformed("chunk CRC mismatch")
                 count = _chunk_records(raw, state)

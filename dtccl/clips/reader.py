@@ -3,8 +3,9 @@
 Checks, in order (docs/CLIPS.md, "Validation"); the first failure raises ``ClipError``
 naming the file and the reason:
 
-1. size: the file is at most ``max_bytes`` (checked with ``stat`` before reading it; chunks
-   may decompress to at most 8 x ``max_bytes`` in total)
+1. size: the file is at most ``max_bytes`` (checked with ``stat`` before reading it); its
+   chunks may decompress to at most ``inflate_budget(file size)`` in total, checked while
+   inflating (a small file must not expand into gigabytes)
 2. MCAP structure: magic, header, every record's length, chunk CRCs and decompression, the
    data-section and summary CRCs, the summary's message / chunk counts, the footer and the
    closing magic (``dtccl.clips.container``)
@@ -54,6 +55,7 @@ from dtccl.clips.record import (
     STATUS_NAMES,
     ClipMetadata,
     ClipRecord,
+    check_ids,
     trigger_names,
 )
 from dtccl.clips.schemas import (
@@ -68,7 +70,19 @@ from dtccl.clips.schemas import (
 )
 
 DEFAULT_MAX_BYTES = 64 << 20  # 64 MiB: a typical clip is ~2 MB (docs/CLIPS.md)
-UNCOMPRESSED_FACTOR = 8  # chunks may expand to this many times max_bytes, no more
+# The decompression budget of one file: its chunks may inflate to INFLATE_RATIO x its size
+# (at least INFLATE_FLOOR), never past MAX_INFLATE_BYTES. A fleet clip inflates ~4.4x
+# (946 kB -> 4.1 MB, the largest message 0.43 MB; its /map is cropped to the clip's area,
+# so no network makes it much larger); a zstd bomb of 13 kB claims 400 MiB. A file at the
+# budget costs ~2x it in memory (the inflated chunk and the messages copied out of it).
+INFLATE_RATIO = 20
+INFLATE_FLOOR = 1 << 20
+MAX_INFLATE_BYTES = 16 << 20
+
+
+def inflate_budget(file_bytes: int, max_inflate_bytes: int = MAX_INFLATE_BYTES) -> int:
+    """How many bytes the chunks of a ``file_bytes``-byte clip may decompress to in all."""
+    return min(max_inflate_bytes, max(INFLATE_FLOOR, INFLATE_RATIO * file_bytes))
 
 
 @dataclass(frozen=True)
@@ -156,11 +170,16 @@ class _Parsed:
 
 
 def read_clip(
-    path: str | os.PathLike[str], *, salvage: bool = False, max_bytes: int = DEFAULT_MAX_BYTES
+    path: str | os.PathLike[str],
+    *,
+    salvage: bool = False,
+    max_bytes: int = DEFAULT_MAX_BYTES,
+    max_inflate_bytes: int = MAX_INFLATE_BYTES,
 ) -> ClipRecord:
     """The ``ClipRecord`` in clip file ``path``, validated (module docstring); with
-    ``salvage`` a damaged file gives a ``SalvagedClip`` of its complete frames."""
-    parsed = _parse(path, salvage=salvage, max_bytes=max_bytes)
+    ``salvage`` a damaged file gives a ``SalvagedClip`` of its complete frames.
+    ``max_inflate_bytes``: the absolute bound of the decompression budget (``inflate_budget``)."""
+    parsed = _parse(path, salvage=salvage, max_bytes=max_bytes, max_inflate=max_inflate_bytes)
     source = parsed.summary.path
     try:
         record = record_from_messages(parsed.scene, parsed.frames)
@@ -177,11 +196,15 @@ def read_clip(
 
 
 def inspect_clip(
-    path: str | os.PathLike[str], *, salvage: bool = False, max_bytes: int = DEFAULT_MAX_BYTES
+    path: str | os.PathLike[str],
+    *,
+    salvage: bool = False,
+    max_bytes: int = DEFAULT_MAX_BYTES,
+    max_inflate_bytes: int = MAX_INFLATE_BYTES,
 ) -> ClipSummary:
     """Validate ``path`` through step 5 (module docstring) and summarise it, without decoding
     the arrays or rebuilding the scenario."""
-    return _parse(path, salvage=salvage, max_bytes=max_bytes).summary
+    return _parse(path, salvage=salvage, max_bytes=max_bytes, max_inflate=max_inflate_bytes).summary
 
 
 # --------------------------------------------------------------------------------------------
@@ -192,7 +215,13 @@ def _read_bytes(path: str | os.PathLike[str], source: str, max_bytes: int) -> by
     if size > max_bytes:
         raise ClipError(source, f"{size} bytes, over the limit of {max_bytes} (max_bytes)", SIZE)
     with open(path, "rb") as f:
-        data = f.read(max_bytes + 1)
+        # stat's size + 1, not max_bytes + 1: read(n) allocates n bytes before reading
+        data = f.read(min(size, max_bytes) + 1)
+        if len(data) > size:  # it grew since stat: the rest in steps, up to the limit
+            parts = [data]
+            while len(data) <= max_bytes and (more := f.read(1 << 20)):
+                parts.append(more)
+                data = b"".join(parts)
     if len(data) > max_bytes:  # it grew since stat
         raise ClipError(source, f"more than {max_bytes} bytes (max_bytes)", SIZE)
     return data
@@ -241,10 +270,12 @@ def _domain_channel(scan: McapScan, spec: ChannelSpec, salvage: bool, source: st
     return channel.id
 
 
-def _parse(path: str | os.PathLike[str], *, salvage: bool, max_bytes: int) -> _Parsed:
+def _parse(
+    path: str | os.PathLike[str], *, salvage: bool, max_bytes: int, max_inflate: int
+) -> _Parsed:
     source = str(path)
     data = _read_bytes(path, source, max_bytes)
-    scan = scan_mcap(data, source=source, max_uncompressed=UNCOMPRESSED_FACTOR * max_bytes)
+    scan = scan_mcap(data, source=source, max_uncompressed=inflate_budget(len(data), max_inflate))
     try:
         return _check(scan, source, salvage)
     except ClipError as e:
@@ -309,6 +340,10 @@ def _check_scene(
     if problem:
         raise ClipError(source, f"scene message: {problem}", INVALID)
     metadata = metadata_from_dict(scene["metadata"])
+    try:
+        check_ids(metadata)
+    except ValueError as e:
+        raise ClipError(source, f"scene message: {e}", INVALID) from None
     record_meta = scan.metadata_named(METADATA_NAME) or {}
     in_scene = metadata_strings(metadata)
     if in_scene != record_meta:

@@ -71,6 +71,21 @@ class ClipMetadata:
     format_version: str = CLIP_FORMAT_VERSION
 
 
+def check_ids(m: ClipMetadata) -> None:
+    """``ValueError`` unless ``clip_id`` (and ``bus_id``, if set) follow the fleet protocol's
+    id rule (1-128 of ``A-Z a-z 0-9 . _ -``, starting with a letter or digit). Clip ids name
+    files, Zenoh keys, URLs and HTTP headers downstream: no ``/``, no ``..`` prefix, nothing
+    outside ASCII can reach them."""
+    from dtccl.protocol.keys import KeyExprError, check_id
+
+    try:
+        check_id(m.clip_id, "clip.metadata.clip_id")
+        if m.bus_id:  # offline clips (tests, hand-made scenes) may have no bus
+            check_id(m.bus_id, "clip.metadata.bus_id")
+    except KeyExprError as e:
+        raise ValueError(str(e)) from None
+
+
 @dataclass(frozen=True)
 class ClipRecord:
     """One event. ``T = scenario.num_frames``.
@@ -120,6 +135,7 @@ class ClipRecord:
             raise ValueError(f"clip.metadata.takeover_frame {k} outside [0, {t})")
         if self.status[k] != STATUS_OFF:
             raise ValueError(f"clip.status[{k}] (the takeover frame) is not off")
+        check_ids(self.metadata)
         if self.metadata.format_version != CLIP_FORMAT_VERSION:
             raise ValueError(
                 f"clip.metadata.format_version {self.metadata.format_version!r}, "
@@ -140,5 +156,6 @@ __all__ = [
     "TRIGGER_TTC",
     "ClipMetadata",
     "ClipRecord",
+    "check_ids",
     "trigger_names",
 ]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Annotated, Any
+from urllib.parse import quote
 
 from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Path, Query, Request
 from fastapi.concurrency import run_in_threadpool
@@ -29,6 +30,7 @@ from services.ingest.intake import (
     IntakeError,
     intake_clip,
 )
+from services.ingest.limits import IntakeBusy, IntakeLimiter, shared_limiter
 from services.ingest.schemas import (
     ClipOut,
     ClipPage,
@@ -36,6 +38,7 @@ from services.ingest.schemas import (
     HealthOut,
     IntakeOut,
     ReadyOut,
+    ValidationErrorOut,
 )
 from services.registry.api import registry_router
 from services.registry.errors import AuthError, NotFoundError
@@ -58,6 +61,11 @@ def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
     return {code: {"model": ErrorOut} for code in codes}
 
 
+# FastAPI's own 422 (a bad header or query parameter) has a list as its detail; the clip's
+# 422 a sentence. The document says both (``ValidationErrorOut``).
+_UNPROCESSABLE: dict[int | str, dict[str, Any]] = {422: {"model": ValidationErrorOut}}
+
+
 @dataclass
 class Services:
     """What the routes use; one per app (``app.state.services``)."""
@@ -66,6 +74,7 @@ class Services:
     registry: Registry
     store: FilesystemObjectStore
     enqueue: Enqueue
+    limiter: IntakeLimiter
 
 
 def _services(request: Request) -> Services:
@@ -100,7 +109,13 @@ BusDep = Annotated[BusEntry, Depends(_bus)]
 clips = APIRouter(tags=["clips"])
 _POST_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {"model": IntakeOut, "description": "a resend: these bytes are stored already"},
-    **_errors(400, 401, 403, 409, 413, 422),
+    **_errors(400, 401, 403, 409, 413),
+    **_UNPROCESSABLE,
+    503: {
+        "model": ErrorOut,
+        "description": "every intake slot is busy: send again after `Retry-After` seconds",
+        "headers": {"Retry-After": {"schema": {"type": "integer"}}},
+    },
 }
 
 
@@ -120,7 +135,17 @@ _POST_RESPONSES: dict[int | str, dict[str, Any]] = {
     },
 )
 async def post_clip(request: Request, services: ServicesDep, bus: BusDep) -> Any:
-    """Store one clip: 201 when new, 200 when these bytes are stored already."""
+    """Store one clip: 201 when new, 200 when these bytes are stored already; 503 when the
+    process takes in as many clips as it may at once (nothing read)."""
+    try:
+        with services.limiter.slot():
+            return await _take_in(request, services, bus)
+    except IntakeBusy as e:
+        retry = str(services.settings.retry_after_s)
+        raise HTTPException(503, f"{e}; send again later", headers={"Retry-After": retry}) from None
+
+
+async def _take_in(request: Request, services: ServicesDep, bus: BusEntry) -> Any:
     cap = services.settings.max_clip_bytes
     declared = request.headers.get("content-length")
     if declared is not None:
@@ -143,6 +168,7 @@ async def post_clip(request: Request, services: ServicesDep, bus: BusDep) -> Any
             store=services.store,
             max_bytes=cap,
             enqueue=services.enqueue,
+            max_inflate_bytes=services.settings.max_inflate_bytes,
         )
     except IntakeError as e:
         raise HTTPException(STATUS_OF_KIND[e.kind], e.detail) from None
@@ -153,11 +179,12 @@ async def post_clip(request: Request, services: ServicesDep, bus: BusDep) -> Any
     return JSONResponse(
         body.model_dump(mode="json"),
         status_code=201 if result.created else 200,
-        headers={"Location": f"/clips/{result.clip.id}"},
+        # the id follows the protocol's id rule (intake checked it); quoted all the same
+        headers={"Location": f"/clips/{quote(result.clip.id, safe='')}"},
     )
 
 
-@clips.get("/clips", response_model=ClipPage, responses=_errors(422))
+@clips.get("/clips", response_model=ClipPage, responses=_UNPROCESSABLE)
 def list_clips(
     services: ServicesDep,
     bus_id: Annotated[str | None, Query(max_length=128)] = None,
@@ -178,7 +205,7 @@ def list_clips(
     )
 
 
-@clips.get("/clips/{clip_id}", response_model=ClipOut, responses=_errors(404))
+@clips.get("/clips/{clip_id}", response_model=ClipOut, responses={**_errors(404), **_UNPROCESSABLE})
 def get_clip(services: ServicesDep, clip_id: Annotated[str, Path(max_length=200)]) -> ClipOut:
     """One clip with its replay verdict and reasons (``verdict`` null until judged)."""
     try:
@@ -220,9 +247,11 @@ def create_app(
     registry: Registry | None = None,
     store: FilesystemObjectStore | None = None,
     enqueue: Enqueue | None = None,
+    limiter: IntakeLimiter | None = None,
 ) -> FastAPI:
     """The ingest app. Defaults come from ``settings`` (``IngestSettings()``: env
-    ``DTCCL_*``); ``enqueue`` defaults to an ``EnqueueRecorder``."""
+    ``DTCCL_*``); ``enqueue`` defaults to an ``EnqueueRecorder``, ``limiter`` to the
+    process's shared one of ``settings.intake_slots`` (``services.ingest.limits``)."""
     settings = settings or IngestSettings()
     if registry is None:
         url = settings.resolved_database_url()
@@ -241,6 +270,7 @@ def create_app(
         registry,
         store or FilesystemObjectStore(settings.resolved_store_dir()),
         enqueue if enqueue is not None else EnqueueRecorder(),
+        limiter or shared_limiter(settings.intake_slots),
     )
     app.state.registry = registry  # for the registry's read-only routes
     app.include_router(clips)

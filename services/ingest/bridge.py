@@ -48,6 +48,7 @@ from dtccl.protocol.receiver import ClipReceiver, ClipRejected
 from dtccl.protocol.settings_util import split_csv
 from services.ingest.config import IngestSettings
 from services.ingest.intake import Enqueue, IntakeError, intake_clip
+from services.ingest.limits import IntakeLimiter, shared_limiter
 from services.registry.errors import NotFoundError
 from services.registry.repository import Registry
 from services.store.objects import FilesystemObjectStore
@@ -81,10 +82,16 @@ class IntakeStore:
         *,
         max_bytes: int,
         enqueue: Enqueue,
+        limiter: IntakeLimiter | None = None,
+        max_inflate_bytes: int | None = None,
+        slot_wait_s: float = 60.0,
     ) -> None:
         # ``objects``, not ``store``: ``store`` is the ClipStore method
         self.registry, self.objects = registry, store
         self.max_bytes, self.enqueue = max_bytes, enqueue
+        # shared with a REST app of this process: one cap on clips in validation at once
+        self.limiter = limiter or shared_limiter()
+        self.max_inflate_bytes, self.slot_wait_s = max_inflate_bytes, slot_wait_s
 
     def stored_sha256(self, bus_id: str, clip_id: str) -> str | None:
         """The sha256 stored for this bus's clip id. A row of another bus is not this
@@ -96,16 +103,20 @@ class IntakeStore:
         return clip.sha256 if clip.bus_id == bus_id else None
 
     def store(self, bus_id: str, clip_id: str, data: bytes, sha256: str) -> None:
+        """``IntakeBusy`` (no ack: the bus resends after its backoff) when no intake slot
+        came free in ``slot_wait_s``."""
         try:
-            intake_clip(
-                [data],
-                bus_id=bus_id,
-                registry=self.registry,
-                store=self.objects,
-                max_bytes=self.max_bytes,
-                enqueue=self.enqueue,
-                expect_clip_id=clip_id,
-            )
+            with self.limiter.slot(wait=self.slot_wait_s):
+                intake_clip(
+                    [data],
+                    bus_id=bus_id,
+                    registry=self.registry,
+                    store=self.objects,
+                    max_bytes=self.max_bytes,
+                    enqueue=self.enqueue,
+                    expect_clip_id=clip_id,
+                    max_inflate_bytes=self.max_inflate_bytes,
+                )
         except IntakeError as e:
             raise ClipRejected(f"{e.kind}: {e.detail}") from None
 
@@ -125,9 +136,18 @@ class ClipBridge(ClipReceiver):
         enqueue: Enqueue,
         workers: int = 2,
         key: str = ALL_CLIPS,
+        limiter: IntakeLimiter | None = None,
+        max_inflate_bytes: int | None = None,
     ) -> None:
         self.registry, self.max_bytes = registry, max_bytes
-        intake = IntakeStore(registry, store, max_bytes=max_bytes, enqueue=enqueue)
+        intake = IntakeStore(
+            registry,
+            store,
+            max_bytes=max_bytes,
+            enqueue=enqueue,
+            limiter=limiter,
+            max_inflate_bytes=max_inflate_bytes,
+        )
         super().__init__(link, intake, key=key, workers=workers)
 
     def on_sample(self, sample: Sample) -> None:
@@ -194,6 +214,8 @@ def open_bridge(
         max_bytes=settings.max_clip_bytes,
         enqueue=enqueue,
         workers=settings.bridge_workers,
+        limiter=shared_limiter(settings.intake_slots),
+        max_inflate_bytes=settings.max_inflate_bytes,
     )
 
 

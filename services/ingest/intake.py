@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, fields
 
 from dtccl.clips.errors import SIZE, ClipError
-from dtccl.clips.record import ClipRecord
+from dtccl.clips.record import ClipRecord, check_ids
 from services.registry.errors import ConflictError, NotFoundError
 from services.registry.models import Clip
 from services.registry.records import ClipEntry, NewClip
@@ -81,20 +81,27 @@ class EnqueueRecorder:
             self.clip_ids.append(clip.id)
 
 
-def _read(staged: StagedObject, max_bytes: int) -> ClipRecord:
-    from dtccl.clips.reader import read_clip  # mcap / zstandard: only where clips are read
+def _read(staged: StagedObject, max_bytes: int, max_inflate_bytes: int | None) -> ClipRecord:
+    from dtccl.clips.reader import MAX_INFLATE_BYTES, read_clip  # mcap / zstandard: only here
 
     try:
-        return read_clip(staged.path, max_bytes=max_bytes)
+        return read_clip(
+            staged.path,
+            max_bytes=max_bytes,
+            max_inflate_bytes=max_inflate_bytes or MAX_INFLATE_BYTES,
+        )
     except ClipError as e:
-        kind = TOO_LARGE if e.kind == SIZE else INVALID_CLIP
         # e.reason, not str(e): the latter names our staging file
-        raise IntakeError(
-            kind, f"invalid clip ({e.kind}): {e.reason}", clip_error_kind=e.kind
-        ) from None
+        kind = TOO_LARGE if e.kind == SIZE else INVALID_CLIP
+        refusal = IntakeError(kind, f"invalid clip ({e.kind}): {e.reason}", clip_error_kind=e.kind)
     except Exception as e:  # the reader should only raise ClipError; never crash on a clip
         log.exception("clip reader failed unexpectedly")
-        raise IntakeError(INVALID_CLIP, f"unreadable clip ({type(e).__name__})") from None
+        refusal = IntakeError(INVALID_CLIP, f"unreadable clip ({type(e).__name__})")
+    # Raised here, outside the handler, so that it carries no __context__: the reader's
+    # traceback holds its frames, whose locals hold the file and its inflated chunks, and
+    # an exception chain kept alive by a reference cycle would keep them until the next
+    # garbage collection (a server's RSS stayed 280 MiB up after 8 budget-sized bombs).
+    raise refusal
 
 
 _LIMITS = {c.name: getattr(c.type, "length", None) for c in Clip.__table__.columns}
@@ -122,8 +129,10 @@ def new_clip_row(record: ClipRecord, staged: StagedObject) -> NewClip:
         format_version=m.format_version,
         software_version=m.software_version,
     )
-    if not row.id:
-        raise IntakeError(INVALID_CLIP, "invalid clip: empty clip_id")
+    try:  # the reader checked it; it goes into paths, keys and a Location header
+        check_ids(m)
+    except ValueError as e:
+        raise IntakeError(INVALID_CLIP, f"invalid clip: {e}") from None
     for f in fields(row):
         value, limit = getattr(row, f.name), _LIMITS.get(f.name)
         if isinstance(value, str):
@@ -165,15 +174,25 @@ def intake_clip(
     max_bytes: int,
     enqueue: Enqueue,
     expect_clip_id: str | None = None,
+    max_inflate_bytes: int | None = None,
 ) -> IntakeResult:
     """Take in one clip file sent by ``bus_id`` (authenticated by the caller). Raises
     ``IntakeError``; on any error nothing new is visible (module docstring).
     ``expect_clip_id``: the id the sender filed it under (the Zenoh key); the file's own
-    clip id must be that one (``invalid_clip`` otherwise), as the bus deletes its copy by it."""
+    clip id must be that one (``invalid_clip`` otherwise), as the bus deletes its copy by it.
+    ``max_inflate_bytes``: the absolute bound of the clip's decompression budget (default
+    the reader's, ``dtccl.clips.reader.inflate_budget``)."""
     try:
         with store.stage(data, max_bytes=max_bytes) as staged:
             return _intake_staged(
-                staged, bus_id, registry, store, max_bytes, enqueue, expect_clip_id
+                staged,
+                bus_id,
+                registry,
+                store,
+                max_bytes,
+                enqueue,
+                expect_clip_id,
+                max_inflate_bytes,
             )
     except ObjectTooLargeError:
         raise IntakeError(
@@ -189,20 +208,21 @@ def _intake_staged(
     max_bytes: int,
     enqueue: Enqueue,
     expect_clip_id: str | None = None,
+    max_inflate_bytes: int | None = None,
 ) -> IntakeResult:
     if staged.size == 0:
         raise IntakeError(INVALID_CLIP, "invalid clip (not_mcap): empty body")
     existing = registry.find_clip_by_sha256(staged.sha256)
     if existing is not None:
         if existing.bus_id != bus_id:
-            raise IntakeError(WRONG_BUS, f"this clip was sent by bus {existing.bus_id!r}")
+            raise IntakeError(WRONG_BUS, "this clip was sent by another bus")  # name none
         _check_id(existing.id, expect_clip_id)
         store.publish(staged)  # no-op, unless the stored copy went missing: heal it
         if existing.enqueued_at is None:
             existing = _enqueue(registry, enqueue, existing)
         return IntakeResult(existing, created=False)
 
-    row = new_clip_row(_read(staged, max_bytes), staged)
+    row = new_clip_row(_read(staged, max_bytes, max_inflate_bytes), staged)
     if row.bus_id != bus_id:
         raise IntakeError(
             WRONG_BUS, f"clip {row.id!r} is from bus {row.bus_id!r}, sent as bus {bus_id!r}"

@@ -63,3 +63,18 @@ def rewrite(
             w.add_message(channel_ids[ch.id], log_time=t, data=data, publish_time=t)
         w.finish()
     return dst
+
+
+def with_clip_id(src: Path, dst: Path, clip_id: str) -> Path:
+    """``src`` rewritten (metadata record and scene message) to claim ``clip_id``, which the
+    writer would refuse to write."""
+
+    def meta(m: dict[str, str]) -> dict[str, str]:
+        return {**m, "clip_id": clip_id} if "clip_id" in m else m
+
+    def scene(topic: str, doc: dict[str, Any], t: int) -> tuple[dict[str, Any], int]:
+        if topic == "/dtccl/scene":
+            doc = {**doc, "metadata": {**doc["metadata"], "clip_id": clip_id}}
+        return doc, t
+
+    return rewrite(src, dst, metadata=meta, message=scene)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from clip_files import chunk_spans, frames_before, rewrite
+from clip_files import chunk_spans, frames_before, rewrite, with_clip_id
 
 from dtccl.clips import ClipError, inspect_clip, read_clip, write_clip
 from dtccl.clips import writer as writer_module
@@ -291,3 +291,79 @@ def test_invalid_record_is_refused_before_any_file(clip_record, tmp_path):
     with pytest.raises(ValueError, match="clip_id"):
         write_clip(dataclasses.replace(clip_record, metadata=no_id), tmp_path / "x.mcap")
     assert list(tmp_path.iterdir()) == []
+
+
+# ---- decompression budget (issue 18: a 13 kB clip that inflated to 400 MiB) ----------------
+
+
+@pytest.mark.parametrize("declared", [None, 1 << 20], ids=["honest-header", "lying-header"])
+def test_a_400_mib_zstd_bomb_is_refused_early_with_bounded_memory(tmp_path, declared):
+    """The chunk header may tell the truth (refused before inflating) or claim 1 MiB (refused
+    while inflating, at the budget): either way Python holds no more than a few MiB."""
+    import tracemalloc
+
+    from dtccl.clips.reader import inflate_budget
+    from services.ingest.bombs import BOMB_INFLATED, zstd_bomb
+
+    path = _copy(None, tmp_path, zstd_bomb(declared=declared), "bomb.mcap")
+    size = path.stat().st_size
+    assert size < 16_000 and BOMB_INFLATED == 400 << 20  # the issue's bomb
+    tracemalloc.start()
+    try:
+        _refused(path, SIZE, f"more than {inflate_budget(size)} bytes", "decompression budget")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 4 << 20, peak  # the budget (1 MiB for this file) + one step, not 400 MiB
+
+
+def test_the_budget_is_relative_to_the_file_and_absolute(clip_file):
+    """A real clip inflates ~4-5x: it reads under the default budget; a budget bounded at a
+    third of its contents refuses it, and the relative bound follows the file's size."""
+    from dtccl.clips.container import scan_mcap
+    from dtccl.clips.reader import INFLATE_FLOOR, INFLATE_RATIO, MAX_INFLATE_BYTES, inflate_budget
+
+    data = clip_file.read_bytes()
+    inflated = sum(
+        len(m.data) for m in scan_mcap(data, source="x", max_uncompressed=1 << 30).messages
+    )
+    assert 2 * len(data) < inflated < INFLATE_RATIO * len(data)
+    read_clip(clip_file)
+    _refused(clip_file, SIZE, "decompression budget", max_inflate_bytes=inflated // 3)
+    assert inflate_budget(10) == INFLATE_FLOOR
+    assert inflate_budget(1 << 18) == INFLATE_RATIO << 18
+    assert inflate_budget(1 << 30) == MAX_INFLATE_BYTES
+
+
+@pytest.mark.parametrize(
+    ("declared", "window_log", "words"),
+    [
+        (200_000, 0, "Frame requires too much memory"),  # a window over what the chunk may be
+        (900_000, 17, "decompresses to more than its header's 900000 bytes"),  # output passes it
+    ],
+)
+def test_a_chunk_that_inflates_past_its_header_is_corrupted(tmp_path, declared, window_log, words):
+    """3 MiB of zeros (a 256-byte file: a 1 MiB budget) behind a header that claims less."""
+    from services.ingest.bombs import zstd_bomb
+
+    bomb = zstd_bomb(3 << 20, declared=declared, window_log=window_log)
+    _refused(_copy(None, tmp_path, bomb, "liar.mcap"), CORRUPTED, "opcode 0x06", words)
+
+
+# ---- clip ids (issue 18: ids name files, keys, URLs and headers downstream) ------------------
+
+
+@pytest.mark.parametrize("bad", ["../../etc/passwd", "a/b", "bus-07-\U0001f68c", ".hidden"])
+def test_a_clip_id_outside_the_id_rule_is_refused_by_writer_and_reader(
+    clip_record, clip_file, tmp_path, bad
+):
+    import dataclasses
+
+    meta = dataclasses.replace(clip_record.metadata, clip_id=bad)
+    with pytest.raises(ValueError, match="clip_id"):
+        write_clip(dataclasses.replace(clip_record, metadata=meta), tmp_path / "x.mcap")
+    assert not (tmp_path / "x.mcap").exists()
+    path = with_clip_id(clip_file, tmp_path / "bad-id.mcap", bad)
+    _refused(path, INVALID, "clip_id", "not a valid id")
+    with pytest.raises(ClipError, match="not a valid id"):
+        inspect_clip(path)

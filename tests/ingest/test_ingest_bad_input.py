@@ -52,7 +52,7 @@ def test_same_clip_id_other_bytes_is_a_conflict(api, clip_bytes):
     assert [p.name for p in files] == [first.json()["clip"]["sha256"]]
     # another bus resending a stored clip's bytes is refused too
     r = api.post(clip_bytes(0), bus="bus-08", token=api.other_token)
-    assert (r.status_code, r.json()["detail"]) == (403, "this clip was sent by bus 'bus-07'")
+    assert (r.status_code, r.json()["detail"]) == (403, "this clip was sent by another bus")
 
 
 def test_metadata_that_does_not_fit_the_registry(api, clip_bytes):
@@ -154,3 +154,146 @@ def test_nul_in_paths_and_queries_is_not_a_server_error(api):
         assert (r.status_code, r.json()["total"]) == (200, 0), url
     r = c.post("/clips", content=b"x", headers={"X-Bus-Id": "a\x00b", "Authorization": "Bearer x"})
     assert r.status_code == 401
+
+
+# ---- issue 18: bounded cost, safe ids --------------------------------------------------------
+
+
+@pytest.mark.parametrize("declared", [None, 1 << 20], ids=["honest-header", "lying-header"])
+def test_a_decompression_bomb_is_refused_and_leaves_nothing(sqlite_api, declared):
+    from services.ingest.bombs import zstd_bomb
+
+    r = sqlite_api.post(zstd_bomb(declared=declared))  # 13 kB that inflate to 400 MiB
+    assert r.status_code == 413, r.text
+    assert "decompression budget" in r.json()["detail"]
+    assert "stage-" not in r.json()["detail"]
+    _nothing_left(sqlite_api)
+
+
+@pytest.mark.parametrize("bad", ["bus-07-\U0001f68c", "../../etc/passwd", "a/b", ".x"])
+def test_a_clip_id_outside_the_id_rule_is_a_422_before_anything_is_written(
+    api, clip_bytes, tmp_path, bad
+):
+    """The emoji id got a 500 after its row and object were committed and it was enqueued
+    (the Location header cannot hold it); traversal ids were stored, then unreachable."""
+    from clips.clip_files import with_clip_id
+
+    src = tmp_path / "src.mcap"
+    src.write_bytes(clip_bytes(0))
+    body = with_clip_id(src, tmp_path / "bad.mcap", bad).read_bytes()
+    for _ in range(2):  # a resend gets the same answer
+        r = api.post(body)
+        assert r.status_code == 422, r.text
+        assert "clip_id" in r.json()["detail"] and "not a valid id" in r.json()["detail"]
+    _nothing_left(api)
+
+
+def test_a_full_intake_answers_503_with_retry_after_before_reading(tmp_path, clip_bytes):
+    from ingest_setup import make_api
+    from registry_setup import database_url
+
+    from services.ingest.limits import IntakeLimiter
+
+    api = make_api(database_url("sqlite", None, tmp_path), tmp_path)
+    limiter = api.app.state.services.limiter = IntakeLimiter(1)
+    try:
+        with limiter.slot():  # another clip in validation holds the one slot
+            r = api.post(clip_bytes(0))
+            assert r.status_code == 503, r.text
+            assert r.headers["Retry-After"] == "5"
+            assert "intake slots are busy" in r.json()["detail"]
+            _nothing_left(api)
+        assert limiter.busy == 1
+        r = api.post(clip_bytes(0))  # the slot is free again
+        assert r.status_code == 201
+        assert r.headers["Location"] == f"/clips/{r.json()['clip']['id']}"
+    finally:
+        api.client.close()
+        api.registry.dispose()
+
+
+def test_the_bridge_waits_for_an_intake_slot_then_gives_up_without_an_ack(tmp_path, clip_bytes):
+    """The Zenoh path shares the cap: a worker waits for a slot; past its wait it raises (the
+    receiver sends no ack, the bus resends after its backoff) and nothing is written."""
+    import hashlib
+
+    from registry_setup import database_url
+
+    from dtccl.clips.reader import read_clip
+    from services.ingest.bridge import IntakeStore
+    from services.ingest.intake import EnqueueRecorder
+    from services.ingest.limits import IntakeBusy, IntakeLimiter
+    from services.registry import Registry
+    from services.registry.migrate import upgrade_database
+    from services.store import FilesystemObjectStore
+
+    url = database_url("sqlite", None, tmp_path)
+    upgrade_database(url)
+    registry = Registry(url)
+    registry.register_bus("bus-07")
+    limiter = IntakeLimiter(1)
+    store = FilesystemObjectStore(tmp_path / "store")
+    intake = IntakeStore(
+        registry,
+        store,
+        max_bytes=4 << 20,
+        enqueue=EnqueueRecorder(),
+        limiter=limiter,
+        slot_wait_s=0.2,
+    )
+    body = clip_bytes(0)
+    src = tmp_path / "c.mcap"
+    src.write_bytes(body)
+    clip_id = read_clip(src).metadata.clip_id
+    sha = hashlib.sha256(body).hexdigest()
+    try:
+        with limiter.slot(), pytest.raises(IntakeBusy):
+            intake.store("bus-07", clip_id, body, sha)
+        assert registry.list_clips().total == 0
+        assert [p for p in (tmp_path / "store").rglob("*") if p.is_file()] == []
+        intake.store("bus-07", clip_id, body, sha)
+        assert intake.stored_sha256("bus-07", clip_id) == sha
+    finally:
+        registry.dispose()
+
+
+def test_the_openapi_422_detail_is_what_is_returned(sqlite_api, clip_bytes):
+    """FastAPI's own 422 (a missing header) has a list as its detail, the clip's a sentence:
+    the document says both, and each answer validates against it."""
+    import jsonschema
+
+    doc = sqlite_api.client.get("/openapi.json").json()
+    schema = doc["paths"]["/clips"]["post"]["responses"]["422"]["content"]["application/json"]
+    resolver = {"components": doc["components"], **schema["schema"]}
+    r = sqlite_api.client.post("/clips", content=b"x", headers={"Authorization": "Bearer x"})
+    assert r.status_code == 422 and isinstance(r.json()["detail"], list)
+    jsonschema.validate(r.json(), resolver)
+    r = sqlite_api.post(b"not mcap")
+    assert r.status_code == 422 and isinstance(r.json()["detail"], str)
+    jsonschema.validate(r.json(), resolver)
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({"detail": 3}, resolver)
+
+
+def test_a_budget_sized_bomb_is_refused_and_its_refusal_holds_no_buffers(sqlite_api):
+    """The costliest file the scan lets through (it inflates to exactly its budget) is a 422;
+    the refusal carries no exception chain, whose frames would keep the inflated chunk alive
+    until a garbage collection (the bench's RSS stayed 280 MiB up before this)."""
+    from services.ingest.bombs import budget_bomb
+    from services.ingest.intake import IntakeError, intake_clip
+
+    body = budget_bomb()
+    r = sqlite_api.post(body)
+    assert r.status_code == 422 and "not a DTCCL clip" in r.json()["detail"], r.text
+    _nothing_left(sqlite_api)
+    with pytest.raises(IntakeError) as info:
+        intake_clip(
+            [body],
+            bus_id="bus-07",
+            registry=sqlite_api.registry,
+            store=sqlite_api.store,
+            max_bytes=4 << 20,
+            enqueue=sqlite_api.recorder,
+        )
+    assert info.value.__context__ is None and info.value.__cause__ is None
+    _nothing_left(sqlite_api)
