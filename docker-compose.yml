@@ -8,8 +8,9 @@ name: dtccl
 x-cloud-env: &cloud-env
   DTCCL_DATA_DIR: /var/lib/dtccl
   DTCCL_DATABASE_URL: postgresql+psycopg://dtccl:${DTCCL_POSTGRES_PASSWORD:?set DTCCL_POSTGRES_PASSWORD (see deploy/env.example)}@db:5432/dtccl
-  DTCCL_BROKER_URL: redis://redis:6379/0
-  DTCCL_RESULT_BACKEND: redis://redis:6379/1
+  # Redis asks for a password (no default; URL-safe: `openssl rand -hex 32`).
+  DTCCL_BROKER_URL: redis://:${DTCCL_REDIS_PASSWORD:?set DTCCL_REDIS_PASSWORD (see deploy/env.example)}@redis:6379/0
+  DTCCL_RESULT_BACKEND: redis://:${DTCCL_REDIS_PASSWORD:?set DTCCL_REDIS_PASSWORD (see deploy/env.example)}@redis:6379/1
   # Longer than the longest task (a training run): Redis hands an unacked task to another
   # worker after this long (docs/PIPELINE.md).
   DTCCL_VISIBILITY_TIMEOUT_S: "14400"
@@ -41,10 +42,13 @@ services:
   redis:
     image: redis:7.4-alpine
     # No eviction: a broker that drops keys loses tasks. AOF: queued tasks survive a restart.
-    command: ["redis-server", "--maxmemory-policy", "noeviction", "--appendonly", "yes"]
+    # The password from the environment, not the command line (`ps` shows that).
+    command: ["sh", "-c", "exec redis-server --maxmemory-policy noeviction --appendonly yes --requirepass \"$$REDISCLI_AUTH\""]
+    environment:
+      REDISCLI_AUTH: ${DTCCL_REDIS_PASSWORD:?set DTCCL_REDIS_PASSWORD (see deploy/env.example)}
     volumes: [redis-data:/data]
     healthcheck:
-      test: ["CMD", "redis-cli", "ping"]
+      test: ["CMD", "redis-cli", "ping"] # redis-cli reads REDISCLI_AUTH
       interval: 5s
       retries: 10
     restart: unless-stopped
@@ -90,7 +94,7 @@ services:
     # REST (POST /clips) and the Zenoh clip bridge (dtccl/fleet/*/clips/*) in one process.
     command: ["python", "-m", "services.pipeline", "ingest", "--zenoh", "--host", "0.0.0.0",
               "--port", "8000"]
-    ports: ["8000:8000"]
+    # Not published: buses send clips over Zenoh; the REST API is for the stack's network.
     depends_on:
       <<: *after-bootstrap
       zenoh: { condition: service_started }

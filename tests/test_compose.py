@@ -17,6 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 COMPOSE = REPO / "docker-compose.yml"
 DEMO_ENV = {
     "DTCCL_POSTGRES_PASSWORD": "demo-only",
+    "DTCCL_REDIS_PASSWORD": "demo-only",
     "DTCCL_RELEASE_KEY_FILE": "/tmp/release.key",
     "DTCCL_RELEASE_PUB_FILE": "/tmp/release.pub",
 }
@@ -89,3 +90,21 @@ def test_every_command_names_a_module_that_exists(binary):
     for path in ("deploy/zenoh/router.json5", "deploy/cloud.Dockerfile",
                  "deploy/trainer.Dockerfile", "deploy/edge.Dockerfile"):  # fmt: skip
         assert (REPO / path).is_file(), path
+
+
+def test_only_the_dashboard_is_published_and_redis_asks_for_a_password(binary):
+    """Issue 18: ingest, Redis and PostgreSQL were reachable from outside the stack and Redis
+    had no password on the buses' network. The Zenoh router's port is the buses' way in."""
+    result = _run(binary, "config", "--format", "json", env=DEMO_ENV)
+    assert result.returncode == 0, result.stderr
+    services = json.loads(result.stdout)["services"]
+    published = {name for name, svc in services.items() if svc.get("ports")}
+    assert published <= {"dashboard", "zenoh"}, published
+    assert "dashboard" in published
+    redis = services["redis"]
+    assert redis["environment"]["REDISCLI_AUTH"] == "demo-only"
+    # `config` prints `$$` escaped again; the container's shell sees $REDISCLI_AUTH
+    assert '--requirepass "$$REDISCLI_AUTH"' in " ".join(redis["command"])
+    for name in ("ingest", "worker-cpu", "gate", "dashboard"):
+        env = services[name]["environment"]
+        assert env["DTCCL_BROKER_URL"] == "redis://:demo-only@redis:6379/0", name
