@@ -13,15 +13,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--port", type=int, default=8080)
     args = parser.parse_args(argv)
 
-    import uvicorn
-
     from dtccl.protocol.link import ZenohLink
     from services.gate.app import GateAppSettings, create_app
+    from services.http_server import serve
 
     settings = GateAppSettings()
     link = ZenohLink.connect(settings.zenoh_connect) if settings.zenoh_connect else None
     try:
-        uvicorn.run(create_app(settings, link=link), host=args.host, port=args.port)
+        serve(
+            create_app(settings, link=link), host=args.host, port=args.port
+        )  # slow clients bounded
     finally:
         if link is not None:
             link.close()  # a declared subscriber on an open session hangs the exit

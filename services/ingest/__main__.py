@@ -13,11 +13,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--port", type=int, default=8000)
     args = parser.parse_args(argv)
 
-    import uvicorn
-
+    from services.http_server import serve
     from services.ingest.app import create_app
 
-    uvicorn.run(create_app(), host=args.host, port=args.port)
+    serve(create_app(), host=args.host, port=args.port)  # slow clients timed out
     return 0
 
 

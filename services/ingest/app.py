@@ -10,6 +10,7 @@ the registry's read-only routes (``/models``, ``/promotions``, ``/fleet``:
 
 from __future__ import annotations
 
+import asyncio
 from dataclasses import dataclass
 from typing import Annotated, Any
 from urllib.parse import quote
@@ -109,7 +110,7 @@ BusDep = Annotated[BusEntry, Depends(_bus)]
 clips = APIRouter(tags=["clips"])
 _POST_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {"model": IntakeOut, "description": "a resend: these bytes are stored already"},
-    **_errors(400, 401, 403, 409, 413),
+    **_errors(400, 401, 403, 408, 409, 413),
     **_UNPROCESSABLE,
     503: {
         "model": ErrorOut,
@@ -154,11 +155,16 @@ async def _take_in(request: Request, services: ServicesDep, bus: BusEntry) -> An
         if int(declared) > cap:
             raise HTTPException(413, f"clip of {declared} bytes over the limit of {cap} bytes")
     chunks, size = [], 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > cap:
-            raise HTTPException(413, f"clip over the limit of {cap} bytes (max_clip_bytes)")
-        chunks.append(chunk)
+    deadline = services.settings.body_timeout_s
+    try:
+        async with asyncio.timeout(deadline):  # a client that trickles its body holds a slot
+            async for chunk in request.stream():
+                size += len(chunk)
+                if size > cap:
+                    raise HTTPException(413, f"clip over the limit of {cap} bytes (max_clip_bytes)")
+                chunks.append(chunk)
+    except TimeoutError:
+        raise HTTPException(408, f"the body did not arrive within {deadline} s") from None
     try:
         result = await run_in_threadpool(
             intake_clip,

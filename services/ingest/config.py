@@ -19,13 +19,15 @@ class IngestSettings(RegistrySettings):
     migrations in a pre-start step and sets it false), ``DTCCL_MAX_INFLATE_BYTES`` (the
     absolute bound of a clip's decompression budget), ``DTCCL_INTAKE_SLOTS`` (clips taken in
     at once per process, REST and bridge together), ``DTCCL_RETRY_AFTER_S`` (what a 503 asks
-    a bus to wait). Plus ``DTCCL_DATA_DIR`` / ``DTCCL_DATABASE_URL`` from ``RegistrySettings``."""
+    a bus to wait), ``DTCCL_BODY_TIMEOUT_S`` (a clip's body must arrive within it: 408).
+    Plus ``DTCCL_DATA_DIR`` / ``DTCCL_DATABASE_URL`` from ``RegistrySettings``."""
 
     store_dir: Path | None = None
     max_clip_bytes: int = Field(default=DEFAULT_MAX_CLIP_BYTES, ge=1024, le=1 << 30)
     max_inflate_bytes: int = Field(default=MAX_INFLATE_BYTES, ge=1 << 20, le=1 << 30)
     intake_slots: int = Field(default=DEFAULT_INTAKE_SLOTS, ge=1, le=64)
     retry_after_s: int = Field(default=5, ge=1, le=3600)
+    body_timeout_s: float = Field(default=60.0, gt=0, le=3600)
     migrate_on_start: bool = True
 
     def resolved_store_dir(self) -> Path:

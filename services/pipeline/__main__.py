@@ -27,9 +27,9 @@ def _app():
 
 
 def _serve(app, host: str, port: int) -> int:
-    import uvicorn
+    from services.http_server import serve
 
-    uvicorn.run(app, host=host, port=port)
+    serve(app, host=host, port=port)  # slow clients timed out (services.http_server)
     return 0
 
 
