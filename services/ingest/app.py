@@ -31,7 +31,7 @@ from services.ingest.intake import (
     IntakeError,
     intake_clip,
 )
-from services.ingest.limits import IntakeBusy, IntakeLimiter, shared_limiter
+from services.ingest.limits import FailureThrottle, IntakeBusy, IntakeLimiter, shared_limiter
 from services.ingest.schemas import (
     ClipOut,
     ClipPage,
@@ -76,6 +76,7 @@ class Services:
     store: FilesystemObjectStore
     enqueue: Enqueue
     limiter: IntakeLimiter
+    throttle: FailureThrottle
 
 
 def _services(request: Request) -> Services:
@@ -87,12 +88,22 @@ ServicesDep = Annotated[Services, Depends(_services)]
 
 
 def _bus(
+    request: Request,
     services: ServicesDep,
     x_bus_id: Annotated[str, Header(description="the sending bus's id", max_length=128)],
     authorization: Annotated[str | None, Header(description="`Bearer <the bus's token>`")] = None,
 ) -> BusEntry:
+    client = request.client.host if request.client else "?"
+    wait = services.throttle.retry_after(client)
+    if wait is not None:
+        raise HTTPException(
+            429,
+            f"too many failed authentications from this client; try again in {wait} s",
+            headers={"Retry-After": str(wait)},
+        )
     scheme, _, token = (authorization or "").partition(" ")
     if scheme.lower() != "bearer" or not token.strip():
+        services.throttle.failed(client)
         raise HTTPException(
             401,
             "missing bearer token (Authorization: Bearer <bus token>)",
@@ -101,6 +112,8 @@ def _bus(
     try:
         return services.registry.authenticate_bus(x_bus_id, token.strip())
     except AuthError as e:
+        if not e.forbidden:  # a disabled bus knows its token: not a guess
+            services.throttle.failed(client)
         code = 403 if e.forbidden else 401
         raise HTTPException(code, str(e), headers={"WWW-Authenticate": "Bearer"}) from None
 
@@ -111,6 +124,11 @@ clips = APIRouter(tags=["clips"])
 _POST_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {"model": IntakeOut, "description": "a resend: these bytes are stored already"},
     **_errors(400, 401, 403, 408, 409, 413),
+    429: {
+        "model": ErrorOut,
+        "description": "too many failed authentications from this client",
+        "headers": {"Retry-After": {"schema": {"type": "integer"}}},
+    },
     **_UNPROCESSABLE,
     503: {
         "model": ErrorOut,
@@ -277,6 +295,7 @@ def create_app(
         store or FilesystemObjectStore(settings.resolved_store_dir()),
         enqueue if enqueue is not None else EnqueueRecorder(),
         limiter or shared_limiter(settings.intake_slots),
+        FailureThrottle(settings.auth_max_failures, settings.auth_window_s),
     )
     app.state.registry = registry  # for the registry's read-only routes
     app.include_router(clips)

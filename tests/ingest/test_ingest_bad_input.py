@@ -297,3 +297,33 @@ def test_a_budget_sized_bomb_is_refused_and_its_refusal_holds_no_buffers(sqlite_
         )
     assert info.value.__context__ is None and info.value.__cause__ is None
     _nothing_left(sqlite_api)
+
+
+def test_failed_authentications_are_rate_limited_per_client(sqlite_api, clip_bytes):
+    """After 10 failures in the window the client gets 429 + Retry-After, before its token is
+    checked (even a right one); once the oldest failure is a window old it may try again."""
+    from services.ingest.limits import FailureThrottle
+
+    now = [1000.0]
+    sqlite_api.app.state.services.throttle = FailureThrottle(10, 60.0, clock=lambda: now[0])
+    body = clip_bytes(0)
+    for i in range(10):
+        now[0] += 1
+        assert sqlite_api.post(body, token=f"guess-{i}").status_code == 401
+    r = sqlite_api.post(body)  # the right token, too late
+    assert r.status_code == 429, r.text
+    assert r.headers["Retry-After"] == "51"  # the first failure (t=1001) leaves at t=1061
+    assert "too many failed authentications" in r.json()["detail"]
+    _nothing_left(sqlite_api)
+    now[0] = 1061.5
+    assert sqlite_api.post(body).status_code == 201
+
+
+def test_the_throttle_forgets_the_least_recent_clients_first():
+    from services.ingest.limits import FailureThrottle
+
+    t = FailureThrottle(1, 60.0, max_clients=2, clock=lambda: 0.0)
+    for client in ("a", "b", "c"):
+        t.failed(client)
+    assert t.retry_after("a") is None  # forgotten: the table holds two clients
+    assert t.retry_after("b") == 60 and t.retry_after("c") == 60

@@ -1,51 +1,34 @@
-"""Property-based requests from the app's own OpenAPI document (in process, bounded
-examples): whatever schemathesis sends, the answer is never a 5xx. Every other POST carries
-a registered bus's real token, so that generated bodies reach the clip reader too.
-
-(Driven through Hypothesis directly: schemathesis's ``from_fixture`` pytest glue does not
-run under pytest 9 here, ``Function`` has no ``_nodeid``.)"""
+"""schemathesis on the ingest app (``schemathesis_setup.check_app``): no 5xx, every answer
+conforms to the document. Every other POST carries a registered bus's real token, so that
+generated bodies reach the clip reader too."""
 
 from __future__ import annotations
 
 import itertools
 
 import pytest
-import schemathesis
-from hypothesis import HealthCheck, given, settings
 from ingest_setup import make_api
 from registry_setup import BACKENDS, database_url
-from schemathesis.checks import not_a_server_error
+from schemathesis_setup import check_app
 
 EXAMPLES = {"sqlite": 25, "postgresql": 10}  # per operation (PostgreSQL: the same routes)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_no_server_errors(backend, postgres_db, tmp_path):
+def test_no_server_errors_and_answers_conform(backend, postgres_db, tmp_path):
+    from services.ingest.limits import FailureThrottle
+
     api = make_api(database_url(backend, postgres_db, tmp_path), tmp_path, max_clip_bytes=65536)
+    # generated requests fail authentication by the hundred: keep them reaching the routes
+    api.app.state.services.throttle = FailureThrottle(max_failures=10**6)
     auth = {"X-Bus-Id": "bus-07", "Authorization": f"Bearer {api.token}"}
     turn = itertools.count()
-    schema = schemathesis.openapi.from_asgi("/openapi.json", api.app)
-    seen = []
+
+    def headers(case):
+        return auth if case.method == "POST" and next(turn) % 2 == 0 else None
+
     try:
-        for result in schema.get_all_operations():
-            operation = result.ok()
-            seen.append(f"{operation.method.upper()} {operation.path}")
-
-            @given(case=operation.as_strategy())
-            @settings(
-                max_examples=EXAMPLES[backend],
-                deadline=None,
-                derandomize=True,
-                database=None,
-                suppress_health_check=list(HealthCheck),
-            )
-            def check(case):
-                headers = auth if case.method == "POST" and next(turn) % 2 == 0 else None
-                response = case.call(headers=headers)
-                assert response.status_code < 500, (case.method, case.path, response.text)
-                case.validate_response(response, checks=[not_a_server_error])
-
-            check()
+        seen = check_app(api.app, EXAMPLES[backend], headers)
     finally:
         api.client.close()
         api.registry.dispose()
