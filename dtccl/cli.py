@@ -779,14 +779,18 @@ def _add_finetune_parser(sub) -> None:
     p.add_argument("--policy", required=True, help="checkpoint dir of pi_t")
     p.add_argument("--triplets", action="append", required=True, help="triplet shard, repeatable")
     p.add_argument("--replay", action="append", default=None, help="pretraining DATA_DIR")
-    p.add_argument("--method", choices=("direct-il", "augmented-il", "dtccl"), default="dtccl")
+    p.add_argument(
+        "--method", choices=("direct-il", "augmented-il", "dtccl", "dtccl-plus"), default="dtccl"
+    )
     p.add_argument("--steps", type=int, default=200, help="the budget, same for every method")
     p.add_argument("--out", required=True, help="DIR: candidate/ checkpoint + metrics.json")
     p.add_argument("--batch-size", dest="batch_size", type=int, default=None)
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--w1", type=float, default=None, help="imitation weight (dtccl)")
     p.add_argument("--w2", type=float, default=None, help="contrastive weight (dtccl)")
-    p.add_argument("--w3", type=float, default=None, help="stability weight (dtccl)")
+    p.add_argument(
+        "--w3", type=float, default=None, help="stability weight (default: 1 for dtccl[-plus])"
+    )
     p.add_argument("--tau", type=float, default=None, help="InfoNCE temperature")
     p.add_argument("--replay-ratio", dest="replay_ratio", type=float, default=None)
     p.add_argument("--stab-l2", dest="stab_l2", type=float, default=None)

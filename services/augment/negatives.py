@@ -1,8 +1,11 @@
 """Negative operators: variants on the unsafe side of the decision boundary (contrastive only).
 
-A negative has no imitation target: its trajectory lost its causal validity. Each operator
-either makes the anchor's own plan unsafe, which the safety checker must confirm, or
-removes the cue that the anchor's plan answers:
+The anchor's plan lost its causal validity in a negative. Each operator either makes the
+anchor's own plan unsafe, which the safety checker must confirm, or removes the cue that the
+anchor's plan answers; the expert's own plan in the negative scene is then the action the
+scene asks for (its label, where the checker passes it), and a negative whose expert plan
+equals the anchor's label is marked as not distinct (lead removal far behind a free road,
+say, asks for the same action):
 
 1. ``lead_insertion``: a slow (``speed_fraction`` × the bus's speed, PLUTO's U(0, 0.8)) or
    braking vehicle placed on the bus's path, so far ahead that the anchor's plan runs into
@@ -64,11 +67,18 @@ class NegativeConfig:
     insert_min_gap: float = 3.0  # m between the front bumper and the inserted car now
     insert_overlap: float = 0.5  # m the plan's front runs into it at the hit time
     min_speed: float = 2.0  # m/s: a bus slower than this cannot be made to run into a car
-    large_min: tuple[float, float, float, float] = (1.0, 1.2, 0.12, 0.5)
-    large_max: tuple[float, float, float, float] = (3.0, 2.0, 0.25, 2.0)
+    # Above the positives' ranges on every axis (PositiveConfig.perturbation: 1 m, 0.4 m,
+    # 0.08 rad, 1 m/s; AugmentConfig checks it): a perturbation is safe-and-small or
+    # large-and-unsafe, never both (the ranges overlapped in δx and δv before).
+    large_min: tuple[float, float, float, float] = (1.5, 1.2, 0.12, 1.5)
+    large_max: tuple[float, float, float, float] = (3.0, 2.0, 0.25, 2.5)
     growth: float = 1.5
     max_tries: int = 4
     light_range: float = 60.0  # m from the front bumper to the red stop line
+    # m: a negative whose expert plan stays this close to the anchor's label over the
+    # interaction horizon asks for the anchor's own action: not a negative of that action
+    # (``Variant`` keeps it, ``TripletBatch.negative_distinct`` marks it False).
+    same_action_tolerance: float = 0.5
 
     def __post_init__(self) -> None:
         if not self.operators or len(set(self.operators)) != len(self.operators):
@@ -92,7 +102,13 @@ class NegativeConfig:
             raise ValueError(f"NegativeConfig.growth must be >= 1, got {self.growth}")
         if self.max_tries < 1:
             raise ValueError(f"NegativeConfig.max_tries must be >= 1, got {self.max_tries}")
-        for name in ("insert_min_gap", "insert_overlap", "min_speed", "light_range"):
+        for name in (
+            "insert_min_gap",
+            "insert_overlap",
+            "min_speed",
+            "light_range",
+            "same_action_tolerance",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"NegativeConfig.{name} must be >= 0")
         if min(self.insert_size) <= 0:

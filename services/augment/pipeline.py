@@ -112,6 +112,16 @@ class AugmentConfig:
         edges = self.lon_bin_edges
         if not edges or any(b <= a for a, b in itertools.pairwise(edges)):
             raise ValueError(f"AugmentConfig.lon_bin_edges must be increasing, got {edges}")
+        small, large = self.positive.perturbation, self.negative.large_min
+        overlap = [
+            name for name, p, n in zip(("x", "y", "yaw", "v"), small, large, strict=True) if n <= p
+        ]
+        if overlap:
+            raise ValueError(
+                f"AugmentConfig: the negative ego perturbation's smallest magnitudes "
+                f"{tuple(large)} must exceed the positive's ranges {tuple(small)} on every axis "
+                f"(overlap in {overlap}): a variant cannot be both a positive and a negative"
+            )
 
     @property
     def future_steps(self) -> int:
@@ -312,6 +322,11 @@ class _Item:
     failures: list[str] = field(default_factory=list)
     positive: Variant | None = None
     negative: Variant | None = None
+    # The expert's plan in the negative scene, whether it passed the checker (an action
+    # label) and whether it differs from the anchor's label (a distinct action).
+    negative_expert: FloatArray | None = None
+    negative_labeled: bool = False
+    negative_distinct: bool = True
 
 
 @dataclass(frozen=True)
@@ -663,6 +678,9 @@ def _make_negatives(items: list[_Item], cfg: AugmentConfig, frame: RouteFrame) -
         obs = _observe(scenes, cfg.future_steps, rows)
         plans_arr = np.stack(plans)
         report = _check(obs, plans_arr, cfg)
+        # What each negative scene asks for: the expert's plan there, judged by the checker.
+        expert = plan_expert(obs.inputs).poses
+        expert_report = _check(obs, expert, cfg)
         still = []
         vehicle = obs.inputs.vehicle
         for b, it in enumerate(pending):
@@ -675,6 +693,16 @@ def _make_negatives(items: list[_Item], cfg: AugmentConfig, frame: RouteFrame) -
             else:  # the cue is gone by construction
                 confirmed = True
             if confirmed:
+                change = pos.plan_change(expert[b], plans_arr[b], cfg.interaction.steps)
+                it.negative_expert = expert[b].copy()
+                it.negative_labeled = bool(expert_report.passed[b])
+                it.negative_distinct = change > ncfg.same_action_tolerance
+                params[b] = {
+                    **params[b],
+                    "expert_change_m": round(change, 3),
+                    "labeled": it.negative_labeled,
+                    "distinct": it.negative_distinct,
+                }
                 scene = with_plan(_renamed(scenes[b], it, NEGATIVE, op), plans_arr[b], vehicle)
                 it.negative = Variant(
                     NEGATIVE,
@@ -729,6 +757,11 @@ def _assemble(
     for i in range(2):
         plans = np.stack([v.plan for v in variants[i]])
         targets.append(build_targets(plans, ego[i * n : (i + 1) * n], parts[i], cfg.lon_bin_edges))
+    # The negatives' action labels: the expert's plan in each negative scene.
+    expert_plans = np.stack(
+        [it.negative_expert if it.negative_expert is not None else it.plan for it in items]
+    )
+    targets.append(build_targets(expert_plans, ego[2 * n :], parts[2], cfg.lon_bin_edges))
     batch = TripletBatch(
         feature_config=cfg.feature_config,
         lon_bin_edges=tuple(cfg.lon_bin_edges),
@@ -741,6 +774,9 @@ def _assemble(
         clip_ids=tuple(it.clip_id for it in items),
         positive_ops=tuple(v.operator for v in variants[1]),
         negative_ops=tuple(v.operator for v in variants[2]),
+        negative_targets=targets[2],
+        negative_labeled=np.asarray([it.negative_labeled for it in items], dtype=bool),
+        negative_distinct=np.asarray([it.negative_distinct for it in items], dtype=bool),
     )
     triplets = [
         Triplet(it.clip_id, it.frame, i, anchors[i], variants[1][i], variants[2][i])

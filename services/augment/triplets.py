@@ -13,13 +13,18 @@ Two views of the same result:
 What is a label and what a feature: the features (``FEATURE_KEYS``) are built by the
 learned planner's ``FeatureBuilder`` from each variant's ``PlannerInput`` at "now" — the
 past and present only. The targets (``TARGET_KEYS``) come from the plan: the human's plan
-at the frame for the anchor, the expert's recovery for the positive. Negatives have no
-target: the contrastive loss alone uses them.
+at the frame for the anchor, the expert's recovery for the positive. A negative's scene asks
+for another action than the anchor's: where the expert's own plan in the negative scene
+passes the safety checker it is the negative's **action label** (``negative_targets``,
+``negative_labeled`` True); the paper's DTCCL uses negatives in the contrastive loss only,
+DTCCL-plus also imitates the labelled ones.
 
 Shapes (``N`` triplets; the rest as ``dtccl.planners.learned.batch_keys``):
 ``anchor[k]``, ``positive[k]``, ``negative[k]``: ``(N, ...)`` for ``k`` in ``FEATURE_KEYS``;
-``anchor_targets[k]``, ``positive_targets[k]``: ``(N, ...)`` for ``k`` in ``TARGET_KEYS``;
-``frames (N,) int64``; ``clip_ids``, ``positive_ops``, ``negative_ops``: ``N`` strings.
+``anchor_targets[k]``, ``positive_targets[k]``, ``negative_targets[k]``: ``(N, ...)`` for
+``k`` in ``TARGET_KEYS`` (a negative's row is zeros where ``negative_labeled (N,) bool`` is
+False); ``frames (N,) int64``; ``clip_ids``, ``positive_ops``, ``negative_ops``: ``N``
+strings.
 """
 
 from __future__ import annotations
@@ -63,7 +68,7 @@ _DEFAULT_LON_EDGES = ModelConfig().lon_bin_edges  # the shipped policy's mode bi
 ANCHOR, POSITIVE, NEGATIVE = "anchor", "positive", "negative"
 ROLES = (ANCHOR, POSITIVE, NEGATIVE)
 SHARD_FORMAT = "dtccl-triplets"
-SHARD_VERSION = 1
+SHARD_VERSION = 2  # 2: negative action labels; version-1 shards read as unlabelled
 
 
 class ShardError(ValueError):
@@ -175,9 +180,26 @@ class TripletBatch:
     positive_ops: tuple[str, ...]
     negative_ops: tuple[str, ...]
     lon_bin_edges: tuple[float, ...] = _DEFAULT_LON_EDGES
+    negative_targets: Mapping[str, np.ndarray] | None = None  # None: all unlabelled
+    negative_labeled: np.ndarray | None = None  # (N,) bool; None: all False
+    # (N,) bool: the negative asks for another action than the anchor's label (None: all
+    # True, as shards of version 1 assumed)
+    negative_distinct: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.clip_ids)
+        if self.negative_targets is None:
+            object.__setattr__(self, "negative_targets", _zero_targets(n))
+        if self.negative_labeled is None:
+            object.__setattr__(self, "negative_labeled", np.zeros(n, dtype=bool))
+        if self.negative_distinct is None:
+            object.__setattr__(self, "negative_distinct", np.ones(n, dtype=bool))
+        for name in ("negative_labeled", "negative_distinct"):
+            mask = np.asarray(getattr(self, name))
+            if mask.shape != (n,) or mask.dtype != bool:
+                raise ValueError(
+                    f"TripletBatch.{name} is {mask.dtype} {mask.shape}, want bool ({n},)"
+                )
         if np.shape(self.frames) != (n,):
             raise ValueError(f"TripletBatch.frames has shape {np.shape(self.frames)}, want ({n},)")
         for name in ("positive_ops", "negative_ops"):
@@ -186,7 +208,7 @@ class TripletBatch:
         feats = feature_shapes(self.feature_config)
         for role in ROLES:
             _check_arrays(f"{role}", getattr(self, role), feats, n)
-        for role in (ANCHOR, POSITIVE):
+        for role in ROLES:
             _check_arrays(f"{role}_targets", getattr(self, f"{role}_targets"), TARGET_SHAPES, n)
 
     def __len__(self) -> int:
@@ -244,7 +266,14 @@ class TripletBatch:
             clip_ids=tuple(x for b in batches for x in b.clip_ids),
             positive_ops=tuple(x for b in batches for x in b.positive_ops),
             negative_ops=tuple(x for b in batches for x in b.negative_ops),
+            negative_targets=cat("negative_targets"),
+            negative_labeled=np.concatenate([np.asarray(b.negative_labeled) for b in batches]),
+            negative_distinct=np.concatenate([np.asarray(b.negative_distinct) for b in batches]),
         )
+
+
+def _zero_targets(n: int) -> dict[str, np.ndarray]:
+    return {k: np.zeros((n, *shape), dtype=dtype) for k, (shape, dtype) in TARGET_SHAPES.items()}
 
 
 def _check_arrays(
@@ -274,6 +303,7 @@ def _groups() -> tuple[tuple[str, tuple[str, ...]], ...]:
         (NEGATIVE, FEATURE_KEYS),
         ("anchor_targets", TARGET_KEYS),
         ("positive_targets", TARGET_KEYS),
+        ("negative_targets", TARGET_KEYS),
     )
 
 
@@ -287,7 +317,11 @@ def write_shard(batch: TripletBatch, path: str | os.PathLike[str]) -> Path:
 
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    tensors: dict[str, np.ndarray] = {"frames": np.ascontiguousarray(batch.frames)}
+    tensors: dict[str, np.ndarray] = {
+        "frames": np.ascontiguousarray(batch.frames),
+        "negative_labeled": np.ascontiguousarray(batch.negative_labeled),
+        "negative_distinct": np.ascontiguousarray(batch.negative_distinct),
+    }
     for group, keys in _groups():
         arrays = getattr(batch, group)
         for key in keys:
@@ -329,8 +363,9 @@ def read_shard(path: str | os.PathLike[str]) -> TripletBatch:
         raise ShardError(f"{source}: unreadable safetensors file: {exc}") from exc
     if meta.get("format") != SHARD_FORMAT:
         raise ShardError(f"{source}: format {meta.get('format')!r}, want {SHARD_FORMAT!r}")
-    if meta.get("format_version") != str(SHARD_VERSION):
-        raise ShardError(f"{source}: format version {meta.get('format_version')!r} unsupported")
+    version = meta.get("format_version")
+    if version not in ("1", str(SHARD_VERSION)):
+        raise ShardError(f"{source}: format version {version!r} unsupported")
     try:
         cfg = FeatureConfig.from_dict(json.loads(meta["feature_config"]))
         edges = tuple(float(x) for x in json.loads(meta["lon_bin_edges"]))
@@ -338,12 +373,16 @@ def read_shard(path: str | os.PathLike[str]) -> TripletBatch:
             k: tuple(json.loads(meta[k])) for k in ("clip_ids", "positive_ops", "negative_ops")
         }
         groups = {
-            group: {key: tensors[f"{group}/{key}"] for key in keys} for group, keys in _groups()
+            group: {key: tensors[f"{group}/{key}"] for key in keys}
+            for group, keys in _groups()
+            if version != "1" or group != "negative_targets"  # v1: no negative labels
         }
         return TripletBatch(
             feature_config=cfg,
             lon_bin_edges=edges,
             frames=tensors["frames"],
+            negative_labeled=tensors.get("negative_labeled"),
+            negative_distinct=tensors.get("negative_distinct"),
             **groups,
             **strings,
         )

@@ -3,6 +3,10 @@
 - ``infonce_triplet``: the two-way InfoNCE of DTCCL / PLUTO on the projection head:
   ``-log(e^{s+/τ} / (e^{s+/τ} + e^{s-/τ}))`` with ``s± = cos(z_a, z_±)`` (L2-normalised
   projections), mean over the batch;
+- ``infonce_multi``: the same with any number of negatives per anchor (its own negative and
+  in-batch ones, chosen by a mask): ``-log(e^{s+/τ} / (e^{s+/τ} + Σ_j e^{s_j/τ}))``;
+- ``different_modes``: which in-batch candidates may serve as an anchor's negatives (other
+  triplets whose target mode differs: another action, not a near-copy of the same one);
 - ``bc_loss``: the model's own imitation loss (smooth-L1 on the target mode + cross-entropy
   over the modes) on samples with targets (anchors and positives, replayed samples);
 - ``stability_loss``: keeps π_{t+1} near the frozen π_t: distillation of π_t's best-mode
@@ -56,6 +60,61 @@ def infonce_triplet(z_anchor: Tensor, z_pos: Tensor, z_neg: Tensor, tau: float =
     tau = check_tau(tau)
     s_pos, s_neg = triplet_similarities(z_anchor, z_pos, z_neg)
     return F.softplus((s_neg - s_pos) / tau).mean()
+
+
+def infonce_multi(
+    z_anchor: Tensor, z_pos: Tensor, z_cand: Tensor, mask: Tensor, tau: float = 0.1
+) -> tuple[Tensor, dict[str, float]]:
+    """InfoNCE with several negatives: ``mean_i -log(e^{s+_i/τ} / (e^{s+_i/τ} + Σ_j
+    mask_ij e^{s_ij/τ}))``, ``s_ij = cos(z_a_i, z_cand_j)``.
+
+    ``z_anchor``, ``z_pos (N, D)``; ``z_cand (C, D)`` candidates; ``mask (N, C) bool``:
+    which candidates are anchor ``i``'s negatives. Anchors with no negative contribute 0
+    (nothing to contrast against) but still count in the mean. Returns the loss and
+    ``accuracy`` (share of anchors whose positive beats every negative), ``negatives``
+    (mean negatives per anchor), ``sim_pos`` / ``sim_neg`` (mean cosines).
+    """
+    tau = check_tau(tau)
+    if z_anchor.ndim != 2 or z_anchor.shape != z_pos.shape or z_cand.ndim != 2:
+        raise ValueError(
+            f"infonce_multi: z_anchor, z_pos (N, D) and z_cand (C, D), got "
+            f"{tuple(z_anchor.shape)}, {tuple(z_pos.shape)}, {tuple(z_cand.shape)}"
+        )
+    if tuple(mask.shape) != (z_anchor.shape[0], z_cand.shape[0]):
+        raise ValueError(f"infonce_multi: mask has shape {tuple(mask.shape)}, want (N, C)")
+    a, p, c = (F.normalize(z, dim=-1, eps=1e-8) for z in (z_anchor, z_pos, z_cand))
+    s_pos = (a * p).sum(-1, keepdim=True)  # (N, 1)
+    s_cand = a @ c.T  # (N, C)
+    neg_logits = (s_cand / tau).masked_fill(~mask, -torch.inf)
+    logits = torch.cat([s_pos / tau, neg_logits], dim=1)  # (N, 1 + C)
+    has_neg = mask.any(dim=1)
+    per_anchor = torch.logsumexp(logits, dim=1) - s_pos[:, 0] / tau  # (N,) ≥ 0
+    loss = torch.where(has_neg, per_anchor, torch.zeros_like(per_anchor)).mean()
+    with torch.no_grad():
+        best_neg = s_cand.masked_fill(~mask, -torch.inf).amax(dim=1)
+        beats = (s_pos[:, 0] > best_neg) | ~has_neg
+        n_neg = mask.sum(dim=1).to(s_pos.dtype)
+        sim_neg = (s_cand * mask).sum() / mask.sum().clamp_min(1)
+    terms = {
+        "cl_accuracy": float(beats.float().mean()),
+        "negatives": float(n_neg.mean()),
+        "sim_pos": float(s_pos.detach().mean()),
+        "sim_neg": float(sim_neg),
+    }
+    return loss, terms
+
+
+def different_modes(anchor_modes: Tensor, cand_modes: Tensor) -> Tensor:
+    """``(N, N) bool``: in-batch candidate ``j`` (a view of anchor ``j``) may be a negative of
+    anchor ``i``: another triplet (``i != j``) whose target mode differs from anchor ``i``'s.
+    A candidate with the same target mode asks for the same action: no negative."""
+    n = anchor_modes.shape[0]
+    if tuple(cand_modes.shape) != (n,):
+        raise ValueError(
+            f"different_modes: {tuple(cand_modes.shape)} candidate modes for {n} anchors"
+        )
+    eye = torch.eye(n, dtype=torch.bool, device=anchor_modes.device)
+    return (anchor_modes[:, None] != cand_modes[None, :]) & ~eye
 
 
 def bc_loss(
@@ -167,11 +226,19 @@ def slice_modes(modes: ModeOutput, start: int, stop: int) -> ModeOutput:
     return ModeOutput(queries=modes.queries[start:stop], logits=modes.logits[start:stop])
 
 
+def select_modes(modes: ModeOutput, rows: Tensor) -> ModeOutput:
+    """Rows ``rows (K,) int64`` of a decoder output."""
+    return ModeOutput(queries=modes.queries[rows], logits=modes.logits[rows])
+
+
 __all__ = [
     "bc_loss",
     "check_tau",
+    "different_modes",
     "distillation_loss",
+    "infonce_multi",
     "infonce_triplet",
+    "select_modes",
     "slice_encoding",
     "slice_modes",
     "stability_loss",

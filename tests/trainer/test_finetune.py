@@ -31,12 +31,16 @@ def test_each_method_writes_a_loadable_candidate(
     assert meta["extra"]["method"] == method
     assert meta["extra"]["parent_sha256"] == checkpoint_sha256(policy_dir)
     doc = json.loads((tmp_path / "ft" / METRICS_FILE).read_text())
-    assert len(doc["steps"]) == 3 and doc["replay_per_step"] == 6
+    # The same replay ratio for every method: one replayed sample per imitated row (6
+    # anchors; + 6 positives for the others).
+    assert len(doc["steps"]) == 3
+    assert doc["replay_per_step"] == (6 if method == "direct-il" else 12)
     row = doc["steps"][0]
     assert {"loss", "bc", "bc_replay", "imitation", "grad_norm", "lr"} <= set(row)
+    assert row["imitated"] == (6 if method == "direct-il" else 12)
     if method == "dtccl":
         assert {"cl", "cl_accuracy", "stab", "distill_traj", "l2"} <= set(row)
-    else:
+    else:  # L_stab is off by default for the imitation-only methods
         assert "cl" not in row and "stab" not in row
     assert checkpoint_sha256(res.candidate) != checkpoint_sha256(policy_dir)
 

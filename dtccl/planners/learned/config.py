@@ -94,6 +94,11 @@ class ModelConfig:
     # x, y, cos, sin); "ego" = cumulative ego-frame displacements (checkpoints before this
     # field existed; see ``from_dict``).
     trajectory_frame: str = "reference"
+    # DTCCL-plus: a zero-initialised linear map from the encoded ego token (the vector the
+    # contrastive loss shapes) into every mode query before the decoder, as PLUTO
+    # concatenates its ego token into the queries. False: the queries see the ego token
+    # only through cross-attention (checkpoints from before this field; see ``from_dict``).
+    ego_query_residual: bool = False
 
     def __post_init__(self) -> None:
         _positive(self, "d_model", "num_heads", "encoder_layers", "decoder_layers", "ffn_ratio")
@@ -134,6 +139,9 @@ class ModelConfig:
         # required.
         if isinstance(data, dict) and "trajectory_frame" not in data:
             data = {**data, "trajectory_frame": "ego"}
+        # Configs from before ``ego_query_residual`` have no such path.
+        if isinstance(data, dict) and "ego_query_residual" not in data:
+            data = {**data, "ego_query_residual": False}
         return _from_dict(cls, data)
 
 

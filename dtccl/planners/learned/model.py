@@ -32,7 +32,12 @@ Architecture (``../shared/ANCHORS.md`` §3, shrunk for 2 CPU cores):
     l acts along that heading's normal), see ``_reference_geometry`` / ``_frenet_to_ego``;
   - ``"ego"``: x, y as cumulative sums of per-step ego-frame displacements, cos, sin
     normalised (checkpoints from before ``trajectory_frame``);
-- a two-layer projection head ``g`` on the encoded ego token for the contrastive loss.
+- a two-layer projection head ``g`` on the encoded ego token for the contrastive loss;
+- with ``ModelConfig.ego_query_residual``: a linear map of the encoded ego token added to
+  every mode query before the decoder layers (zero-initialised, so a policy grown with it
+  plans exactly as before), the path by which the contrasted vector reaches the heads;
+  ``plan_embedding`` is the contrastive embedding taken after the decoder (the score-
+  weighted mean of the decoded queries the heads read).
 
 Training state dropout (PLUTO): while ``self.training``, each sample's ``[a, steer]`` in
 ``EGO_STATE`` is zeroed with probability ``FeatureConfig.state_dropout``; the feature
@@ -266,16 +271,33 @@ class PlutoModel(nn.Module):
 
         # Contrastive projection head g (two layers) on the encoded ego token.
         self.projection = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, mc.projection_dim))
+        self.ego_to_query: nn.Linear | None = None
+        if mc.ego_query_residual:
+            self.ego_to_query = nn.Linear(d, d)
+            zero_init_(self.ego_to_query)
 
     # ----------------------------------------------------------------------------- encoder
-    def encode(self, batch: dict[str, Tensor]) -> SceneEncoding:
-        """Encode the scene tokens ``[ego, agents, polylines]`` (features only)."""
+    def encode(self, batch: dict[str, Tensor], state_keep: Tensor | None = None) -> SceneEncoding:
+        """Encode the scene tokens ``[ego, agents, polylines]`` (features only).
+
+        ``state_keep (B,) bool``: in training mode, which rows keep ``[a, steer]`` (state
+        dropout drawn by the caller, e.g. once per triplet for its three views); None: drawn
+        here per row with probability ``FeatureConfig.state_dropout``.
+        """
         _check_features(batch, self.feature_config)
         ego_state = batch[bk.EGO_STATE]  # (B, 3)
         b = ego_state.shape[0]
         if self.training and self.feature_config.state_dropout > 0:
-            rand = torch.rand(b, 1, device=ego_state.device)
-            keep = (rand >= self.feature_config.state_dropout).to(ego_state.dtype)  # (B, 1)
+            if state_keep is None:
+                rand = torch.rand(b, 1, device=ego_state.device)
+                keep = (rand >= self.feature_config.state_dropout).to(ego_state.dtype)  # (B, 1)
+            else:
+                if tuple(state_keep.shape) != (b,):
+                    raise ValueError(
+                        f"PlutoModel.encode: state_keep has shape {tuple(state_keep.shape)}, "
+                        f"expected ({b},)"
+                    )
+                keep = state_keep.to(ego_state.dtype)[:, None]  # (B, 1)
             ego_state = torch.cat([ego_state[:, :1], ego_state[:, 1:] * keep], dim=-1)
         ego_pose = ego_state.new_zeros(b, 4)
         ego_pose[:, 2] = 1.0  # heading 0: cos 1, sin 0
@@ -359,6 +381,16 @@ class PlutoModel(nn.Module):
         """L2-normalised contrastive embedding ``(B, projection_dim)`` of each scene."""
         return self.project(self.encode(batch).ego)
 
+    def plan_embedding(self, modes: ModeOutput) -> Tensor:
+        """Projection ``g`` of the decoded plan: the mean of the decoded queries ``(B, R, M,
+        D)`` weighted by the mode probabilities (weights detached: the embedding moves the
+        queries, not the scores) → unit vectors ``(B, projection_dim)``. The heads read these
+        queries, so a contrastive loss on this embedding sends its gradient through the
+        decoder into the vector the plan is decoded from."""
+        weights = torch.softmax(modes.logits.flatten(1), dim=-1).detach()  # (B, R * M)
+        pooled = (weights[..., None] * modes.queries.flatten(1, 2)).sum(1)  # (B, D)
+        return self.project(pooled)
+
     # ----------------------------------------------------------------------------- decoder
     def decode(self, batch: dict[str, Tensor], encoding: SceneEncoding) -> ModeOutput:
         """Decoded query of every mode ``(B, R, M, D)`` and its score logit ``(B, R, M)``."""
@@ -368,7 +400,10 @@ class PlutoModel(nn.Module):
         m = self.num_modes
         ref_scale = ref.new_tensor([_POS_SCALE, _POS_SCALE, 1.0, 1.0, _VEL_SCALE, 1.0, 1.0, 1.0])
         ref_emb = self.ref_encoder((ref * ref_scale).flatten(2))  # (B, R, D)
-        queries = (ref_emb[:, :, None] + self.lon_modes).flatten(1, 2)  # (B, R * M, D)
+        queries = ref_emb[:, :, None] + self.lon_modes  # (B, R, M, D)
+        if self.ego_to_query is not None:
+            queries = queries + self.ego_to_query(encoding.ego)[:, None, None]
+        queries = queries.flatten(1, 2)  # (B, R * M, D)
         # Queries of invalid lines are hidden as keys; the centre line (always valid by the
         # contract) stays visible so that no attention row is empty even on bad input.
         attend_refs = ref_mask.clone()
@@ -576,6 +611,34 @@ def _frenet_to_ego(table: Tensor, s: Tensor, lateral: Tensor, residual: Tensor) 
     sin = ref_heading[..., 1] * c + ref_heading[..., 0] * sn
     heading = F.normalize(torch.stack([cos, sin], dim=-1), dim=-1, eps=1e-6)
     return torch.cat([xy, heading], dim=-1)  # (..., T, 4)
+
+
+def grow_ego_query_residual(model: PlutoModel) -> PlutoModel:
+    """``model`` with the ego → query path (``ModelConfig.ego_query_residual``) added,
+    zero-initialised: the grown model plans exactly as ``model`` (same device, same mode).
+    A model that has the path already is returned as it is."""
+    if model.model_config.ego_query_residual:
+        return model
+    import dataclasses
+
+    config = dataclasses.replace(model.model_config, ego_query_residual=True)
+    grown = PlutoModel(model.feature_config, config)
+    missing, unexpected = grown.load_state_dict(model.state_dict(), strict=False)
+    if unexpected or set(missing) != {"ego_to_query.weight", "ego_to_query.bias"}:
+        raise ValueError(
+            f"grow_ego_query_residual: unexpected state (missing {missing}, extra {unexpected})"
+        )
+    assert grown.ego_to_query is not None
+    zero_init_(grown.ego_to_query)
+    device = next(model.parameters()).device
+    return grown.to(device).train(model.training)
+
+
+def zero_init_(layer: nn.Linear) -> None:
+    """Weights and bias 0: a residual branch that adds nothing until it is trained."""
+    nn.init.zeros_(layer.weight)
+    if layer.bias is not None:
+        nn.init.zeros_(layer.bias)
 
 
 def _one_hot(index: Tensor, mask: Tensor, size: int, dtype: torch.dtype) -> Tensor:
