@@ -1,4 +1,6 @@
-"""The experiment's report: the markdown table, the score plot, loss curves, case studies."""
+"""The experiment's report: the markdown table, the score plot, loss curves, case studies, and
+the paired comparisons (``doc["paired"]``, from ``stats.paired_comparisons``) with their
+forest plot."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from dtccl.atomic import atomic_file
 from services.gate.harness import DISENGAGEMENT, NOMINAL
 from services.trainer.stats import COLUMNS, fmt_x100
 
@@ -16,7 +19,10 @@ CASE_KINDS = ("red_light", "slow_lead_guardrail")
 
 def markdown(doc: Mapping[str, Any]) -> str:
     """The paper's table on the disengagement set, plus the nominal score (forgetting)."""
+    takeovers = (doc.get("paired") or {}).get("takeovers") or {}
     head = ["Method", *(c for c, _ in COLUMNS), "Nominal score"]
+    if takeovers:  # the safety driver's view beside the nuPlan metrics
+        head += [f"Takeovers/scene ({s})" for s in (DISENGAGEMENT, NOMINAL)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     in_ablations = False
     for name, row in doc["table"].items():
@@ -26,7 +32,9 @@ def markdown(doc: Mapping[str, Any]) -> str:
         cells = [fmt_x100(row[DISENGAGEMENT][m]) for _, m in COLUMNS]
         nominal = fmt_x100(row[NOMINAL]["score"])
         failed = f" ({len(row['failed'])} failed)" if row["failed"] else ""
-        lines.append("| " + " | ".join([name + failed, *cells, nominal]) + " |")
+        extra = [_fmt_rate(takeovers.get(name, {}).get(s)) for s in (DISENGAGEMENT, NOMINAL)]
+        row_cells = [name + failed, *cells, nominal, *(extra if takeovers else [])]
+        lines.append("| " + " | ".join(row_cells) + " |")
     h = doc["headline"]
 
     def pct(v: float | None) -> str:
@@ -39,16 +47,195 @@ def markdown(doc: Mapping[str, Any]) -> str:
         f"(paper: +56 %); vs Direct IL: {pct(h['dtccl_vs_direct_il_pct'])} (paper: +35 %); "
         f"nominal score drop: {'-' if drop is None else f'{drop:.2f}'} points (goal <= 1).",
     ]
+    if doc.get("paired"):
+        lines += ["", paired_markdown(doc["paired"])]
     return "\n".join(lines)
 
 
 def write_all(doc, runs, loss_curves, data, out: Path, config, policy_dir) -> dict[str, Any]:
     figures: dict[str, Any] = {"scores": str(plot_scores(doc, out / "paper-table.png"))}
+    if doc.get("paired"):
+        figures["paired"] = [str(p) for p in write_paired(doc, out)]
     if loss_curves:
         figures["losses"] = str(plot_losses(loss_curves, out / "paper-table-losses.png"))
     if config.case_studies:
         figures["case_studies"] = case_studies(runs, data, out, policy_dir, config.reactive)
     return figures
+
+
+def _fmt_rate(cell: Mapping[str, Any] | None) -> str:
+    """A per-scene rate (not ×100): ``"0.42 ± 0.05"`` or ``"0.42"`` or ``"-"``."""
+    if not cell or cell.get("mean") is None:
+        return "-"
+    ci = cell.get("ci95")
+    if not ci:
+        return f"{float(cell['mean']):.2f}"
+    return f"{float(cell['mean']):.2f} ± {(ci[1] - ci[0]) / 2:.2f}"
+
+
+def _fmt_ci(res: Mapping[str, Any], scale: float, unit: str = "") -> str:
+    """``"+6.3 [+1.2, +11.4]"``: a bootstrap estimate and its interval, times ``scale``."""
+    if res.get("estimate") is None or not res.get("ci"):
+        return "-"
+    lo, hi = res["ci"]
+    return f"{scale * res['estimate']:+.1f}{unit} [{scale * lo:+.1f}, {scale * hi:+.1f}]"
+
+
+def _fmt_p(p: float | None, resamples: int) -> str:
+    if p is None:
+        return "-"
+    if p <= 1.0 / resamples:  # the bootstrap p-value's floor: no resample crossed 0
+        return f"≤ {1.0 / resamples:.2g}"
+    return f"{p:.3g}"
+
+
+def paired_markdown(paired: Mapping[str, Any]) -> str:
+    """The paired-comparison sections (docs/STATISTICS.md) of ``stats.paired_comparisons``'s
+    result: endpoints with Holm, per-kind and per-source rows, forgetting counts per seed and
+    would-be takeovers per scene."""
+    r, level = int(paired["resamples"]), float(paired["level"])
+    pct = f"{100 * level:g} %"
+    lines = [
+        f"### Paired comparisons ({paired['split_set']} sets; two-level bootstrap over scenes "
+        f"then seeds, {r} resamples, seed {paired['seed']})",
+        "",
+        f"Difference of mean score ×100 (candidate − baseline) with its {pct} interval; Holm "
+        f"across the primary endpoints at α = {paired['alpha']}; other rows unadjusted "
+        f"(significant: the interval excludes 0). Detectable: the difference this design "
+        f"finds with {100 * paired['power']:g} % power.",
+        "",
+        f"| Endpoint | Split | Difference ×100 ({pct} CI) | Relative ({pct} CI) | p | "
+        "Holm p | Significant | Detectable ×100 | Scenes (skipped) | Seeds |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for e in paired["endpoints"]:
+        d = e["difference"]
+        name = f"**{e['name']}** (primary)" if e["primary"] else e["name"]
+        cells = [
+            name,
+            e["split"],
+            _fmt_ci(d, 100.0),
+            _fmt_ci(e["relative"], 1.0, " %"),
+            _fmt_p(d["p_value"], r),
+            _fmt_p(e["p_holm"], r),
+            "yes" if e["significant"] else "no",
+            f"{100 * e['detectable_difference']:.1f}",
+            f"{d['n_scenes']} ({d['n_skipped']})",
+            f"{d['seeds_a']} vs {d['seeds_b']}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "#### Per kind and per source (same bootstrap on the subset; no correction)",
+        "",
+        f"| Endpoint | Subset | Difference ×100 ({pct} CI) | Relative ({pct} CI) | p | Scenes |",
+        "|---|---|---|---|---|---|",
+    ]
+    for e in paired["endpoints"]:
+        for field in ("per_kind", "per_source"):
+            for label, sub in e[field].items():
+                what = f"{field[4:]} {label}"
+                if "skipped" in sub:
+                    lines.append(f"| {e['name']} | {what} | {sub['skipped']} | | | |")
+                    continue
+                d = sub["difference"]
+                cells = [
+                    e["name"],
+                    what,
+                    _fmt_ci(d, 100.0),
+                    _fmt_ci(sub["relative"], 1.0, " %"),
+                    _fmt_p(d["p_value"], r),
+                    f"{d['n_scenes']} ({d['n_skipped']} skipped)",
+                ]
+                lines.append("| " + " | ".join(cells) + " |")
+    if paired.get("forgetting"):
+        lines += [
+            "",
+            f"#### Forgetting as counts (nominal set; a pass: no at-fault collision and score "
+            f"≥ {paired['pass_score']}; McNemar against the pre-trained policy)",
+            "",
+            "| Method | Seed | π_0 pass → fail | fail → pass | McNemar p | "
+            "New at-fault collisions | Skipped |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for name, f in paired["forgetting"].items():
+            for seed, row in f["seeds"].items():
+                m = row["mcnemar"]
+                faults = len(row["new_at_fault"])
+                listed = f" ({', '.join(row['new_at_fault'])})" if faults else ""
+                cells = [
+                    name,
+                    seed,
+                    str(m["pass_to_fail"]),
+                    str(m["fail_to_pass"]),
+                    f"{m['p_value']:.3g}",
+                    f"{faults}{listed}",
+                    str(row["n_skipped"]),
+                ]
+                lines.append("| " + " | ".join(cells) + " |")
+            lines.append(
+                f"| {name} | all | {f['pass_to_fail']} | {f['fail_to_pass']} | "
+                f"{f['seeds_mcnemar_significant']} seed(s) p ≤ {paired['alpha']} | "
+                f"{f['new_at_fault']} in {f['seeds_with_new_at_fault']} seed(s) | |"
+            )
+    if paired.get("takeovers"):
+        splits = sorted({s for t in paired["takeovers"].values() for s in t})
+        lines += [
+            "",
+            f"#### Would-be takeovers per scene (mean over seeds ± {pct} half-width)",
+            "",
+            "| Method | " + " | ".join(splits) + " |",
+            "|---|" + "---|" * len(splits),
+        ]
+        for name, t in paired["takeovers"].items():
+            lines.append(f"| {name} | " + " | ".join(_fmt_rate(t.get(s)) for s in splits) + " |")
+    return "\n".join(lines)
+
+
+def write_paired(doc: Mapping[str, Any], out: Path) -> list[Path]:
+    """The paired comparisons' figures for ``doc["paired"]`` under ``out`` (none without)."""
+    if not doc.get("paired"):
+        return []
+    return [plot_paired(doc["paired"], Path(out) / "paper-table-paired.png")]
+
+
+def plot_paired(paired: Mapping[str, Any], out_png: Path) -> Path:
+    """Forest plot: each endpoint's paired difference ×100 with its interval (primary ones in
+    colour, their per-kind rows below them in light colour), a line at 0; written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows: list[tuple[str, Mapping[str, Any], str]] = []
+    for e in paired["endpoints"]:
+        color = "#c92a2a" if e["primary"] else "#495057"
+        rows.append((f"{e['name']} ({e['split']})", e["difference"], color))
+        if e["primary"]:
+            for kind, sub in e["per_kind"].items():
+                if "difference" in sub:
+                    rows.append((f"    {kind}", sub["difference"], "#ffa8a8"))
+    fig, ax = plt.subplots(figsize=(7.5, 0.32 * len(rows) + 1.4), dpi=110)
+    y = np.arange(len(rows))[::-1]
+    for yi, (_, res, color) in zip(y, rows, strict=True):
+        if res.get("ci"):
+            lo, hi = (100 * v for v in res["ci"])
+            ax.plot([lo, hi], [yi, yi], color=color, lw=2)
+            ax.plot(100 * res["estimate"], yi, "o", color=color, ms=4)
+    ax.axvline(0.0, color="black", lw=0.8, ls="--")
+    ax.set_yticks(y, [label for label, _, _ in rows], fontsize=7)
+    ax.set_xlabel(f"score difference ×100, candidate − baseline ({100 * paired['level']:g} % CI)")
+    ax.set_title(
+        f"paired comparisons on the {paired['split_set']} sets (two-level bootstrap, "
+        f"{paired['resamples']} resamples)",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_file(out_png) as f:
+        fig.savefig(f, format="png")
+    plt.close(fig)
+    return out_png
 
 
 def plot_scores(doc: Mapping[str, Any], out_png: Path) -> Path:
@@ -245,4 +432,14 @@ def draw_before_after(scene, runs: tuple[Watched, Watched], out_png: Path) -> Pa
     return out_png
 
 
-__all__ = ["case_studies", "draw_before_after", "markdown", "plot_losses", "plot_scores", "watch"]
+__all__ = [
+    "case_studies",
+    "draw_before_after",
+    "markdown",
+    "paired_markdown",
+    "plot_losses",
+    "plot_paired",
+    "plot_scores",
+    "watch",
+    "write_paired",
+]
