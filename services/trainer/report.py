@@ -214,7 +214,7 @@ def plot_paired(paired: Mapping[str, Any], out_png: Path) -> Path:
         if e["primary"]:
             for kind, sub in e["per_kind"].items():
                 if "difference" in sub:
-                    rows.append((f"    {kind}", sub["difference"], "#ffa8a8"))
+                    rows.append((f"kind: {kind}", sub["difference"], "#ffa8a8"))
     fig, ax = plt.subplots(figsize=(7.5, 0.32 * len(rows) + 1.4), dpi=110)
     y = np.arange(len(rows))[::-1]
     for yi, (_, res, color) in zip(y, rows, strict=True):

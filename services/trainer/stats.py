@@ -377,10 +377,14 @@ def _as_endpoint(e: Endpoint | Sequence[Any]) -> Endpoint:
     return Endpoint(*e)
 
 
-def _per_scene(doc: Mapping[str, Any], split_set: str) -> tuple[dict[str, Any], dict[str, Any]]:
-    """``doc["per_scene"]``'s scenes and runs of ``split_set``, checked: every run of every
-    variant and seed has each split with one score, at-fault flag and takeover count per
-    scene. A ValueError names the first thing missing or mismatched."""
+def check_per_scene(
+    doc: Mapping[str, Any], split_set: str = "test"
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``doc["per_scene"]``'s scenes of ``split_set`` (split -> scene list) and runs (variant
+    -> seed -> run), checked: scene ids unique per split, each scene with a kind and a source
+    ("clip" or "generated"), every run of every variant and seed with each split and one
+    score, at-fault flag (a bool) and takeover count per scene. A ValueError names the first
+    thing missing or mismatched."""
     per = doc.get("per_scene")
     if not isinstance(per, Mapping) or "scenes" not in per or "runs" not in per:
         raise ValueError(
@@ -394,6 +398,16 @@ def _per_scene(doc: Mapping[str, Any], split_set: str) -> tuple[dict[str, Any], 
     scenes = per["scenes"][split_set]
     if not scenes:
         raise ValueError(f"per_scene.scenes.{split_set} has no split")
+    for split, listed in scenes.items():
+        ids = [sc.get("id") for sc in listed]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"per_scene.scenes.{split_set}.{split} repeats a scene id")
+        for sc in listed:
+            if "kind" not in sc or sc.get("source") not in ("clip", "generated"):
+                raise ValueError(
+                    f"per_scene.scenes.{split_set}.{split}: scene {sc.get('id')!r} needs a "
+                    f"'kind' and a 'source' of 'clip' or 'generated', got {sc!r}"
+                )
     runs: dict[str, Any] = {}
     for variant, seeds in per["runs"].items():
         if not seeds:
@@ -414,6 +428,8 @@ def _per_scene(doc: Mapping[str, Any], split_set: str) -> tuple[dict[str, Any], 
                             f"{where}.{split_set}.{split}.{key} has {len(got[key])} values "
                             f"for {len(listed)} scenes"
                         )
+                if not all(isinstance(x, bool | np.bool_) for x in got["at_fault"]):
+                    raise ValueError(f"{where}.{split_set}.{split}.at_fault must be booleans")
         runs[variant] = seeds
     return scenes, runs
 
@@ -452,6 +468,8 @@ def _sub_rows(
 ) -> dict[str, Any]:
     rows: dict[str, Any] = {}
     for label, mask in masks.items():
+        if mask.all():
+            continue  # one kind (or source) only: the row would repeat the endpoint's
         sa, sb = xa[:, mask], xb[:, mask]
         valid = np.isfinite(sa).all(axis=0) & np.isfinite(sb).all(axis=0)
         if not valid.any():
@@ -494,7 +512,7 @@ def paired_comparisons(
       scenes invalid for either policy are skipped.
     - ``takeovers``: variant -> split -> ``mean_ci`` over seeds of the mean would-be
       takeovers per scene."""
-    scenes, runs = _per_scene(doc, split_set)
+    scenes, runs = check_per_scene(doc, split_set)
     eps = [_as_endpoint(e) for e in endpoints]
     names = [e.name for e in eps]
     if len(set(names)) != len(names):
@@ -607,6 +625,7 @@ __all__ = [
     "COLUMNS",
     "PRETRAINED",
     "Endpoint",
+    "check_per_scene",
     "detectable_difference",
     "fmt_x100",
     "holm",

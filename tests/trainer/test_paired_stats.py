@@ -5,6 +5,7 @@ bootstrap, Holm, McNemar, the detectable difference, ``paired_comparisons`` over
 from __future__ import annotations
 
 import copy
+import json
 import math
 
 import numpy as np
@@ -15,6 +16,7 @@ from services.trainer import report
 from services.trainer.stats import (
     COLUMNS,
     Endpoint,
+    check_per_scene,
     detectable_difference,
     holm,
     mcnemar,
@@ -410,12 +412,47 @@ def _broken(edit):
             "older layout",
         ),
         (_doc(), [ENDPOINTS[0], ENDPOINTS[0]], "endpoint names must be unique"),
+        (
+            _broken(
+                lambda p: p["runs"]["dtccl"]["0"]["test"]["nominal"]["at_fault"].__setitem__(0, 1)
+            ),
+            [],
+            "at_fault must be booleans",
+        ),
+        (
+            _broken(lambda p: p["scenes"]["test"]["nominal"][1].__setitem__("id", "n-0")),
+            [],
+            "test.nominal repeats a scene id",
+        ),
+        (
+            _broken(lambda p: p["scenes"]["test"]["disengagement"][0].pop("source")),
+            [],
+            "scene 'd-0' needs a 'kind' and a 'source'",
+        ),
+        (_doc(), [], "no split set 'val'"),
         (_doc(), [("too", "short")], "an endpoint is"),
     ],
 )
 def test_paired_comparisons_bad_input_is_refused(doc, endpoints, match):
+    split_set = "val" if "'val'" in match else "test"
     with pytest.raises(ValueError, match=match):
-        paired_comparisons(doc, endpoints=endpoints, resamples=100)
+        paired_comparisons(doc, endpoints=endpoints, split_set=split_set, resamples=100)
+
+
+def test_check_per_scene_returns_the_checked_scenes_and_runs():
+    scenes, runs = check_per_scene(_doc(), "validation")
+    assert [len(scenes[s]) for s in ("disengagement", "nominal")] == [3, 3]
+    assert set(runs) == {"pretrained-il", "direct-il", "dtccl", "dtccl w2=0"}
+
+
+def test_the_result_is_plain_json():
+    paired = paired_comparisons(_doc(), endpoints=ENDPOINTS, resamples=200)
+    back = json.loads(json.dumps(paired, allow_nan=False))
+    assert back == paired
+    assert report.paired_markdown(back) == report.paired_markdown(paired)
+    nominal = next(r for r in paired["endpoints"] if r["split"] == "nominal")
+    assert nominal["per_kind"] == {}  # one kind only: no row repeating the endpoint
+    assert set(nominal["per_source"]) == {"clip", "generated"}
 
 
 def test_standard_endpoints_keep_the_present_variants():
