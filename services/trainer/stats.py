@@ -155,41 +155,58 @@ def paired_bootstrap(
     floored at ``1 / resamples`` and capped at 1, ``se`` the bootstrap standard deviation.
     For "relative" with ``mean_b == 0`` the estimate, interval and se are None."""
     _check_bootstrap_args(resamples, level, statistic)
+    return _bootstrap(a, b, (statistic,), resamples=resamples, seed=seed, level=level)[statistic]
+
+
+def _bootstrap(
+    a: object,
+    b: object,
+    statistics: Sequence[str],
+    *,
+    resamples: int,
+    seed: int,
+    level: float,
+) -> dict[str, dict[str, Any]]:
+    """:func:`paired_bootstrap`'s result for each of ``statistics`` from one set of draws
+    (exactly what separate calls with the same seed give, at the cost of one)."""
     xa, xb, skipped = _paired(a, b)
     rng = np.random.default_rng(seed)
     mean_a, mean_b = _two_level_means(xa, xb, rng, resamples)
     obs_a, obs_b = float(xa.mean()), float(xb.mean())
-    dist = np.asarray(_statistic(mean_a, mean_b, statistic), dtype=float)
-    estimate = float(_statistic(obs_a, obs_b, statistic))
     # The sign of the relative gain is the sign of the difference (for a positive base), so
     # both statistics share one p-value: the difference's.
     diff = mean_a - mean_b
     p = 2.0 * min(float(np.mean(diff <= 0)), float(np.mean(diff >= 0)))
     p = min(1.0, max(p, 1.0 / resamples))
-    out: dict[str, Any] = {
-        "statistic": statistic,
-        "estimate": estimate,
-        "ci": None,
-        "level": level,
-        "p_value": p,
-        "se": None,
-        "mean_a": obs_a,
-        "mean_b": obs_b,
-        "n_scenes": int(xa.shape[1]),
-        "n_skipped": skipped,
-        "seeds_a": int(xa.shape[0]),
-        "seeds_b": int(xb.shape[0]),
-        "resamples": resamples,
-        "seed": seed,
-    }
-    if not np.isfinite(estimate) or not np.isfinite(dist).all():
-        out["estimate"] = None  # a relative gain over a zero base (in the data or a resample)
-        return out
     tail = 100.0 * (1.0 - level) / 2.0
-    lo, hi = np.percentile(dist, [tail, 100.0 - tail])
-    out["ci"] = [float(lo), float(hi)]
-    out["se"] = float(dist.std(ddof=1)) if resamples > 1 else 0.0
-    return out
+    results: dict[str, dict[str, Any]] = {}
+    for statistic in statistics:
+        dist = np.asarray(_statistic(mean_a, mean_b, statistic), dtype=float)
+        estimate = float(_statistic(obs_a, obs_b, statistic))
+        out: dict[str, Any] = {
+            "statistic": statistic,
+            "estimate": estimate,
+            "ci": None,
+            "level": level,
+            "p_value": p,
+            "se": None,
+            "mean_a": obs_a,
+            "mean_b": obs_b,
+            "n_scenes": int(xa.shape[1]),
+            "n_skipped": skipped,
+            "seeds_a": int(xa.shape[0]),
+            "seeds_b": int(xb.shape[0]),
+            "resamples": resamples,
+            "seed": seed,
+        }
+        if np.isfinite(estimate) and np.isfinite(dist).all():
+            lo, hi = np.percentile(dist, [tail, 100.0 - tail])
+            out["ci"] = [float(lo), float(hi)]
+            out["se"] = float(dist.std(ddof=1)) if resamples > 1 else 0.0
+        else:
+            out["estimate"] = None  # a relative gain over a zero base (data or a resample)
+        results[statistic] = out
+    return results
 
 
 def holm(pvalues: Mapping[str, float], alpha: float = 0.05) -> dict[str, dict[str, Any]]:
@@ -451,11 +468,8 @@ def passes(score: np.ndarray, at_fault: np.ndarray, pass_score: float) -> np.nda
 
 
 def _both(a: np.ndarray, b: np.ndarray, **kw: Any) -> dict[str, Any]:
-    """The difference and relative bootstraps (same seed, so the same resamples)."""
-    return {
-        "difference": paired_bootstrap(a, b, statistic="difference", **kw),
-        "relative": paired_bootstrap(a, b, statistic="relative", **kw),
-    }
+    """The difference and relative bootstraps, from the same resamples."""
+    return _bootstrap(a, b, STATISTICS, **kw)
 
 
 def _subsets(listed: Sequence[Mapping[str, Any]], field: str) -> dict[str, np.ndarray]:
@@ -529,6 +543,7 @@ def paired_comparisons(
                 f"endpoint {e.name!r}: split {e.split!r} not in per_scene.scenes.{split_set} "
                 f"(has {sorted(scenes)})"
             )
+    _check_bootstrap_args(resamples, level, "difference")
     kw: dict[str, Any] = {"resamples": resamples, "seed": seed, "level": level}
     rows = []
     for e in eps:

@@ -323,6 +323,9 @@ def test_paired_comparisons_endpoints_holm_and_kinds():
     a = np.array([runs["dtccl"][s]["test"]["disengagement"]["score"] for s in "012"])[:, idx]
     b = np.array([runs["direct-il"][s]["test"]["disengagement"]["score"] for s in "012"])[:, idx]
     assert kinds["red_light"]["difference"] == paired_bootstrap(a, b, resamples=2000, seed=0)
+    assert kinds["red_light"]["relative"] == paired_bootstrap(
+        a, b, resamples=2000, seed=0, statistic="relative"
+    )
     assert top["per_source"]["clip"]["difference"]["n_scenes"] == 4
     assert top["detectable_difference"] == pytest.approx(2.8016 * top["difference"]["se"], rel=1e-4)
 
@@ -513,3 +516,15 @@ def test_write_paired_writes_the_forest_plot(tmp_path):
     assert png == tmp_path / "paper-table-paired.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.name for p in tmp_path.iterdir()] == ["paper-table-paired.png"]  # no temp left
+
+
+def test_write_all_adds_the_forest_plot_when_the_doc_has_paired(tmp_path):
+    from types import SimpleNamespace
+
+    config = SimpleNamespace(case_studies=False)
+    doc = _table_doc()
+    plain = report.write_all(doc, [], {}, None, tmp_path / "a", config, None)
+    assert set(plain) == {"scores"}
+    doc["paired"] = paired_comparisons(_doc(), endpoints=ENDPOINTS, resamples=200)
+    figures = report.write_all(doc, [], {}, None, tmp_path / "b", config, None)
+    assert figures["paired"] == [str(tmp_path / "b" / "paper-table-paired.png")]
