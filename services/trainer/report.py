@@ -89,6 +89,23 @@ def _fmt_p(p: float | None, resamples: int) -> str:
     return f"{p:.3g}"
 
 
+def _reading(e: Mapping[str, Any], pct: str, power: float, resamples: int) -> str:
+    """One primary endpoint in words: a difference shown, or what the design rules out."""
+    d = e["difference"]
+    lo, hi = (100 * v for v in d["ci"])
+    head = (
+        f"- **{e['name']}**: {100 * d['estimate']:+.1f} points [{lo:+.1f}, {hi:+.1f}], "
+        f"Holm p {_fmt_p(e['p_holm'], resamples)}"
+    )
+    if e["significant"]:
+        return f"{head}: a difference (the {pct} interval excludes 0 after Holm)."
+    return (
+        f"{head}: no difference shown; the {pct} interval rules out effects outside "
+        f"[{lo:+.1f}, {hi:+.1f}] points, and this design detects "
+        f"{100 * e['detectable_difference']:.1f} points with {100 * power:g} % power."
+    )
+
+
 def paired_markdown(paired: Mapping[str, Any]) -> str:
     """The paired-comparison sections (docs/STATISTICS.md) of ``stats.paired_comparisons``'s
     result: endpoints with Holm, per-kind and per-source rows, forgetting counts per seed and
@@ -124,6 +141,9 @@ def paired_markdown(paired: Mapping[str, Any]) -> str:
             f"{d['seeds_a']} vs {d['seeds_b']}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
+    reading = [_reading(e, pct, paired["power"], r) for e in paired["endpoints"] if e["primary"]]
+    if reading:
+        lines += ["", *reading]
     lines += [
         "",
         "#### Per kind and per source (same bootstrap on the subset; no correction)",

@@ -504,9 +504,27 @@ def test_report_renders_the_paired_sections_and_keeps_the_old_table(tmp_path):
         f"| **dtccl vs direct-il** (primary) | disengagement | +20.0 [{lo:+.1f}, {hi:+.1f}] |" in md
     )
     assert "| dtccl vs direct-il | kind red_light |" in md
+    assert f"- **dtccl vs direct-il**: +20.0 points [{lo:+.1f}, {hi:+.1f}], Holm p " in md
+    assert "a difference (the 95 % interval excludes 0 after Holm)." in md
     assert "| dtccl | 1 | 2 | 0 | 0.5 | 1 (n-2) | 0 |" in md  # forgetting: seed 1
     assert "| dtccl | all | 2 | 0 | 0 seed(s) p ≤ 0.05 | 1 in 1 seed(s) | |" in md
     assert "| pretrained-il | 2.00 | 2.00 |" in md  # takeovers per scene
+
+
+def test_report_says_what_a_null_primary_endpoint_rules_out():
+    doc = _doc()
+    runs = doc["per_scene"]["runs"]
+    runs["dtccl w2=0"] = copy.deepcopy(runs["dtccl"])  # the contrastive term changes nothing
+    paired = paired_comparisons(doc, endpoints=ENDPOINTS[:2], resamples=500)
+    row = paired["endpoints"][1]
+    assert row["significant"] is False and row["p_holm"] == 1.0
+    lo, hi = (100 * v for v in row["difference"]["ci"])
+    mde = 100 * row["detectable_difference"]
+    assert (
+        f"- **dtccl: L_CL (w2 = 0)**: +0.0 points [{lo:+.1f}, {hi:+.1f}], Holm p 1: no "
+        f"difference shown; the 95 % interval rules out effects outside [{lo:+.1f}, {hi:+.1f}] "
+        f"points, and this design detects {mde:.1f} points with 80 % power."
+    ) in report.paired_markdown(paired)
 
 
 def test_write_paired_writes_the_forest_plot(tmp_path):
