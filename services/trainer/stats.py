@@ -67,7 +67,6 @@ def relative_gain(new: float | None, old: float | None) -> float | None:
 # --- paired comparisons (docs/STATISTICS.md) ----------------------------------------------
 
 PRETRAINED = "pretrained-il"
-SPLIT_NAMES = ("disengagement", "nominal")
 STATISTICS = ("difference", "relative")
 
 
@@ -116,7 +115,8 @@ def _two_level_means(
     return mean_a, mean_b
 
 
-def _statistic(mean_a: np.ndarray | float, mean_b: np.ndarray | float, statistic: str):
+def _statistic(mean_a: np.ndarray | float, mean_b: np.ndarray | float, statistic: str) -> Any:
+    """The difference of means, or the relative gain in % (inf/nan over a zero base)."""
     if statistic == "difference":
         return mean_a - mean_b
     with np.errstate(divide="ignore", invalid="ignore"):
