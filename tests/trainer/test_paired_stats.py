@@ -491,7 +491,19 @@ def _table_doc():
 def test_report_renders_the_paired_sections_and_keeps_the_old_table(tmp_path):
     doc = _table_doc()
     old = report.markdown(doc)
-    assert "Paired comparisons" not in old and "Takeovers" not in old
+    cells = " | ".join(["50.0 ± 10.0"] * 9)
+    assert old == "\n".join(  # a doc without "paired": the table as before, nothing added
+        [
+            "| Method | Score | Collisions | Drivable | Direction | TTC | Comfort | Speed | "
+            "Progress | Nominal score |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+            f"| pretrained-il | {cells} |",
+            f"| dtccl | {cells} |",
+            "",
+            "DTCCL vs pre-trained: +10.0 % disengagement score (paper: +56 %); vs Direct IL: - "
+            "(paper: +35 %); nominal score drop: 0.50 points (goal <= 1).",
+        ]
+    )
     paired = paired_comparisons(_doc(), endpoints=ENDPOINTS, resamples=500)
     md = report.markdown({**doc, "paired": paired})
     old_lines, md_lines = old.split("\n"), md.split("\n")
