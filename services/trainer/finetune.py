@@ -105,8 +105,8 @@ class FinetuneConfig:
     ``replay_ratio``: replayed pretraining samples per imitated disengagement sample (the
     same ratio for every method: direct-il imitates anchors, the others anchors and
     positives, dtccl-plus also the labelled negatives); ``w3`` (any method; None: 1 for
-    the contrastive methods, 0 for the others): weight of ``L_stab``; ``stab_l2``: weight of the L2 weight penalty inside ``L_stab``;
-    ``min_triplets``: fewer triplets is an error.
+    the contrastive methods, 0 for the others): weight of ``L_stab``; ``stab_l2``: weight of
+    the L2 weight penalty inside ``L_stab``; ``min_triplets``: fewer triplets is an error.
 
     Method-dependent options (None: ``METHOD_DEFAULTS``; ``option(name)`` resolves them):
     ``contrast_on`` ("ego": the encoded ego token, the paper; "plan": the decoded queries
