@@ -20,7 +20,7 @@ def _policy(args: argparse.Namespace) -> Path:
 
 
 def _data_config(args: argparse.Namespace):
-    from services.trainer.experiment import DataConfig, quick_data
+    from services.trainer.data import DataConfig, quick_data
 
     base = quick_data(args.seed) if args.quick else DataConfig(seed=args.seed)
     kw: dict[str, Any] = {}

@@ -51,7 +51,7 @@ def _write(records, folder: Path) -> list[str]:
 def prepare(spec: dict[str, Any]) -> dict[str, Any]:
     from services.augment.replay_filter import ReplayConfig
     from services.trainer.continual import filter_clips
-    from services.trainer.experiment import build_replay_data
+    from services.trainer.data import build_replay_data
 
     policy = Path(spec["policy"])
     out: dict[str, Any] = {}

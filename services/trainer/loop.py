@@ -22,16 +22,15 @@ from dtccl.clips.record import ClipRecord
 from services.gate.harness import DISENGAGEMENT, NOMINAL, EvalSets, evaluate_policy
 from services.gate.rules import GateConfig
 from services.trainer.continual import RoundConfig, run_update
-from services.trainer.experiment import (
+from services.trainer.data import (
     DataConfig,
-    Log,
-    _quiet,
     build_replay_data,
     collect_clips,
     nominal_set,
     policy_passes,
 )
 from services.trainer.finetune import FinetuneConfig
+from services.trainer.naming import Log, quiet
 
 
 @dataclass(frozen=True)
@@ -89,7 +88,7 @@ def continual(
     out_dir: str | Path,
     *,
     progress: bool = False,
-    log: Log = _quiet,
+    log: Log = quiet,
     command: str = "",
 ) -> dict[str, Any]:
     """Run the rounds; writes ``OUT/continual.json`` and ``OUT/continual.png``."""

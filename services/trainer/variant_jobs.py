@@ -75,8 +75,9 @@ def run_group(
     from services.augment.triplets import write_shard
     from services.gate.harness import DISENGAGEMENT, NOMINAL, evaluate_policy
     from services.trainer.continual import build_triplets
-    from services.trainer.experiment import RunRecord, _slug
+    from services.trainer.experiment import RunRecord
     from services.trainer.finetune import FinetuneError, finetune
+    from services.trainer.naming import slug
 
     seed = group.seed
     t = time.perf_counter()
@@ -88,7 +89,7 @@ def run_group(
     runs: list[Any] = []
     losses: dict[str, list[dict[str, Any]]] = {}
     for v in group.variants:
-        run_dir = runs_dir / f"seed-{seed}" / _slug(v.name)
+        run_dir = runs_dir / f"seed-{seed}" / slug(v.name)
         try:
             if run_dir.exists():
                 shutil.rmtree(run_dir)  # a rerun starts this variant afresh
@@ -168,7 +169,7 @@ def _init_worker(
 ) -> None:
     import torch
 
-    from services.trainer.experiment import prepare_data, with_train_clips
+    from services.trainer.data import prepare_data, with_train_clips
 
     torch.set_num_threads(threads)
     data = prepare_data(policy_dir, data_config, Path(work), reactive=reactive)

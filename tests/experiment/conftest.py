@@ -27,7 +27,7 @@ def corridor_passes(tiny_policy):
 def held_out(corridor_passes):
     """Held-out sets: two clips' scenes and two nominal corridor scenes."""
     from services.gate.harness import EvalSets, disengagement_scenarios
-    from services.trainer.experiment import nominal_set
+    from services.trainer.data import nominal_set
 
     clips = corridor_passes.clips[:2]
     return EvalSets(

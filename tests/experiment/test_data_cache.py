@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from experiment_setup import CORRIDOR
 
-from services.trainer.experiment import DATA_FILE, DataConfig, _cached_data, prepare_data
+from services.trainer.data import DATA_FILE, DataConfig, cached_data, prepare_data
 
 
 def test_prepare_data_saves_and_reuses_its_clips(tiny_policy, tmp_path):
@@ -29,12 +29,12 @@ def test_prepare_data_saves_and_reuses_its_clips(tiny_policy, tmp_path):
         assert (a.scenario.ego_log == b.scenario.ego_log).all()
     assert again.summary == first.summary
     other = {"config": {"seed": 3}, "policy_version": "x", "reactive": True}
-    assert _cached_data(tmp_path, other) is None
+    assert cached_data(tmp_path, other) is None
 
 
 def test_a_small_round_trains_on_a_seeded_sample_of_the_train_clips():
     from services.gate.harness import EvalSets
-    from services.trainer.experiment import ExperimentData, with_train_clips
+    from services.trainer.data import ExperimentData, with_train_clips
 
     data = ExperimentData(tuple(range(10)), (), EvalSets((), (), ()), None, {})  # type: ignore[arg-type]
     five = with_train_clips(data, 5, seed=0)

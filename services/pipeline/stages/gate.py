@@ -72,7 +72,7 @@ def gate_decision(ctx: Context, version: int):
 
 def _eval_sets(ctx: Context, candidate: ModelVersionEntry):
     from services.gate.harness import EvalSets
-    from services.trainer.experiment import nominal_set
+    from services.trainer.data import nominal_set
 
     s = ctx.settings
     trained = set(candidate.clip_ids)

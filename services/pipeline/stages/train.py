@@ -123,7 +123,7 @@ def _finetune(ctx: Context, champion: ModelVersionEntry, shard_key: str, work: P
 
 def _replay_data(ctx: Context, policy: Path) -> Path:
     """The replay buffer (expert samples with the policy's features), built once."""
-    from services.trainer.experiment import build_replay_data
+    from services.trainer.data import build_replay_data
 
     s = ctx.settings
     out = s.data_dir.resolve() / "replay-data" / checkpoint_hash(policy)[:16]
