@@ -37,17 +37,25 @@ class Group:
         return "all" if key is None else "-".join(key)
 
 
-def groups_of(rows: Sequence[Any], seeds: int) -> list[Group]:
-    """Seed-major, then the operator sets in the order the rows first use them."""
+def groups_of(
+    rows: Sequence[Any], seeds: int, seeds_for: Callable[[Any], int] | None = None
+) -> list[Group]:
+    """Seed-major, then the operator sets in the order the rows first use them; a row runs
+    on seeds ``0 .. seeds_for(row) - 1`` (default: all ``seeds``); empty groups are left out."""
     keys: list[tuple[str, ...] | None] = []
     for v in rows:
         if v.negative_operators not in keys:
             keys.append(v.negative_operators)
-    return [
-        Group(seed, key, tuple(v for v in rows if v.negative_operators == key))
+
+    def n(v: Any) -> int:
+        return seeds if seeds_for is None else seeds_for(v)
+
+    groups = [
+        Group(seed, key, tuple(v for v in rows if v.negative_operators == key and seed < n(v)))
         for seed in range(seeds)
         for key in keys
     ]
+    return [g for g in groups if g.variants]
 
 
 @dataclass(frozen=True)
@@ -132,10 +140,14 @@ def run_groups(
     reactive: bool,
     command: str,
     log: Callable[[str], None],
+    draws: int = 1,
+    distill_dir: str | Path | None = None,
+    base_validation: Any = None,
 ) -> list[GroupOutcome]:
     """Every group's outcome, in ``groups``' order; ``jobs`` worker processes (1: here)."""
     common = dict(finetune_base=finetune_base, runs_dir=runs_dir, reactive=reactive,
-                  command=command)  # fmt: skip
+                  command=command, draws=draws, distill_dir=distill_dir,
+                  base_validation=base_validation)  # fmt: skip
     if jobs <= 1 or len(groups) <= 1:
         return [run_group(g, policy_dir=policy_dir, data=data, log=log, **common) for g in groups]
     import multiprocessing
