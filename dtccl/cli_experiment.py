@@ -42,7 +42,8 @@ def _finetune_config(args: argparse.Namespace):
         kw["steps"] = args.steps
     if args.batch_size is not None:
         kw["batch_size"] = args.batch_size
-    for name in ("w1", "w2", "w3", "tau", "lr", "max_epochs", "replay_ratio"):
+    for name in ("w1", "w2", "w3", "tau", "lr", "max_epochs", "replay_ratio",
+                 "encoder_lr_factor"):  # fmt: skip
         if getattr(args, name, None) is not None:
             kw[name] = getattr(args, name)
     return dataclasses.replace(base, **kw)
@@ -63,6 +64,16 @@ def cmd_paper_table(args: argparse.Namespace) -> int:
 
     _threads(args)
     try:
+        # --quick: the smoke test's sizes (every stage runs, no figures worth reading).
+        sizes: dict[str, Any] = (
+            {"ablation_seeds": 1, "augment_draws": 1, "select_points": 1,
+             "distill_samples": 48, "resamples": 200}
+            if args.quick else {}
+        )  # fmt: skip
+        for name in ("ablation_seeds", "augment_draws", "select_points", "distill_samples",
+                     "resamples", "select_on"):  # fmt: skip
+            if getattr(args, name) is not None:
+                sizes[name] = getattr(args, name)
         config = PaperTableConfig(
             data=_data_config(args),
             seeds=args.seeds,
@@ -72,6 +83,7 @@ def cmd_paper_table(args: argparse.Namespace) -> int:
             only=tuple(args.only or ()),
             jobs=args.jobs,
             train_clips=args.train_clips,
+            **sizes,
         )
         doc = paper_table(
             _policy(args), config, args.out, progress=True, log=_log,
@@ -129,6 +141,10 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
         "--max-epochs", dest="max_epochs", type=float, default=None,
         help="cap the budget at this many passes over the triplets",
     )  # fmt: skip
+    p.add_argument(
+        "--encoder-lr-factor", dest="encoder_lr_factor", type=float, default=None,
+        help="the encoder's learning rate relative to --lr (forgetting control)",
+    )  # fmt: skip
     p.add_argument("--json", action="store_true")
 
 
@@ -137,7 +153,30 @@ def add_experiment_parsers(sub) -> None:
     esub = p.add_subparsers(dest="experiment_command", required=True)
     e = esub.add_parser("paper-table", help="the paper's table: methods, ablations, forgetting")
     _common(e, "out/experiment/paper-table")
-    e.add_argument("--seeds", type=int, default=3, help="training seeds per variant")
+    e.add_argument("--seeds", type=int, default=5, help="training seeds per method")
+    e.add_argument(
+        "--ablation-seeds", dest="ablation_seeds", type=int, default=None,
+        help="training seeds of the secondary ablations (default 3)",
+    )  # fmt: skip
+    e.add_argument(
+        "--augment-draws", dest="augment_draws", type=int, default=None,
+        help="augmentations of the train clips per seed (default 2)",
+    )  # fmt: skip
+    e.add_argument(
+        "--select-points", dest="select_points", type=int, default=None,
+        help="checkpoints per run judged on the validation split (default 2; 0: the last)",
+    )  # fmt: skip
+    e.add_argument(
+        "--select-on", dest="select_on", default=None,
+        help="the split checkpoints are chosen on (only 'validation' is accepted)",
+    )  # fmt: skip
+    e.add_argument(
+        "--distill-samples", dest="distill_samples", type=int, default=None,
+        help="pi_0's own closed-loop nominal states for L_stab (default 1500; 0: replay)",
+    )  # fmt: skip
+    e.add_argument(
+        "--resamples", type=int, default=None, help="paired bootstrap resamples (default 10000)"
+    )
     e.add_argument("--train-passes", dest="train_passes", type=int, default=None)
     e.add_argument(
         "--train-clips", dest="train_clips", type=int, default=None,

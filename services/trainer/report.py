@@ -318,19 +318,28 @@ def plot_losses(curves: Mapping[str, Sequence[Mapping[str, Any]]], out_png: Path
 
 
 def case_studies(runs, data, out: Path, policy_dir, reactive: bool) -> dict[str, Any]:
-    """Before (pre-trained) and after (DTCCL, seed 0) on a red-light and a guardrail scene.
+    """Before (pre-trained) and after (DTCCL-plus, else DTCCL; seed 0) on a red-light and a
+    guardrail scene of the test split.
 
     The nuPlan metrics have no red-light rule, so a scene is judged as the fleet would: each
     policy drives it closed loop with the safety driver watching (``SafetyDriven`` with
     ``take_over=False``, as the replay filter does) and its triggers are recorded. The case is
     the held-out disengagement scene of that kind where "before" drew a trigger and "after"
     none (then by score gain); a generated hotspot scene when the test set has none."""
-    dtccl = next((r for r in runs if r.variant == "dtccl" and r.seed == 0 and r.candidate), None)
+    dtccl = next(
+        (
+            r
+            for name in ("dtccl-plus", "dtccl")
+            for r in runs
+            if r.variant == name and r.seed == 0 and r.candidate
+        ),
+        None,
+    )
     if dtccl is None:
         return {"skipped": "no DTCCL candidate"}
     out_doc: dict[str, Any] = {}
     for kind in CASE_KINDS:
-        scenes = [(sc, cid) for sc, cid in _with_ids(data.sets) if sc.kind == kind]
+        scenes = [(sc, cid) for sc, cid in _with_ids(data.test) if sc.kind == kind]
         if not scenes:
             from dtccl.world.generator import generate_scenarios, split_specs
 
@@ -345,6 +354,7 @@ def case_studies(runs, data, out: Path, policy_dir, reactive: bool) -> dict[str,
         png = out / f"case-{kind}.png"
         draw_before_after(scene, (before[best], after[best]), png)
         out_doc[kind] = {
+            "policy": dtccl.variant,
             "png": str(png),
             "scene": source,
             "before": {"score": before[best].score, "safety_driver": before[best].triggers},
@@ -364,7 +374,11 @@ def _rank(pair: tuple[Watched, Watched], j: int) -> tuple[int, float, int]:
 
 
 def _with_ids(sets):
-    ids = sets.disengagement_ids or tuple(f"scene {i}" for i in range(len(sets.disengagement)))
+    ids = (
+        getattr(sets, "ids", {}).get("disengagement")
+        or sets.disengagement_ids
+        or tuple(f"scene {i}" for i in range(len(sets.disengagement)))
+    )
     return list(zip(sets.disengagement, ids, strict=True))
 
 
