@@ -20,7 +20,7 @@ CASE_KINDS = ("red_light", "slow_lead_guardrail")
 def markdown(doc: Mapping[str, Any]) -> str:
     """The paper's table on the disengagement set, plus the nominal score (forgetting)."""
     takeovers = (doc.get("paired") or {}).get("takeovers") or {}
-    head = ["Method", *(c for c, _ in COLUMNS), "Nominal score"]
+    head = ["Method", *(c for c, _ in COLUMNS), "Nominal score", "Seeds", "Anchors"]
     if takeovers:  # the safety driver's view beside the nuPlan metrics
         head += [f"Takeovers/scene ({s})" for s in (DISENGAGEMENT, NOMINAL)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -33,20 +33,32 @@ def markdown(doc: Mapping[str, Any]) -> str:
         nominal = fmt_x100(row[NOMINAL]["score"])
         failed = f" ({len(row['failed'])} failed)" if row["failed"] else ""
         extra = [_fmt_rate(takeovers.get(name, {}).get(s)) for s in (DISENGAGEMENT, NOMINAL)]
-        row_cells = [name + failed, *cells, nominal, *(extra if takeovers else [])]
+        anchors = [n for n in row.get("triplets", []) if n]
+        count = f"{round(sum(anchors) / len(anchors))}" if anchors else "-"
+        seeds = str(row["seeds"]) if "seeds" in row and name != "pretrained-il" else "-"
+        row_cells = [name + failed, *cells, nominal, seeds, count, *(extra if takeovers else [])]
         lines.append("| " + " | ".join(row_cells) + " |")
     h = doc["headline"]
 
     def pct(v: float | None) -> str:
         return "-" if v is None else f"{v:+.1f} %"
 
+    def pts(v: float | None) -> str:
+        return "-" if v is None else f"{v:.2f}"
+
     drop = h["dtccl_nominal_drop_points"]
     lines += [
         "",
+        "Anchors: triplets per augmentation draw (mean over seeds). "
         f"DTCCL vs pre-trained: {pct(h['dtccl_vs_pretrained_pct'])} disengagement score "
         f"(paper: +56 %); vs Direct IL: {pct(h['dtccl_vs_direct_il_pct'])} (paper: +35 %); "
-        f"nominal score drop: {'-' if drop is None else f'{drop:.2f}'} points (goal <= 1).",
+        f"nominal score drop: {pts(drop)} points (goal <= 1).",
     ]
+    if h.get("plus_vs_direct_il_pct") is not None or h.get("plus_nominal_drop_points") is not None:
+        lines.append(
+            f"DTCCL-plus vs Direct IL: {pct(h.get('plus_vs_direct_il_pct'))} (goal >= +35 %); "
+            f"nominal score drop: {pts(h.get('plus_nominal_drop_points'))} points (goal <= 1)."
+        )
     if doc.get("paired"):
         lines += ["", paired_markdown(doc["paired"])]
     return "\n".join(lines)

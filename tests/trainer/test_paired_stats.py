@@ -495,11 +495,12 @@ def test_report_renders_the_paired_sections_and_keeps_the_old_table(tmp_path):
     assert old == "\n".join(  # a doc without "paired": the table as before, nothing added
         [
             "| Method | Score | Collisions | Drivable | Direction | TTC | Comfort | Speed | "
-            "Progress | Nominal score |",
-            "|---|---|---|---|---|---|---|---|---|---|",
-            f"| pretrained-il | {cells} |",
-            f"| dtccl | {cells} |",
+            "Progress | Nominal score | Seeds | Anchors |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+            f"| pretrained-il | {cells} | - | - |",
+            f"| dtccl | {cells} | - | - |",
             "",
+            "Anchors: triplets per augmentation draw (mean over seeds). "
             "DTCCL vs pre-trained: +10.0 % disengagement score (paper: +56 %); vs Direct IL: - "
             "(paper: +35 %); nominal score drop: 0.50 points (goal <= 1).",
         ]
