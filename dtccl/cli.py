@@ -115,7 +115,15 @@ def _make_planner(name: str, policy: str | None = None):
 
 
 def _scenarios(args: argparse.Namespace):
-    from dtccl.world.generator import generate_scenarios, split_specs
+    from dtccl.world.generator import generate_scenarios
+
+    return generate_scenarios(list(_split_plan(args).specs), progress=True)
+
+
+def _split_plan(args: argparse.Namespace):
+    """The split the scenario options name (``--split/--scenarios/--seed/--route``), with the
+    hotspot places it left out for want of their cue."""
+    from dtccl.world.generator import split_plan
     from dtccl.world.route_types import HOTSPOT_KINDS, NOMINAL
     from dtccl.world.routes import get_route
 
@@ -127,8 +135,17 @@ def _scenarios(args: argparse.Namespace):
     routes = None
     if args.route:
         routes = [get_route(args.route).name]
-    specs = split_specs(args.split, args.scenarios, args.seed, routes)
-    return generate_scenarios(specs, progress=True)
+    try:
+        return split_plan(args.split, args.scenarios, args.seed, routes)
+    except ValueError as e:  # e.g. no place of that kind holds its cue
+        raise UserError(str(e)) from e
+
+
+def _skipped_doc(plan) -> list[dict]:
+    return [
+        {"route": p.route, "place": p.place, "kind": p.kind, "reason": p.reason}
+        for p in plan.skipped
+    ]
 
 
 def _report_doc(report, args: argparse.Namespace, extra: dict | None = None) -> dict:
@@ -367,9 +384,11 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
 
 
 def cmd_scenarios_generate(args: argparse.Namespace) -> int:
+    from dtccl.world.generator import generate_scenarios
     from dtccl.world.serialization import save_scenario, save_trajectory
 
-    scenarios = _scenarios(args)
+    plan = _split_plan(args)
+    scenarios = generate_scenarios(list(plan.specs), progress=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     files = []
@@ -382,8 +401,51 @@ def cmd_scenarios_generate(args: argparse.Namespace) -> int:
             tpath = out / f"{name}.expert.trajectory.json"
             save_trajectory(sc.id, sc.ego_log[sc.history_steps :], tpath, dt=sc.dt)
             files.append(str(tpath))
-    _emit(args, {"files": files}, "\n".join(files))
+    skipped = _skipped_doc(plan)
+    text = "\n".join(
+        files + [f"skipped {p['place']} ({p['route']}): {p['reason']}" for p in skipped]
+    )
+    _emit(args, {"files": files, "skipped_places": skipped}, text)
     return 0
+
+
+def cmd_scenarios_check(args: argparse.Namespace) -> int:
+    """Per kind, how many scenes hold their decisive cue (``dtccl.world.cue_check``): the
+    scenario files given, or the split the options name, generated here."""
+    from dtccl.world.cue_check import check_cue, cue_summary
+    from dtccl.world.generator import generate_scenarios, route_world
+
+    skipped: list[dict] = []
+    if args.files:
+        from dtccl.world.serialization import load_scenario
+
+        scenarios = [load_scenario(f) for f in args.files]
+    else:
+        plan = _split_plan(args)
+        skipped = _skipped_doc(plan)
+        scenarios = generate_scenarios(list(plan.specs), progress=True)
+
+    def place_of(sc):
+        try:
+            route = route_world(sc.route)[1]
+        except (KeyError, ValueError):
+            return None  # a route this install does not know: judge the scene alone
+        return next((p for p in route.places if p.name == sc.place), None)
+
+    summary = cue_summary(check_cue(sc, place_of(sc)) for sc in scenarios)
+    missing = sum(len(row["without"]) for row in summary.values())
+    doc = {"kinds": summary, "scenes": len(scenarios), "without_cue": missing}
+    doc["skipped_places"] = skipped
+    lines = [f"{'kind':22s} {'scenes':>6s} {'with cue':>8s}"]
+    lines += [f"{k:22s} {r['scenes']:6d} {r['with_cue']:8d}" for k, r in summary.items()]
+    lines += [
+        f"  without: {w['scenario_id']}: {w['reason']}"
+        for r in summary.values()
+        for w in r["without"]
+    ]
+    lines += [f"skipped {p['place']} ({p['route']}): {p['reason']}" for p in skipped]
+    _emit(args, doc, "\n".join(lines))
+    return 1 if missing else 0
 
 
 def cmd_metrics(args: argparse.Namespace) -> int:
@@ -902,6 +964,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--with-expert", action="store_true", help="also write the expert's drive")
     g.add_argument("--json", action="store_true")
     g.set_defaults(func=cmd_scenarios_generate)
+    c = ssub.add_parser(
+        "check", help="per kind, how many scenes hold their decisive cue (exit 1 if any not)"
+    )
+    c.add_argument("files", nargs="*", help="SCENARIO.json files (default: generate the split)")
+    _add_scenario_args(c, default_n=64)
+    c.set_defaults(split="hotspot")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_scenarios_check)
 
     p = sub.add_parser("metrics", help="score an ego trajectory for a serialised scenario")
     p.add_argument("scenario", help="SCENARIO.json (docs/FORMATS.md)")

@@ -42,6 +42,24 @@ def resample_polyline(points: FloatArray, step: float) -> FloatArray:
     return np.stack([np.interp(targets, s, points[:, 0]), np.interp(targets, s, points[:, 1])], 1)
 
 
+def densify_polyline(points: FloatArray, max_step: float) -> FloatArray:
+    """A polyline ``(N, 2)`` with points inserted so that no segment is longer than
+    ``max_step`` m; every original vertex is kept (the shape does not change).
+
+    Code that works on a polyline's *vertices* (projecting them, testing them against a
+    window) needs this: SUMO draws a straight lane of 430 m with two vertices."""
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) < 2:
+        return points.copy()
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    parts = np.maximum(np.ceil(seg / max_step).astype(int), 1)  # (N-1,) pieces per segment
+    out = [points[:1]]
+    for k, n in enumerate(parts):
+        t = np.arange(1, n + 1)[:, None] / n
+        out.append(points[k] + t * (points[k + 1] - points[k]))
+    return np.concatenate(out)
+
+
 def offset_polyline(points: FloatArray, offset: float | FloatArray) -> FloatArray:
     """Shift a polyline ``(N, 2)`` sideways by ``offset`` (m, + = left of travel)."""
     h = polyline_headings(points)

@@ -34,7 +34,7 @@ from dtccl.planners.interface import Planner, PlannerInput
 from dtccl.sim.agents import path_pose
 from dtccl.vehicle import BUS, VehicleParams
 from dtccl.world.map_types import RoadMap
-from dtccl.world.route_types import HOTSPOT_KINDS, NOMINAL, BusRoute, RouteReference
+from dtccl.world.route_types import HOTSPOT_KINDS, NOMINAL, BusRoute, RoutePlace, RouteReference
 from dtccl.world.scenario import (
     HISTORY_STEPS,
     HORIZON_STEPS,
@@ -42,7 +42,15 @@ from dtccl.world.scenario import (
     AgentTracks,
     Scenario,
 )
-from dtccl.world.templates import TEMPLATES, LightWish, Scene, SceneContext, trim_agents
+from dtccl.world.templates import (
+    TEMPLATES,
+    LightWish,
+    Scene,
+    SceneContext,
+    cue_problem,
+    scene_holds_cue,
+    trim_agents,
+)
 
 if TYPE_CHECKING:
     from dtccl.sim.simulator import Simulator
@@ -94,6 +102,68 @@ def route_world(route_name: str) -> tuple[RoadMap, BusRoute, RouteReference]:
 # Splits
 
 
+def scene_context(
+    world: tuple[RoadMap, BusRoute, RouteReference],
+    place: RoutePlace | None,
+    vehicle: VehicleParams,
+    config: GeneratorConfig,
+    start_s: float | None = None,
+) -> SceneContext:
+    """What a template sees of ``world`` (map, route, full reference) at ``place``."""
+    road_map, route, reference = world
+    return SceneContext(
+        road_map=road_map,
+        route=route,
+        reference=reference,
+        place=place,
+        vehicle=vehicle,
+        num_frames=config.num_frames,
+        history_steps=config.history_steps,
+        dt=config.dt,
+        max_agents=config.max_agents,
+        start_s=start_s,
+    )
+
+
+@dataclass(frozen=True)
+class SkippedPlace:
+    """A hotspot place that cannot hold its template's decisive cue, and why."""
+
+    route: str
+    place: str
+    kind: str
+    reason: str
+
+
+@lru_cache(maxsize=64)
+def skipped_places(route_name: str) -> tuple[SkippedPlace, ...]:
+    """The places of ``route_name`` whose template cannot place its decisive cue
+    (``templates.cue_problem``), computed once per process."""
+    world = route_world(route_name)
+    route = world[1]
+    out = []
+    for place in route.places:
+        reason = cue_problem(scene_context(world, place, BUS, GeneratorConfig()))
+        if reason is not None:
+            out.append(SkippedPlace(route.name, place.name, place.kind, reason))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class SplitPlan:
+    """A split's specs and the hotspot places it left out (``SkippedPlace``)."""
+
+    specs: tuple[ScenarioSpec, ...]
+    skipped: tuple[SkippedPlace, ...]
+
+    def skipped_counts(self) -> dict[str, int]:
+        """Skipped places per hotspot kind."""
+        counts: dict[str, int] = {}
+        for p in self.skipped:
+            counts[p.kind] = counts.get(p.kind, 0) + 1
+        return counts
+
+
 def split_specs(
     split: str,
     count: int,
@@ -102,7 +172,19 @@ def split_specs(
     config: GeneratorConfig = GeneratorConfig(),
 ) -> list[ScenarioSpec]:
     """``count`` specs of split ``nominal`` or ``hotspot`` (or one hotspot kind) over
-    ``routes`` (default: every route), deterministic in ``seed``."""
+    ``routes`` (default: every route), deterministic in ``seed``; places that cannot hold
+    their cue are left out (``split_plan`` says which and why)."""
+    return list(split_plan(split, count, seed, routes, config).specs)
+
+
+def split_plan(
+    split: str,
+    count: int,
+    seed: int,
+    routes: Sequence[str] | None = None,
+    config: GeneratorConfig = GeneratorConfig(),
+) -> SplitPlan:
+    """``split_specs`` with the hotspot places it skipped and why."""
     from dtccl.world.routes import list_routes
 
     names = list(routes) if routes else [r.name for r in list_routes()]
@@ -115,18 +197,21 @@ def split_specs(
             lo = ref.s[0] + 10.0
             s0 = float(rng.uniform(lo, max(ref.s[-1] - config.nominal_margin, lo)))
             specs.append(ScenarioSpec(name, NOMINAL, int(rng.integers(2**31)), start_s=s0))
-        return specs
+        return SplitPlan(tuple(specs), ())
     kinds = HOTSPOT_KINDS if split == "hotspot" else (split,)
     if split != "hotspot" and split not in HOTSPOT_KINDS:
         raise ValueError(f"unknown split {split!r}; use nominal, hotspot or one of {HOTSPOT_KINDS}")
+    skipped = tuple(p for name in names for p in skipped_places(name) if p.kind in kinds)
+    left_out = {(p.route, p.place) for p in skipped}
     pairs = [
         (name, place.name, place.kind)
         for name in names
         for place in route_world(name)[1].places
-        if place.kind in kinds
+        if place.kind in kinds and (name, place.name) not in left_out
     ]
     if not pairs:
-        raise ValueError(f"no place of kind {kinds} on routes {names}")
+        why = "".join(f"; {p.place} skipped: {p.reason}" for p in skipped)
+        raise ValueError(f"no place of kind {kinds} on routes {names}{why}")
     # Interleave the kinds (round-robin over kind, then over that kind's places), so that even
     # a small split covers every hotspot kind the routes offer.
     per_kind = {k: [p for p in pairs if p[2] == k] for k in kinds}
@@ -136,7 +221,7 @@ def split_specs(
     for i in range(count):
         name, place, kind = pairs[i % len(pairs)]
         specs.append(ScenarioSpec(name, kind, int(rng.integers(2**31)), place=place))
-    return specs
+    return SplitPlan(tuple(specs), skipped)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -384,20 +469,13 @@ def generate_scenarios(
             if spec.kind != NOMINAL and place is None:
                 raise ValueError(f"route {route.name!r} has no place {spec.place!r}")
             rng = np.random.default_rng(spec.seed)
-            ctx = SceneContext(
-                road_map=road_map,
-                route=route,
-                reference=reference,
-                place=place,
-                vehicle=sim.vehicle,
-                num_frames=config.num_frames,
-                history_steps=config.history_steps,
-                dt=config.dt,
-                max_agents=config.max_agents,
-                start_s=spec.start_s,
+            ctx = scene_context(
+                (road_map, route, reference), place, sim.vehicle, config, spec.start_s
             )
-            scene = TEMPLATES[spec.kind](ctx, rng)
+            scene = TEMPLATES[spec.kind](ctx, rng)  # CueUnavailable: a place without its cue
             trim_agents(ctx, scene)
+            if scene.cue is None and not scene_holds_cue(spec.kind, scene):
+                raise RuntimeError(f"scenario {spec.id}: the template placed no cue agent")
             rng_state = rng.bit_generator.state  # the final scene gets the same light offsets
             provisional.append(assemble(spec, scene, road_map, route, reference, config, rng))
             holds.append(scene.hold_frames)
@@ -416,6 +494,8 @@ def generate_scenarios(
             )
             for (i, spec, ctx, _, rng_state), final in zip(pending, finals, strict=True):
                 trim_agents(ctx, final)
+                if not scene_holds_cue(spec.kind, final):  # a template bug, never a scene
+                    raise RuntimeError(f"scenario {spec.id}: its cue placed no cue agent")
                 rng = np.random.default_rng(spec.seed)
                 rng.bit_generator.state = rng_state
                 road_map, route, reference = route_world(spec.route)
@@ -446,7 +526,11 @@ def generate_scenarios(
 __all__ = [
     "GeneratorConfig",
     "ScenarioSpec",
+    "SkippedPlace",
+    "SplitPlan",
     "generate_scenarios",
     "route_world",
+    "skipped_places",
+    "split_plan",
     "split_specs",
 ]

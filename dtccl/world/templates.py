@@ -38,6 +38,7 @@ from dtccl.world.map_types import (
     Lane,
     RoadMap,
     TrafficLightGroup,
+    TrafficLightLink,
 )
 from dtccl.world.route_types import (
     BUS_STOP_DEPARTURE,
@@ -534,10 +535,15 @@ def smoothstep(u: FloatArray) -> FloatArray:
     return u * u * (3.0 - 2.0 * u)
 
 
+LANE_OFFSET_STEP = 2.0  # m between the centreline points ``lane_offset`` projects
+
+
 def lane_offset(ctx: SceneContext, lane_ids: Collection[str], s0: float, s1: float) -> float | None:
     """Signed lateral offset (m, + left) of the first of ``lane_ids`` from the route between
-    route arc lengths ``s0`` and ``s1`` (median over its centreline), or None."""
-    from dtccl.geometry import project_to_polyline
+    route arc lengths ``s0`` and ``s1`` (median over its centreline, densified to a point
+    every ``LANE_OFFSET_STEP`` m: a long straight lane has only its two end vertices, both
+    outside the window), or None."""
+    from dtccl.geometry import densify_polyline, project_to_polyline
 
     ref = ctx.reference
     sel = (ref.s >= s0) & (ref.s <= s1)
@@ -546,7 +552,7 @@ def lane_offset(ctx: SceneContext, lane_ids: Collection[str], s0: float, s1: flo
     for lid in lane_ids:
         if lid not in ctx.road_map.lanes:
             continue
-        pts = ctx.road_map.lanes[lid].centerline
+        pts = densify_polyline(ctx.road_map.lanes[lid].centerline, LANE_OFFSET_STEP)
         s, d = project_to_polyline(pts, ref.xy[sel])
         s = s + ref.s[sel][0]
         ok = (np.abs(d) < 6.0) & (np.abs(d) > 1.5) & (s > s0 + 0.5) & (s < s1 - 0.5)
@@ -883,10 +889,9 @@ def red_light(ctx: SceneContext, rng: np.random.Generator) -> Scene:
     a_stop = float(rng.uniform(*RED_LIGHT_STOP_DECEL))
     ego_s, v = _approach(ctx, line_s, run_up, v, a_stop, margin=0.5)
     scene = Scene(ego_s=ego_s, ego_speed=v, agents=[])
-    link = ctx.road_map.lane(lane).traffic_light if lane else None
+    link = _red_light_link(ctx, place)
     if link is None:
-        background_traffic(ctx, scene, rng, keep_route_clear=(ego_s - 5.0, line_s + 15.0))
-        return scene
+        raise _unavailable(ctx, _red_light_problem(ctx, place))
     group = ctx.road_map.lights[link.group_id]
     first = _first_released(ctx, group, link.index, signal_conflicts(ctx, lane, line_s))
     conflict = first[int(rng.integers(len(first)))] if first else None
@@ -1102,16 +1107,29 @@ def unprotected_left(ctx: SceneContext, rng: np.random.Generator) -> Scene:
         for lid in oncoming
         if ctx.road_map.lanes[lid].is_connector and ctx.road_map.lanes[lid].turn == "straight"
     ]
-    if last is not None and straight:
-        # On another oncoming straight connector than the last car's, where there is one.
-        others = [lid for lid in straight if lid != oncoming[last[0]]] or straight
-        fast = _speeder(ctx, others[0], speeding, last[1] + gap, rng)
+    # On another oncoming straight connector than the last car's, where there is one; with
+    # no regular oncoming car placed, the gap is timed from the bus's arrival instead.
+    others = [lid for lid in straight if last is None or lid != oncoming[last[0]]] or straight
+    t_last = last[1] if last is not None else max(t_arrive, 0.5)
+    fast = None
+    for lid in others:
+        fast = _speeder(ctx, lid, speeding, t_last + gap, rng)
         if fast is not None:
-            assert fast.script_xy is not None and fast.script_valid is not None
-            box = footprint_of(fast.script_xy[0], float(fast.script_yaw[0]), CAR_SIZE, 2.0)
-            if not fast.script_valid[0] or not overlaps_any(box, boxes):
-                boxes.append(box)
-                scene.agents.append(fast)
+            break
+    if fast is None:
+        raise CueUnavailable(_where(ctx) + "no oncoming straight connector carries a speeder")
+    assert fast.script_xy is not None and fast.script_valid is not None
+    box = footprint_of(fast.script_xy[0], float(fast.script_yaw[0]), CAR_SIZE, 2.0)
+    if fast.script_valid[0] and overlaps_any(box, boxes):
+        # The cue goes in; regular oncoming cars in its way at frame 0 make room
+        # (``boxes[1 + k]`` is ``scene.agents[k]``'s, ``boxes[0]`` the bus's).
+        if overlaps_any(box, boxes[:1]):
+            raise CueUnavailable(_where(ctx) + "the speeder would start on the bus")
+        keep = [k for k in range(len(scene.agents)) if not overlaps_any(box, [boxes[1 + k]])]
+        scene.agents[:] = [scene.agents[k] for k in keep]
+        boxes[1:] = [boxes[1 + k] for k in keep]
+    boxes.append(box)
+    scene.agents.append(fast)
     background_traffic(ctx, scene, rng, density=float(rng.uniform(0.5, 1.5)))
     return scene
 
@@ -1170,20 +1188,15 @@ def dense_crossing(ctx: SceneContext, rng: np.random.Generator) -> Scene:
     does not brake at once hits one (an at-fault VRU collision).
     """
     place = _place(ctx)
-    ref = ctx.reference
-    cw_enter = place.s
-    if len(ref.crosswalk_s):
-        k = int(np.argmin(np.abs(ref.crosswalk_s.min(1) - place.s)))
-        cw_enter = float(ref.crosswalk_s[k].min())
+    cw_enter, cw_exit = _crossing_span(ctx, place)
     run_up = float(rng.uniform(55.0, 75.0))  # front bumper to the crosswalk at frame 0
     v = _speed_limit_at(ctx, cw_enter - run_up) * float(rng.uniform(0.65, 0.85))
     a_stop = float(rng.uniform(*DENSE_CROSSING_STOP_DECEL))
     ego_s, v = _approach(ctx, cw_enter, run_up, v, a_stop, margin=1.0)
     scene = Scene(ego_s=ego_s, ego_speed=v, agents=[])
-    cw_exit = cw_enter + 4.0
-    if len(ref.crosswalk_s):
-        cw_exit = float(ref.crosswalk_s[k].max())
     idx = route_crosswalk(ctx, cw_enter, cw_exit)
+    if idx is None:
+        raise _unavailable(ctx, _dense_crossing_problem(ctx, place))
     n_crowd = int(rng.integers(6, 13))
     crowd = {
         "start": rng.uniform(-8.0, -5.0, size=n_crowd),
@@ -1198,23 +1211,21 @@ def dense_crossing(ctx: SceneContext, rng: np.random.Generator) -> Scene:
     }
     frames = ctx.history_steps + 55
     _green_ahead(ctx, scene, ego_s, cw_exit + 10.0, frames + 40)
-    if idx is not None:
-        scene.agents.extend(
-            walkers_at_times(
-                ctx,
-                idx,
-                crowd["start"],
-                crowd["speed"],
-                np.ones(n_crowd, bool),
-                crowd["lateral"],
-                role="pedestrian_crowd",
-            )
+    scene.agents.extend(
+        walkers_at_times(
+            ctx,
+            idx,
+            crowd["start"],
+            crowd["speed"],
+            np.ones(n_crowd, bool),
+            crowd["lateral"],
+            role="pedestrian_crowd",
         )
+    )
     # Nobody else on that crosswalk: the crowd and the stragglers are the scene.
-    skip = () if idx is None else (idx,)
-    background_traffic(ctx, scene, rng, density=float(rng.uniform(0.5, 2.0)), skip_crosswalks=skip)
-    if idx is None:
-        return scene
+    background_traffic(
+        ctx, scene, rng, density=float(rng.uniform(0.5, 2.0)), skip_crosswalks=(idx,)
+    )
 
     def cue(ego: FloatArray) -> Scene | None:
         front = bus_front_s(ctx, ego, scene.ego_s)
@@ -1319,7 +1330,9 @@ def cut_in(ctx: SceneContext, rng: np.random.Generator) -> Scene:
     ego_s = place.s + float(rng.uniform(0.0, 10.0))
     v = _speed_limit_at(ctx, ego_s) * float(rng.uniform(0.6, 0.8))
     scene = Scene(ego_s=ego_s, ego_speed=v, agents=[])
-    lateral = lane_offset(ctx, place.lane_ids, place.s, place.s + 150.0)
+    lateral = _cut_in_lateral(ctx, place)
+    if lateral is None:
+        raise _unavailable(ctx, _cut_in_problem(ctx, place))
     draws = {
         "dv": float(rng.uniform(0.5, 2.0)),
         "headway": float(rng.uniform(*CUT_IN_HEADWAY)),
@@ -1329,15 +1342,11 @@ def cut_in(ctx: SceneContext, rng: np.random.Generator) -> Scene:
         "decel": float(rng.uniform(3.0, 4.0)),
         "slow_to": float(rng.uniform(0.2, 0.45)),
     }
-    keep_out = (
-        [] if lateral is None else corridor_boxes(ctx, ego_s - 20.0, ego_s + 200.0, lateral, 2.6)
-    )
+    keep_out = corridor_boxes(ctx, ego_s - 20.0, ego_s + 200.0, lateral, 2.6)
     _green_ahead(ctx, scene, ego_s, ego_s + 120.0, ctx.num_frames)
     background_traffic(
         ctx, scene, rng, keep_route_clear=(ego_s - 5.0, ego_s + 80.0), keep_out=keep_out
     )
-    if lateral is None:
-        return scene
 
     def cue(ego: FloatArray) -> Scene | None:
         front = bus_front_s(ctx, ego, scene.ego_s)
@@ -1424,24 +1433,14 @@ def bus_stop_departure(ctx: SceneContext, rng: np.random.Generator) -> Scene:
         "decel": float(rng.uniform(2.5, 3.5)),
         "slow_to": float(rng.uniform(0.0, 2.0)),
     }
-    # The overtaking lane: the neighbour's offset, else one lane width to the left where the
-    # road is wide enough all along.
-    lane_w = ctx.road_map.lane(ref.lane_ids[int(ref.lane_index[min(i, len(ref.s) - 1)])]).width
-    lateral = lane_offset(
-        ctx, _left_neighbours(ctx, ego_s - 100.0, ego_s + 60.0), ego_s - 100.0, ego_s + 60.0
-    )
-    span = (ref.s >= ego_s - 100.0) & (ref.s <= ego_s + 60.0)
-    if lateral is None and np.all(ref.left_clearance[span] >= lane_w + 1.2):
-        lateral = lane_w
-    keep_out = (
-        [] if lateral is None else corridor_boxes(ctx, ego_s - 120.0, ego_s + 60.0, lateral, 2.6)
-    )
+    lateral = _overtaking_lateral(ctx, place)
+    if lateral is None:
+        raise _unavailable(ctx, _bus_stop_problem(ctx, place))
+    keep_out = corridor_boxes(ctx, ego_s - 120.0, ego_s + 60.0, lateral, 2.6)
     _green_ahead(ctx, scene, ego_s, ego_s + 60.0, ctx.num_frames)
     background_traffic(
         ctx, scene, rng, keep_route_clear=(ego_s - 80.0, ego_s + 30.0), keep_out=keep_out
     )
-    if lateral is None:
-        return scene
     frames = ctx.history_steps + 70
 
     def cue(ego: FloatArray) -> Scene | None:
@@ -1457,17 +1456,37 @@ def bus_stop_departure(ctx: SceneContext, rng: np.random.Generator) -> Scene:
         t_x = f_x * ctx.dt
         centre_x = front[f_x] + draws["gap"] + CAR_SIZE[0] / 2.0
         # Near the route's start it comes from the map's edge: no faster than the room allows.
-        v_o = min(draws["v"], (centre_x - float(ref.s[0]) - 5.0) / max(t_x, 0.1))
-        if v_o < 5.0:
-            return replace(scene, cue=None, cue_frames=0)
+        edge = float(ref.s[0]) + 5.0
+        v_o = min(draws["v"], (centre_x - edge) / max(t_x, 0.1))
+        slow = v_o < 5.0
+        if slow:  # no room to come up at 5 m/s or more: it enters at the edge, unseen before
+            v_o = min(draws["v"], 5.0)
         dist, _ = speed_profile(t, v_o, t_x + 0.2, draws["decel"], draws["slow_to"])
         s = centre_x - v_o * t_x + dist
         d = lateral * (1.0 - smoothstep((t - (t_x - draws["change"] / 2.0)) / draws["change"]))
         car = scripted_vehicle(route_offset_xy(ctx, s, d), CAR_SIZE, role="overtaker", dt=ctx.dt)
+        if slow:
+            car.script_valid = s >= edge
         return replace(scene, agents=[*scene.agents, car], cue=None, cue_frames=0)
 
     scene.cue, scene.cue_frames = cue, frames
     return scene
+
+
+def _overtaking_lateral(ctx: SceneContext, place: RoutePlace) -> float | None:
+    """The bus stop's overtaking lane (m, + left): the left neighbour's offset, else one lane
+    width to the left where the road is wide enough all along; None without one."""
+    ref = ctx.reference
+    ego_s = place.s
+    i = min(int(np.searchsorted(ref.s, ego_s)), len(ref.s) - 1)
+    lane_w = ctx.road_map.lane(ref.lane_ids[int(ref.lane_index[i])]).width
+    lateral = lane_offset(
+        ctx, _left_neighbours(ctx, ego_s - 100.0, ego_s + 60.0), ego_s - 100.0, ego_s + 60.0
+    )
+    span = (ref.s >= ego_s - 100.0) & (ref.s <= ego_s + 60.0)
+    if lateral is None and np.all(ref.left_clearance[span] >= lane_w + 1.2):
+        lateral = lane_w
+    return lateral
 
 
 def _left_neighbours(ctx: SceneContext, s0: float, s1: float) -> list[str]:
@@ -1508,6 +1527,142 @@ def vehicle_before_lane_end(
         v0=speed,
         desired_speed=max(speed, lane.speed_limit * 0.9),
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# Can a place hold its cue? A template that cannot place its decisive cue raises
+# ``CueUnavailable`` instead of returning a scene that is a hotspot by name only; the split
+# skips such places with the reason (``cue_problem``, the same conditions the templates use).
+
+
+class CueUnavailable(ValueError):
+    """A hotspot template cannot place its decisive cue at this place (the message says why)."""
+
+
+def _where(ctx: SceneContext) -> str:
+    return f"route {ctx.route.name!r} place {_place(ctx).name!r}: "
+
+
+def _unavailable(ctx: SceneContext, reason: str | None) -> CueUnavailable:
+    return CueUnavailable(_where(ctx) + (reason or "its cue cannot be placed"))
+
+
+def _red_light_link(ctx: SceneContext, place: RoutePlace) -> TrafficLightLink | None:
+    """The signal link that governs the route's stop line nearest to ``place`` (with a
+    green -> yellow change in its program), or None."""
+    _, lane = _stop_line_near(ctx, place.s)
+    link = ctx.road_map.lane(lane).traffic_light if lane else None
+    if link is None or link.group_id not in ctx.road_map.lights:
+        return None
+    group = ctx.road_map.lights[link.group_id]
+    try:
+        onset_offset(group, link.index, 0.0, LIGHT_GREEN, LIGHT_YELLOW)
+    except ValueError:
+        return None
+    return link
+
+
+def _red_light_problem(ctx: SceneContext, place: RoutePlace) -> str | None:
+    if _red_light_link(ctx, place) is not None:
+        return None
+    line_s, lane = _stop_line_near(ctx, place.s)
+    if not lane:
+        return f"no signalled stop line on the route near {place.s:.0f} m"
+    return f"the signal of {lane!r} (stop line at {line_s:.0f} m) never turns green to yellow"
+
+
+def _crossing_span(ctx: SceneContext, place: RoutePlace) -> tuple[float, float]:
+    """Route arc lengths where the route enters and leaves the crosswalk at ``place``."""
+    ref = ctx.reference
+    if not len(ref.crosswalk_s):
+        return place.s, place.s + 4.0
+    k = int(np.argmin(np.abs(ref.crosswalk_s.min(1) - place.s)))
+    return float(ref.crosswalk_s[k].min()), float(ref.crosswalk_s[k].max())
+
+
+def _dense_crossing_problem(ctx: SceneContext, place: RoutePlace) -> str | None:
+    enter, leave = _crossing_span(ctx, place)
+    if route_crosswalk(ctx, enter, leave) is not None:
+        return None
+    return f"the route crosses no crosswalk between {enter:.0f} and {leave:.0f} m"
+
+
+def _cut_in_lateral(ctx: SceneContext, place: RoutePlace) -> float | None:
+    """Offset (m, + left) of the lane the car cuts in from, over 150 m from ``place``."""
+    return lane_offset(ctx, place.lane_ids, place.s, place.s + 150.0)
+
+
+def _cut_in_problem(ctx: SceneContext, place: RoutePlace) -> str | None:
+    if _cut_in_lateral(ctx, place) is not None:
+        return None
+    lanes = ", ".join(place.lane_ids) or "none"
+    return (
+        f"no lane to cut in from (of {lanes}) runs 1.5-6 m beside the route between "
+        f"{place.s:.0f} and {place.s + 150.0:.0f} m"
+    )
+
+
+def _bus_stop_problem(ctx: SceneContext, place: RoutePlace) -> str | None:
+    if _overtaking_lateral(ctx, place) is not None:
+        return None
+    return (
+        f"no lane to overtake the standing bus in: no left neighbour 1.5-6 m off and the road "
+        f"is not a lane wider on the left between {place.s - 100.0:.0f} and {place.s + 60.0:.0f} m"
+    )
+
+
+def _unprotected_left_problem(ctx: SceneContext, place: RoutePlace) -> str | None:
+    import shapely
+
+    route_line = shapely.LineString(ctx.reference.xy)
+    for lid in place.lane_ids:
+        lane = ctx.road_map.lanes.get(lid)
+        if lane is None or not lane.is_connector or lane.turn != "straight":
+            continue
+        if not shapely.LineString(lane.centerline).intersects(route_line):
+            continue
+        # Whether an approach exists does not depend on the draws (only the exit walk does).
+        if path_through(ctx, lid, 300.0, np.random.default_rng(0)) is not None:
+            return None
+    return "no oncoming straight connector with an approach crosses the route"
+
+
+_CUE_PROBLEMS: dict[str, Callable[[SceneContext, RoutePlace], str | None]] = {
+    RED_LIGHT: _red_light_problem,
+    UNPROTECTED_LEFT: _unprotected_left_problem,
+    DENSE_CROSSING: _dense_crossing_problem,
+    CUT_IN: _cut_in_problem,
+    BUS_STOP_DEPARTURE: _bus_stop_problem,
+}
+
+
+def cue_problem(ctx: SceneContext) -> str | None:
+    """Why the hotspot template of ``ctx.place`` cannot place its decisive cue there, or None
+    (it can, for every seed). Nominal scenes and the guardrail's cones always can."""
+    place = _place(ctx)
+    check = _CUE_PROBLEMS.get(place.kind)
+    return None if check is None else check(ctx, place)
+
+
+# The role of the agent that is each hotspot's decisive cue (the red light's cue is the
+# light itself: its yellow onset).
+CUE_ROLES: dict[str, str] = {
+    UNPROTECTED_LEFT: "speeding_oncoming",
+    DENSE_CROSSING: "late_pedestrian",
+    SLOW_LEAD_GUARDRAIL: "works_cone",
+    CUT_IN: "cut_in",
+    BUS_STOP_DEPARTURE: "overtaker",
+}
+
+
+def scene_holds_cue(kind: str, scene: Scene) -> bool:
+    """Whether a final scene (its cue placed) of template ``kind`` holds its decisive cue."""
+    if kind == NOMINAL:
+        return True
+    if kind == RED_LIGHT:
+        return any(LIGHT_YELLOW in w.states for w in scene.light_wishes)
+    role = CUE_ROLES[kind]
+    return any(a.role == role for a in scene.agents)
 
 
 def _place(ctx: SceneContext) -> RoutePlace:

@@ -273,3 +273,11 @@ def test_the_expert_solves_every_hotspot_of_the_batch(cue_scenarios):
         score = evaluate_run(MetricInput.from_scenario(sc, road_map, sc.ego_log[h:]))
         assert score.results["no_ego_at_fault_collisions"].value == 1.0, sc.id
         assert score.results["drivable_area_compliance"].value == 1.0, sc.id
+
+
+def test_every_scene_of_the_batch_holds_its_cue(cue_scenarios):
+    from dtccl.world.cue_check import check_cue
+
+    for sc in cue_scenarios:
+        verdict = check_cue(sc, context(sc).place)
+        assert verdict.held, (sc.id, verdict.reason)
