@@ -63,3 +63,103 @@ def test_the_decision_is_json_ready_and_the_config_checks_itself() -> None:
     assert doc["promote"] is True and len(doc["checks"]) == 5
     with pytest.raises(ValueError, match="min_gain"):
         GateConfig(min_gain=-0.1)
+
+
+# --- the bounds themselves (each check's comparison at exactly its threshold) ------------
+# Values are binary fractions (0.5, 0.625, 0.125, ...) so that ``c - i`` equals the bound
+# exactly in floating point and the comparison, not rounding, decides.
+
+EXACT = GateConfig(min_gain=0.125, max_nominal_drop=0.125, collision_tolerance=0.125)
+EXACT_INCUMBENT = tables(dis_score=0.5, nom_score=0.75, dis_coll=0.75, nom_coll=0.75)
+
+
+def test_a_gain_of_exactly_min_gain_is_enough() -> None:
+    # 0.625 - 0.5 = 0.125 = min_gain: "rises by at least min_gain" -> passes.
+    d = decide(
+        tables(dis_score=0.625, nom_score=0.75, dis_coll=0.75, nom_coll=0.75),
+        EXACT_INCUMBENT,
+        EXACT,
+    )
+    assert d.promote and names_failed(d) == []
+    assert d.reason == "promoted: disengagement score +12.50"
+    # One ulp less than the bound is not enough.
+    below = decide(
+        tables(dis_score=0.625 - 2**-53, nom_score=0.75, dis_coll=0.75, nom_coll=0.75),
+        EXACT_INCUMBENT,
+        EXACT,
+    )
+    assert names_failed(below) == ["disengagement_gain"]
+
+
+def test_the_default_one_point_gain_is_enough() -> None:
+    # 0.01 - 0.0 == 0.01 exactly: the default bound, met with nothing to spare.
+    zero = tables(dis_score=0.0, nom_score=0.5, dis_coll=1.0, nom_coll=1.0)
+    d = decide(tables(dis_score=0.01, nom_score=0.5, dis_coll=1.0, nom_coll=1.0), zero)
+    assert d.promote and d.reason == "promoted: disengagement score +1.00"
+
+
+def test_a_nominal_drop_of_exactly_the_bound_is_allowed() -> None:
+    # 0.75 - 0.625 = 0.125 = max_nominal_drop -> passes; 0.125 + one ulp of 0.75 more fails.
+    ok = tables(dis_score=0.75, nom_score=0.625, dis_coll=0.75, nom_coll=0.75)
+    assert decide(ok, EXACT_INCUMBENT, EXACT).promote
+    worse = tables(dis_score=0.75, nom_score=0.625 - 2**-53, dis_coll=0.75, nom_coll=0.75)
+    assert names_failed(decide(worse, EXACT_INCUMBENT, EXACT)) == ["nominal_drop"]
+
+
+def test_a_candidate_better_on_both_sets_is_promoted() -> None:
+    # Nominal +0.05 (0.90 -> 0.95) is a gain, not a "drop" of 0.05: the bound is one-sided.
+    d = decide(tables(dis_score=0.70, nom_score=0.95, dis_coll=0.95, nom_coll=1.0), INCUMBENT)
+    assert d.promote and names_failed(d) == []
+    nominal = next(c for c in d.checks if c.name == "nominal_drop")
+    assert (nominal.candidate, nominal.incumbent) == (0.95, 0.90)
+
+
+@pytest.mark.parametrize("split", ["disengagement", "nominal"])
+def test_a_collision_fall_of_exactly_the_tolerance_is_allowed(split) -> None:
+    # 0.75 - 0.625 = 0.125 = collision_tolerance -> passes; one ulp more -> that check fails.
+    key = {"disengagement": "dis_coll", "nominal": "nom_coll"}[split]
+    base = {"dis_score": 0.75, "nom_score": 0.75, "dis_coll": 0.75, "nom_coll": 0.75}
+    assert decide(tables(**(base | {key: 0.625})), EXACT_INCUMBENT, EXACT).promote
+    d = decide(tables(**(base | {key: 0.625 - 2**-53})), EXACT_INCUMBENT, EXACT)
+    assert names_failed(d) == [f"collisions_{split}"]
+
+
+def test_better_collisions_pass_and_every_check_records_its_values() -> None:
+    # Fewer collisions (a higher metric) on both sets with tolerance 0 pass; each check
+    # carries the candidate's and incumbent's numbers and its bound as a sentence.
+    cand = tables(dis_score=0.70, nom_score=0.90, dis_coll=1.0, nom_coll=1.0)
+    d = decide(cand, INCUMBENT)
+    assert d.promote
+    got = {c.name: (c.passed, c.candidate, c.incumbent, c.bound) for c in d.checks}
+    assert got == {
+        "valid": (True, None, None, "every value finite and present"),
+        "disengagement_gain": (True, 0.70, 0.60, "gain >= 0.01"),
+        "nominal_drop": (True, 0.90, 0.90, "drop <= 0.01"),
+        "collisions_disengagement": (
+            True, 1.0, 0.90, "no_ego_at_fault_collisions falls by <= 0.0"
+        ),
+        "collisions_nominal": (True, 1.0, 0.95, "no_ego_at_fault_collisions falls by <= 0.0"),
+    }  # fmt: skip
+
+
+def test_the_rejection_reason_lists_every_failed_check_x100() -> None:
+    # Gain 0.605 - 0.60 < 0.01 and nominal drop 0.90 - 0.85 = 0.05 > 0.01: both listed, in
+    # check order, values x100 with two decimals.
+    d = decide(tables(dis_score=0.605, nom_score=0.85), INCUMBENT)
+    assert d.reason == (
+        "rejected: disengagement_gain 60.50 vs 60.00 (gain >= 0.01); "
+        "nominal_drop 85.00 vs 90.00 (drop <= 0.01)"
+    )
+
+
+@pytest.mark.parametrize("who", ["candidate", "incumbent"])
+@pytest.mark.parametrize("split", ["disengagement", "nominal"])
+@pytest.mark.parametrize("metric", ["score", "no_ego_at_fault_collisions"])
+def test_any_missing_value_rejects_and_is_named(who, split, metric) -> None:
+    good = tables(dis_score=0.8)
+    broken = {s: dict(t) for s, t in good.items()}
+    del broken[split][metric]
+    cand, inc = (broken, INCUMBENT) if who == "candidate" else (good, broken)
+    d = decide(cand, inc)
+    assert not d.promote and [c.name for c in d.checks] == ["valid"]
+    assert d.reason == f"rejected: no value for {who} {split} {metric}"

@@ -13,6 +13,7 @@ from metric_scenes import agent, constant_speed, ego_states, make_input, two_lan
 
 from dtccl.metrics import build_context, evaluate_run
 from dtccl.metrics.no_ego_at_fault_collisions import (
+    ACTIVE_FRONT,
     ACTIVE_LATERAL,
     ACTIVE_REAR,
     STOPPED_EGO,
@@ -24,6 +25,7 @@ from dtccl.metrics.time_to_collision_within_bound import (
     time_to_collision,
     time_to_collision_within_bound,
 )
+from dtccl.world.map_types import Junction, RoadMap
 from dtccl.world.scenario import AGENT_PEDESTRIAN, AGENT_STATIC
 
 
@@ -217,3 +219,65 @@ def test_ttc_lateral_tracks_count_only_when_ego_straddles_lanes(road):
         ctx = build_context(inp)
         assert ctx.within_lanes.all() == (y_ego == 0.0)
         assert time_to_collision_within_bound(inp, ctx).value == want
+
+
+def test_ttc_lateral_tracks_count_in_an_intersection_even_within_the_lane(road):
+    # The scene above with the bus centred in L0 (within its lane) but its rear axle inside a
+    # junction polygon: nuPlan's rule considers every track that is not behind when the ego
+    # is in an intersection, so the car coming in from the left at 48 deg counts.
+    # Its lowest corner (y = 2.975) closes on the bus's left side (y = 1.275) at
+    # 10 sin 0.3 = 2.955 m/s: 1.7 / 2.955 = 0.575 s -> first projected overlap at 0.6 s
+    # (longitudinally the corner stays inside the bus's x-range: relative speed
+    # 10 cos 0.3 - 10 = -0.45 m/s moves it 0.27 m back). 0.6 < 0.95 -> 0.
+    junction = Junction("J", np.array([[-20.0, -1.75], [60.0, -1.75], [60.0, 5.25], [-20, 5.25]]))
+    crossing = RoadMap(name="two_lane_junction", lanes=road.lanes, junctions=(junction,))
+    t = 3
+    tt = np.arange(t)
+    ego = ego_states(tt * 1.0, 0.0, 0.0, 10.0)
+    car = agent(t, 4.0 + tt * 1.0, 4.5, yaw=-0.3, speed=10.0)
+    for road_map, want in ((road, 1.0), (crossing, 0.0)):
+        inp = make_input(ego, road_map, agents=[car])
+        ctx = build_context(inp)
+        assert ctx.within_lanes.all()
+        assert ctx.in_intersection.all() == (road_map is crossing)
+        assert time_to_collision_within_bound(inp, ctx).value == want
+    assert time_to_collision(inp, ctx)[0] == pytest.approx(0.6)
+
+
+def test_reversing_into_a_stopped_car_is_stopped_track_at_fault(road):
+    # The bus reverses at 1 m/s: rear axle x_t = -0.1 t, rear bumper -3.4 - 0.1 t. A parked car
+    # centred at x = -6.0 (front at -3.75) is straight behind (relative angle 180 deg > 150).
+    # Overlap iff -3.4 - 0.1 t < -3.75 <=> t > 3.5 -> frame 4. The track is stopped, which is
+    # checked before "behind": stopped track, at fault (not an active rear-end).
+    t = 8
+    tt = np.arange(t)
+    inp = make_input(ego_states(-0.1 * tt, 0.0, 0.0, -1.0), road, agents=[agent(t, -6.0, 0.0)])
+    _, events, res = _collisions(inp)
+    assert [(e.frame, e.collision_type, e.at_fault) for e in events] == [(4, STOPPED_TRACK, True)]
+    assert res.value == 0.0
+
+
+def test_a_stopped_ego_is_never_at_fault_even_against_a_stopped_track(road):
+    # The bus stands at x = 0; a standing pedestrian appears (valid from frame 3) right in
+    # front of the bumper (x = 8.0, inside [-3.4, 8.6]). Both stopped: stopped_ego is checked
+    # first -> not at fault, the score keeps 1.
+    t = 6
+    ped = agent(t, 8.0, 0.0, size=(0.6, 0.6), kind=AGENT_PEDESTRIAN)
+    ped["valid"][:3] = False
+    inp = make_input(ego_states(np.zeros(t)), road, agents=[ped])
+    _, events, res = _collisions(inp)
+    assert [(e.frame, e.collision_type, e.at_fault) for e in events] == [(3, STOPPED_EGO, False)]
+    assert res.value == 1.0
+
+
+def test_running_into_a_slower_car_ahead_is_active_front_at_fault(road):
+    # Ego at 10 m/s (bumper 8.6 + t); a car at 5 m/s centred at 20.4 + 0.5 t (rear at
+    # 18.15 + 0.5 t). Overlap iff 0.5 t > 9.55 <=> t > 19.1 -> frame 20: the bumper (x = 28.6)
+    # is inside the car's box (x in [28.15, 32.65]); straight ahead, moving -> active front.
+    t = 25
+    tt = np.arange(t)
+    car = agent(t, 20.4 + 0.5 * tt, 0.0, speed=5.0)
+    inp = make_input(constant_speed(t, 10.0), road, agents=[car])
+    _, events, res = _collisions(inp)
+    assert [(e.frame, e.collision_type, e.at_fault) for e in events] == [(20, ACTIVE_FRONT, True)]
+    assert res.value == 0.0
