@@ -2,8 +2,9 @@
 PostgreSQL server on this machine (``DTCCL_TEST_POSTGRES_URL``, default
 ``postgresql+psycopg://postgres@127.0.0.1:5432/postgres``) in one uniquely named database per
 test session, created, migrated once, emptied between tests and dropped at the end. Nothing
-else on the server is touched. PostgreSQL cases skip, saying why, only when the server does
-not answer."""
+else on the server is touched. PostgreSQL cases skip, saying why, only when nothing answers on
+the server's port, and fail instead under ``CI=true`` (tests/ci_setup.py); a server that
+answers and refuses (wrong credentials, say) is an error, never a skip."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-import pytest
+from ci_setup import tcp_answers, unavailable
 from sqlalchemy import create_engine, make_url, text
 
 from services.registry.migrate import upgrade_database
@@ -41,19 +42,23 @@ class PostgresDatabase:
     problem: str = ""
 
 
-def postgres_database() -> Iterator[PostgresDatabase]:
-    """A migrated scratch database (``url`` None when the server cannot be reached); dropped
-    afterwards."""
-    admin = create_engine(ADMIN_URL, isolation_level="AUTOCOMMIT")
+def postgres_database(admin_url: str = ADMIN_URL) -> Iterator[PostgresDatabase]:
+    """A migrated scratch database (``url`` None when nothing answers on the server's port);
+    dropped afterwards. Any other failure (refused login, no rights) raises."""
+    server = make_url(admin_url)
+    problem = tcp_answers(server.host or "127.0.0.1", server.port or 5432)
+    if problem is not None:  # no server: the PostgreSQL cases skip (fail under CI=true)
+        yield PostgresDatabase(None, problem)
+        return
+    admin = create_engine(admin_url, isolation_level="AUTOCOMMIT")
     name = f"dtccl_test_{uuid.uuid4().hex[:12]}"
     try:
         with admin.connect() as conn:
             conn.execute(text(f'CREATE DATABASE "{name}"'))
-    except Exception as exc:  # no server: the PostgreSQL cases skip, saying this
+    except BaseException:
         admin.dispose()
-        yield PostgresDatabase(None, f"{type(exc).__name__}: {str(exc).splitlines()[0]}")
-        return
-    url = make_url(ADMIN_URL).set(database=name).render_as_string(hide_password=False)
+        raise
+    url = server.set(database=name).render_as_string(hide_password=False)
     try:
         upgrade_database(url)
         yield PostgresDatabase(url)
@@ -80,7 +85,7 @@ def database_url(backend: str, pg: PostgresDatabase | None, tmp_path) -> str:
         return url
     if pg is None or pg.url is None:
         problem = pg.problem if pg is not None else "no server fixture"
-        pytest.skip(f"PostgreSQL unreachable at {ADMIN_URL} ({problem}); CI runs it")
+        unavailable(f"PostgreSQL at {make_url(ADMIN_URL).render_as_string()}", problem)
     empty_postgres(pg.url)
     return pg.url
 

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from ci_setup import unavailable
 
 REPO = Path(__file__).resolve().parents[1]
 COMPOSE = REPO / "docker-compose.yml"
@@ -33,9 +34,9 @@ def binary() -> Path:
     try:
         path = _binary()
     except ImportError:
-        pytest.skip("the compose-go package is not installed (pip install compose-go)")
+        unavailable("the compose-go package", "not installed (pip install compose-go)")
     if not path.is_file():
-        pytest.skip(f"no Compose binary at {path}")
+        unavailable("the Compose binary", f"no file at {path}")
     return path
 
 

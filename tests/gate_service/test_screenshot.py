@@ -15,6 +15,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from ci_setup import unavailable
 from gate_service_setup import status
 
 pytestmark = pytest.mark.timeout(90)
@@ -62,8 +63,9 @@ def served(world, tmp_path):
     thread.join(10)
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install chromium)")
 def test_the_dashboard_renders_in_headless_chromium(served, tmp_path) -> None:
+    if CHROMIUM is None:
+        unavailable("chromium", "not on PATH (apt-get install chromium)")
     html = urllib.request.urlopen(served + "/", timeout=10).read().decode()
     for v in (1, 2, 3):
         assert f"id='v-planner-{v}'" in html

@@ -8,6 +8,7 @@ from __future__ import annotations
 import uuid
 
 import pytest
+from ci_setup import tcp_answers, unavailable
 from pipeline_setup import REDIS_URL, Worker, delete_redis_keys, make_pipeline, wait_for
 
 from services.pipeline import queries
@@ -57,11 +58,12 @@ def test_the_chain_through_a_filesystem_broker(
 def redis_prefix():
     import redis
 
+    server = redis.Redis.from_url(REDIS_URL).connection_pool.connection_kwargs
+    problem = tcp_answers(server.get("host") or "127.0.0.1", server.get("port") or 6379)
+    if problem is not None:
+        unavailable(f"Redis at {REDIS_URL}", problem)
     client = redis.Redis.from_url(REDIS_URL)
-    try:
-        client.ping()
-    except redis.ConnectionError as exc:
-        pytest.skip(f"no Redis server at {REDIS_URL}: {exc}")
+    client.ping()  # a server that answers and refuses (a password) is an error, not a skip
     prefix = f"dtccl-test-{uuid.uuid4().hex[:10]}:"
     yield prefix
     delete_redis_keys(client, prefix)
