@@ -11,6 +11,8 @@ import pytest
 from fastapi.testclient import TestClient
 from link_testing import wait_for, write_clips
 
+from dtccl.clips.reader import read_clip
+from dtccl.fleet.mining import find_disengagements
 from dtccl.protocol.link import ZenohLink
 from services.gate.app import GateAppSettings, create_app
 from services.ingest.bridge import ClipBridge
@@ -27,7 +29,7 @@ def test_an_edge_agent_shows_up_on_the_fleet_page(router, world, tmp_path) -> No
     from services.store import FilesystemObjectStore
 
     log_dir = tmp_path / "log"
-    write_clips(log_dir, "bus-08", 3)
+    files = write_clips(log_dir, "bus-08", 3)
     settings = EdgeSettings(
         bus_id="bus-08", zenoh_connect=[router.endpoint], spool_dir=tmp_path / "spool",
         models_dir=tmp_path / "models", source="log", log_dir=log_dir, model_name="planner",
@@ -50,16 +52,32 @@ def test_an_edge_agent_shows_up_on_the_fleet_page(router, world, tmp_path) -> No
             def bus08() -> dict:
                 return {b["id"]: b for b in client.get("/fleet").json()}["bus-08"]
 
-            assert wait_for(lambda: agent.finished() and agent.spool.depth == 0, 40)
-            assert wait_for(lambda: bus08()["online"] and bus08()["km"], 20)
+            # The clips the log must give, by the paper's rule on each file's recorded status
+            # (one takeover at frame 50 each). Waited for by count: the source reads "done"
+            # as soon as its last file is taken, before that file's clip is cut and spooled.
+            want = {
+                f"{p.stem}-k{e.takeover:03d}": p
+                for p in files
+                for e in find_disengagements(read_clip(p).status)
+            }
+            assert sorted(want) == [f"bus-08-c{i:05d}-k050" for i in range(3)]
+            assert wait_for(lambda: agent.forwarder.counters["acked"] == len(want), 40)
+            assert wait_for(lambda: agent.finished() and agent.spool.depth == 0, 20)
+            km = agent.source.counters.km  # all three files driven: the bus's kilometres
+            assert km > 0
+            assert wait_for(lambda: bus08()["online"] and abs(bus08()["km"] - km) < 1e-3, 20)
             row = bus08()
             assert row["running_version"] == "planner@0"  # the shipped base, via the registry
             assert world.registry.get_bus("bus-08").running_version == "planner@0"
+            # Every clip the log gives arrived once and was enqueued once.
             stored = world.registry.list_clips(bus_id="bus-08").items
-            assert len(stored) == agent.forwarder.counters["acked"] > 0
-            assert sorted(recorder.clip_ids) == sorted(c.id for c in stored)
+            assert sorted(c.id for c in stored) == sorted(want)
+            assert all(world.registry.get_clip(c.id).size_bytes > 0 for c in stored)
+            assert agent.forwarder.counters["acked"] == 3
+            assert agent.forwarder.counters["rejected"] == agent.spool.dropped == 0
+            assert sorted(recorder.clip_ids) == sorted(want)
             tallies = {t["version"]: t for t in client.get("/fleet/versions").json()}
-            assert tallies["planner@0"]["km"] > 0
+            assert tallies["planner@0"]["km"] == pytest.approx(km, abs=1e-3)
             agent.stop.set()
             runner.join(20)
             assert not runner.is_alive()

@@ -7,7 +7,6 @@ to call; the LQR-tracked loop is exercised by the simulator's own tests.
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -374,7 +373,13 @@ def test_config_validates_itself():
     assert ExpertConfig().num_proposals == 18
 
 
-def test_latency_b1_and_b256(capsys):
+def test_b1_and_b256_on_random_crowded_scenes():
+    """256 random scenes of 32 agents each (any kind, heading and speed, 0-13 m/s ego), a red
+    light at 60 m and a crosswalk at 90 m: the batch of 256 plans each scene exactly as it is
+    planned alone (B = 1: the batched kernels pad and group, the single call does not), the
+    public ``compute_trajectories`` returns those poses, every plan is finite and moves
+    forward, and every bus stops for the red light with its front bumper short of the line.
+    (Speed is measured by ``dtccl bench sim``, not here.)"""
     rng = np.random.default_rng(0)
     scenes = []
     for _ in range(256):
@@ -396,16 +401,21 @@ def test_latency_b1_and_b256(capsys):
                 crosswalks=[(90.0, 94.0)],
             )
         )
-    planner = ExpertPlanner()
-    for b, reps in ((1, 5), (256, 1)):
-        inp = stack(scenes[:b])
-        planner.compute_trajectories(inp)  # warm-up
-        start = time.perf_counter()
-        for _ in range(reps):
-            planner.compute_trajectories(inp)
-        ms = (time.perf_counter() - start) / reps * 1e3
-        with capsys.disabled():
-            print(f"\nexpert latency B={b:3d} (32 agents each): {ms:7.1f} ms per call")
+    inputs = stack(scenes)
+    batch = _plan(inputs)
+    assert batch.poses.shape == (256, TRAJECTORY_STEPS, 3) and np.isfinite(batch.poses).all()
+    np.testing.assert_array_equal(ExpertPlanner().compute_trajectories(inputs), batch.poses)
+    for i in (0, 1, 127, 255):
+        single = _plan(stack([scenes[i]]))
+        np.testing.assert_allclose(batch.poses[i], single.poses[0], atol=1e-9, err_msg=f"#{i}")
+        np.testing.assert_allclose(batch.speed[i], single.speed[0], atol=1e-9)
+        assert batch.chosen[i] == single.chosen[0]
+    assert (batch.speed >= 0).all() and np.isfinite(batch.accel).all()
+    # The ego starts at x = 0 heading east on the straight road: x never decreases.
+    assert (np.diff(batch.poses[:, :, 0], axis=1) >= -1e-9).all()
+    assert batch.stop_light.all()  # the red light is a stop for every scene
+    front = batch.poses[:, :, 0] + FRONT * np.cos(batch.poses[:, :, 2])
+    assert front.max() < 60.0  # no bumper past the red light's line in the 8 s plan
 
 
 def test_closed_loop_through_the_simulator_and_the_metrics(tiny_scenario, tiny_map):
