@@ -15,19 +15,24 @@ from gate_service_setup import status
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "protocol"))
 
 
-def decision(promote: bool, gain: float, reason: str) -> dict[str, Any]:
-    return {
-        "promote": promote,
-        "reason": reason,
-        "checks": [
-            {"name": "disengagement_gain", "passed": gain >= 0.01, "candidate": 0.62 + gain,
-             "incumbent": 0.62, "bound": "candidate - incumbent >= 0.01"},
-            {"name": "nominal_drop", "passed": True, "candidate": 0.905, "incumbent": 0.91,
-             "bound": "incumbent - candidate <= 0.01"},
-            {"name": "collisions", "passed": True, "candidate": 0.0, "incumbent": 0.0,
-             "bound": "<= incumbent + 0"},
-        ],
-    }  # fmt: skip
+def decision(dis_score: float, nom_score: float) -> dict[str, Any]:
+    """The gate's own decision (``rules.decide``, default bounds) on a candidate with these
+    scores against an incumbent at 0.62 (disengagement) / 0.91 (nominal), collisions
+    unchanged: the check names, bounds and reason the dashboard really gets."""
+    from services.gate.rules import decide
+
+    def tables(dis: float, nom: float) -> dict[str, dict[str, float]]:
+        return {
+            "disengagement": {"score": dis, "no_ego_at_fault_collisions": 0.95},
+            "nominal": {"score": nom, "no_ego_at_fault_collisions": 0.98},
+        }
+
+    return decide(tables(dis_score, nom_score), tables(0.62, 0.91)).as_dict()
+
+
+# v2: +0.08 on disengagements, -0.005 nominal -> promoted; v3: +0.002 -> rejected (gain).
+PROMOTED = decision(0.70, 0.905)
+REJECTED = decision(0.622, 0.91)
 
 
 @dataclass
@@ -59,14 +64,13 @@ def world(tmp_path):
         parent_id=v1.id, description="dtccl round 1",
     )  # fmt: skip
     reg.set_alias("planner", "candidate", 2, actor="train", reason="trained")
-    reg.promote("planner", 2, actor="gate", reason="promoted: +0.08 on disengagements",
-                decision=decision(True, 0.08, "promoted: +0.08 on disengagements"))  # fmt: skip
+    reg.promote("planner", 2, actor="gate", reason=PROMOTED["reason"], decision=PROMOTED)
     reg.register_model_version(
         model_name="planner", artifact_sha256="c" * 64, config={}, metrics={}, parent_id=v1.id,
         description="dtccl round 2",
     )  # fmt: skip
-    reg.set_alias("planner", "rejected", 3, actor="gate", reason="rejected: gain 0.002 < 0.01",
-                  decision=decision(False, 0.002, "rejected: gain 0.002 < 0.01"))  # fmt: skip
+    reg.set_alias("planner", "rejected", 3, actor="gate", reason=REJECTED["reason"],
+                  decision=REJECTED)  # fmt: skip
     reg.record_bus_report("bus-07", running_version="planner@2")
 
     hub = MemoryHub()

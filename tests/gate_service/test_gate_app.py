@@ -81,9 +81,11 @@ def test_the_page_lists_versions_figures_promotions_and_the_plot(client) -> None
     html = r.text
     for v in (1, 2, 3):
         assert f"id='v-planner-{v}'" in html
-    assert "promoted: +0.08 on disengagements" in html
-    assert "rejected: gain 0.002 &lt; 0.01" in html  # escaped
+    # The reasons and checks decide() wrote (tests/gate_service/conftest.py), escaped.
+    assert "promoted: disengagement score +8.00" in html
+    assert "rejected: disengagement_gain 62.20 vs 62.00 (gain &gt;= 0.01)" in html
     assert "disengagement_gain: 0.700 vs 0.620" in html
+    assert "nominal_drop: 0.905 vs 0.910" in html
     assert "bootstrap" in html and "/dashboard/disengagements.png" in html
     assert "http://" not in html and "https://" not in html  # nothing from the internet
     png = client.get("/dashboard/disengagements.png")
@@ -97,10 +99,16 @@ def test_the_version_rows_carry_the_gate_decisions(world) -> None:
     rows = {r.version: r for r in version_rows(world.registry)}
     assert (rows[2].decision, rows[3].decision, rows[1].decision) == ("promoted", "rejected", "")
     assert rows[2].aliases == ("champion",) and rows[2].parent_version == 1
-    gain = rows[3].checks[0]
-    assert (gain.name, gain.passed, gain.candidate, gain.incumbent) == (
-        "disengagement_gain", False, 0.622, 0.62,
+    names = ["valid", "disengagement_gain", "nominal_drop", "collisions_disengagement",
+             "collisions_nominal"]  # fmt: skip
+    assert [c.name for c in rows[2].checks] == [c.name for c in rows[3].checks] == names
+    assert all(c.passed for c in rows[2].checks)
+    assert [c.name for c in rows[3].checks if not c.passed] == ["disengagement_gain"]
+    gain = rows[3].checks[1]
+    assert (gain.passed, gain.candidate, gain.incumbent, gain.bound) == (
+        False, 0.622, 0.62, "gain >= 0.01",
     )  # fmt: skip
+    assert rows[3].reason == "rejected: disengagement_gain 62.20 vs 62.00 (gain >= 0.01)"
 
 
 def test_an_unmigrated_registry_is_a_503_naming_the_fix(tmp_path) -> None:
