@@ -10,24 +10,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from gate_service_setup import status
+from gate_service_setup import decision, status
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "protocol"))
-
-
-def decision(dis_score: float, nom_score: float) -> dict[str, Any]:
-    """The gate's own decision (``rules.decide``, default bounds) on a candidate with these
-    scores against an incumbent at 0.62 (disengagement) / 0.91 (nominal), collisions
-    unchanged: the check names, bounds and reason the dashboard really gets."""
-    from services.gate.rules import decide
-
-    def tables(dis: float, nom: float) -> dict[str, dict[str, float]]:
-        return {
-            "disengagement": {"score": dis, "no_ego_at_fault_collisions": 0.95},
-            "nominal": {"score": nom, "no_ego_at_fault_collisions": 0.98},
-        }
-
-    return decide(tables(dis_score, nom_score), tables(0.62, 0.91)).as_dict()
 
 
 # v2: +0.08 on disengagements, -0.005 nominal -> promoted; v3: +0.002 -> rejected (gain).
