@@ -46,15 +46,39 @@ def test_filter_and_triplets(clips, tiny_policy):
 def test_a_round_ends_with_a_gate_decision(
     clips, tiny_policy, incumbent, held_out, tiny_dataset, tmp_path
 ):
+    """The round's decision is the gate's rule applied to the candidate's own figures: the
+    candidate, evaluated again here from its checkpoint, scores every held-out scene as the
+    round says, and ``decide`` on those figures gives the round's promote and reason."""
+    from dtccl.planners.learned.planner import LearnedPlanner
+    from services.gate.harness import evaluate_policy
+    from services.gate.rules import decide
+
     before = checkpoint_sha256(tiny_policy)
     r = _round(clips, tiny_policy, incumbent, held_out, tiny_dataset, tmp_path / "w")
-    assert r.gate is not None and r.gate.candidate is not None
-    assert r.triplets > 0 and r.finetune is not None
-    assert r.promoted == r.gate.decision.promote
-    assert r.deployed == (r.finetune["candidate"] if r.promoted else str(tiny_policy))
-    assert r.reason == r.gate.decision.reason
-    assert checkpoint_sha256(tiny_policy) == before  # π_t is never touched
-    assert set(r.as_dict()) >= {"deployed", "promoted", "reason", "filter", "gate"}
+    assert r.gate is not None and r.gate.candidate is not None and r.finetune is not None
+    # What went in: the filter's counts and the triplets of the kept clips, as run alone.
+    filtered = filter_clips(clips, tiny_policy)
+    assert r.filter_counts == filtered.counts() and r.clips == len(clips)
+    assert r.triplets == len(build_triplets(filtered.kept, tiny_policy, seed=0)) > 0
+    # The candidate is a new checkpoint; π_t is never touched.
+    candidate = r.finetune["candidate"]
+    assert checkpoint_sha256(candidate) != before and checkpoint_sha256(tiny_policy) == before
+    # Its figures are its own: one score per held-out scene, the same when evaluated again.
+    again = evaluate_policy(LearnedPlanner.from_checkpoint(candidate), held_out)
+    assert {s: len(v) for s, v in r.gate.candidate.scores.items()} == {
+        "disengagement": len(held_out.disengagement),
+        "nominal": len(held_out.nominal),
+    }
+    assert again.scores == r.gate.candidate.scores
+    # The decision is the rule on those figures against π_t's, and the round follows it.
+    expected = decide(again.means(), incumbent.means())
+    assert r.gate.decision == expected
+    assert (r.promoted, r.reason) == (expected.promote, expected.reason)
+    assert r.deployed == (candidate if expected.promote else str(tiny_policy))
+    assert r.incumbent == str(tiny_policy)
+    doc = r.as_dict()
+    assert doc["promoted"] is expected.promote and doc["gate"]["reason"] == expected.reason
+    assert [c["name"] for c in doc["gate"]["checks"]] == [c.name for c in expected.checks]
 
 
 def test_no_clips_keeps_the_policy(tiny_policy, incumbent, held_out, tiny_dataset, tmp_path):
