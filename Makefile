@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TORCH_WHEEL_VERSION := 2.13.0
 
-.PHONY: all setup demo demo-sim test lint typecheck format bench clean
+.PHONY: all setup demo demo-sim test lint typecheck format bench clean mutation known-bugs
 
 all: setup
 
@@ -52,6 +52,17 @@ lint: setup
 format: setup
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
+
+# Mutation testing of the rule modules, each with only its tests (docs/TESTING.md):
+# `make mutation MODULES="services/gate/rules.py"`; MUTATION_SECONDS bounds each module.
+MODULES ?=
+MUTATION_SECONDS ?= 600
+mutation: setup
+	nice -n 10 $(BIN)/python tests/mutation/run.py --seconds $(MUTATION_SECONDS) $(MODULES)
+
+# The ten one-line bugs of issue 22, each applied alone: every one must fail its tests.
+known-bugs: setup
+	nice -n 10 $(BIN)/python tests/mutation/known_bugs.py
 
 bench: setup
 	$(BIN)/dtccl bench sim --json

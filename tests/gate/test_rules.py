@@ -163,3 +163,36 @@ def test_any_missing_value_rejects_and_is_named(who, split, metric) -> None:
     d = decide(cand, inc)
     assert not d.promote and [c.name for c in d.checks] == ["valid"]
     assert d.reason == f"rejected: no value for {who} {split} {metric}"
+
+
+# --- found by mutation testing (docs/TESTING.md) -----------------------------------------
+
+
+def test_promote_is_a_bool_and_the_document_has_exactly_its_keys() -> None:
+    # ``promote`` is True / False, never another falsy value: callers store and compare it.
+    for d in (
+        decide(tables(dis_score=0.605), INCUMBENT),
+        decide(tables(dis_score=None), INCUMBENT),
+    ):
+        assert d.promote is False
+    assert decide(tables(dis_score=0.7), INCUMBENT).promote is True
+    doc = decide(tables(dis_score=0.605), INCUMBENT).as_dict()
+    assert set(doc) == {"promote", "reason", "checks"}
+    assert doc["reason"].startswith("rejected: disengagement_gain")
+    assert set(doc["checks"][1]) == {"name", "passed", "candidate", "incumbent", "bound"}
+
+
+def test_a_zero_score_is_written_as_zero() -> None:
+    # A candidate that scores 0 (every scene failed) reads "0.00", not a missing value.
+    d = decide(tables(dis_score=0.0), INCUMBENT)
+    assert d.reason == "rejected: disengagement_gain 0.00 vs 60.00 (gain >= 0.01)"
+    d = decide(tables(dis_score=0.0), tables(dis_score=0.0))
+    assert d.reason == "rejected: disengagement_gain 0.00 vs 0.00 (gain >= 0.01)"
+
+
+def test_every_missing_value_is_named_in_order() -> None:
+    d = decide({"disengagement": {"score": 0.7}}, INCUMBENT)
+    assert d.reason == (
+        "rejected: no value for candidate disengagement no_ego_at_fault_collisions, "
+        "candidate nominal score, candidate nominal no_ego_at_fault_collisions"
+    )
