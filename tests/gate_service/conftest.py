@@ -10,24 +10,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from gate_service_setup import status
+from gate_service_setup import decision, status
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "protocol"))
 
 
-def decision(promote: bool, gain: float, reason: str) -> dict[str, Any]:
-    return {
-        "promote": promote,
-        "reason": reason,
-        "checks": [
-            {"name": "disengagement_gain", "passed": gain >= 0.01, "candidate": 0.62 + gain,
-             "incumbent": 0.62, "bound": "candidate - incumbent >= 0.01"},
-            {"name": "nominal_drop", "passed": True, "candidate": 0.905, "incumbent": 0.91,
-             "bound": "incumbent - candidate <= 0.01"},
-            {"name": "collisions", "passed": True, "candidate": 0.0, "incumbent": 0.0,
-             "bound": "<= incumbent + 0"},
-        ],
-    }  # fmt: skip
+# v2: +0.08 on disengagements, -0.005 nominal -> promoted; v3: +0.002 -> rejected (gain).
+PROMOTED = decision(0.70, 0.905)
+REJECTED = decision(0.622, 0.91)
 
 
 @dataclass
@@ -59,14 +49,13 @@ def world(tmp_path):
         parent_id=v1.id, description="dtccl round 1",
     )  # fmt: skip
     reg.set_alias("planner", "candidate", 2, actor="train", reason="trained")
-    reg.promote("planner", 2, actor="gate", reason="promoted: +0.08 on disengagements",
-                decision=decision(True, 0.08, "promoted: +0.08 on disengagements"))  # fmt: skip
+    reg.promote("planner", 2, actor="gate", reason=PROMOTED["reason"], decision=PROMOTED)
     reg.register_model_version(
         model_name="planner", artifact_sha256="c" * 64, config={}, metrics={}, parent_id=v1.id,
         description="dtccl round 2",
     )  # fmt: skip
-    reg.set_alias("planner", "rejected", 3, actor="gate", reason="rejected: gain 0.002 < 0.01",
-                  decision=decision(False, 0.002, "rejected: gain 0.002 < 0.01"))  # fmt: skip
+    reg.set_alias("planner", "rejected", 3, actor="gate", reason=REJECTED["reason"],
+                  decision=REJECTED)  # fmt: skip
     reg.record_bus_report("bus-07", running_version="planner@2")
 
     hub = MemoryHub()
