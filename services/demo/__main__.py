@@ -1,7 +1,9 @@
-"""``python -m services.demo [--out out/demo] [--json] [--budget-min M] [--small]``: the whole
+"""``python -m services.demo [--out out/demo] [--json] [--max-minutes M] [--small]``: the whole
 loop embedded on this machine, one round (docs/DEMO.md). Progress on stderr; the summary on
 stdout (text, or one JSON document with ``--json``) and in ``OUT/summary.json``. Exits 0
-when the round completed (promoted or rejected), 1 when a stage stalled past the budget."""
+when the round completed (promoted or rejected), 1 when it stopped (a child died, or the
+optional ``--max-minutes`` passed while a stage waited), 2 on bad options. No time limit
+unless one is asked for: a slow machine makes the demo slow, not failed."""
 
 from __future__ import annotations
 
@@ -18,7 +20,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.demo", description=__doc__)
     parser.add_argument("--out", type=Path, default=Path("out/demo"))
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    parser.add_argument("--budget-min", type=float, default=None, help="stop a stalled round")
+    parser.add_argument(
+        "--max-minutes",
+        "--budget-min",  # the old name
+        dest="max_minutes",
+        type=float,
+        default=None,
+        help="stop the round after this many minutes (default: no limit)",
+    )
     parser.add_argument("--small", action="store_true", help="the test's size (recorded logs)")
     parser.add_argument("--buses", type=int, default=None)
     parser.add_argument(
@@ -30,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
 
     config = small(args.out) if args.small else DemoConfig(out=args.out)
     overrides = {
-        "budget_min": args.budget_min,
+        "max_minutes": args.max_minutes,
         "buses": args.buses,
         "bus_km": args.bus_km,
         "finetune_steps": args.finetune_steps,

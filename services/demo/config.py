@@ -46,7 +46,9 @@ class DemoConfig:
     heldout_seed: int = 2026
     heldout_replay_runs: int = 3
     # -- guards ----------------------------------------------------------------------------------
-    budget_min: float = 14.0  # the whole round; a stage still waiting then ends the demo
+    # None: no limit. A slower machine makes the demo slower, never makes it fail; a user who
+    # wants a stop sets one (``--max-minutes``): a stage still waiting then ends the demo.
+    max_minutes: float | None = None
     settle_s: float = 60.0  # after the decision: how long to wait for every bus's report
 
     def __post_init__(self) -> None:
@@ -58,7 +60,7 @@ class DemoConfig:
             "replay_runs": self.replay_runs >= 1,
             "finetune_steps": self.finetune_steps >= 1,
             "heldout_passes": self.heldout_passes >= 1,
-            "budget_min": self.budget_min > 0,
+            "max_minutes": self.max_minutes is None or self.max_minutes > 0,
             "log_passes": self.log_passes >= 1,
         }
         for name, ok in checks.items():
@@ -95,7 +97,8 @@ def small(out: Path, **overrides: object) -> DemoConfig:
         heldout_kind="slow_lead_guardrail",
         heldout_routes=("corridor-main",),
         heldout_replay_runs=1,
-        budget_min=3.5,
+        # A guard against a hung test, not a pass mark: generous on a loaded machine.
+        max_minutes=20.0,
         settle_s=45.0,
     )
     return replace(base, **overrides)  # type: ignore[arg-type]

@@ -16,8 +16,9 @@ One process tree on 127.0.0.1, free ports, everything under ``config.out``:
 One round: clips acked → verdicts → triplets → training → gate decision → if promoted, the
 signed release is announced and every bus verifies and swaps (their update reports and
 statuses are awaited); if rejected, the buses keep v1 and the summary says why. Then every
-child is stopped by its pid and every session closed. ``budget_min`` ends a stalled round
-with the stage it was waiting for.
+child is stopped by its pid and every session closed. No wall-clock budget decides success:
+the round waits as long as its stages take (progress every 30 s); only ``max_minutes``, when
+set, ends it, with the stage it was waiting for.
 """
 
 from __future__ import annotations
@@ -45,7 +46,42 @@ OWNED = ("data", "buses", "keys", "logs", "heldout", "recorded", "summary.json",
 
 
 class Stalled(RuntimeError):
-    """The budget ran out while a stage was still waiting."""
+    """The round cannot go on: a child died, or ``max_minutes`` passed while a stage waited."""
+
+
+HEARTBEAT_S = 30.0  # how often a waiting stage says it is still waiting
+
+
+def time_limit_passed(max_minutes: float | None, started: float, now: float) -> bool:
+    """Whether the optional limit has passed (``None``: there is none, it never passes)."""
+    return max_minutes is not None and now - started > max_minutes * 60.0
+
+
+def phases(timeline: dict[str, float], end_s: float) -> dict[str, float]:
+    """Seconds per phase from the timeline's marks (those that were reached, in order):
+    ``setup`` (to ``started``), ``clips`` (to ``train_requested``), ``train``, ``gate``,
+    ``swap``; the held-out set is built beside the clips phase (``heldout``: to ``prep_done``).
+    A phase cut short ends at ``end_s``."""
+    order = [
+        ("setup", "started"),
+        ("clips", "train_requested"),
+        ("train", "trained"),
+        ("gate", "gate_decided"),
+        ("swap", "swapped"),
+    ]
+    out: dict[str, float] = {}
+    at = 0.0
+    for name, mark in order:
+        if mark in timeline:
+            out[name] = round(timeline[mark] - at, 1)
+            at = timeline[mark]
+        else:
+            out[name] = round(end_s - at, 1)
+            break
+    if "started" in timeline:
+        done = timeline.get("prep_done", end_s)
+        out["heldout"] = round(done - timeline["started"], 1)
+    return out
 
 
 class Terminated(Exception):
@@ -241,7 +277,7 @@ class _State:
 
     def __init__(self, config: DemoConfig, out: Path, t0: float) -> None:
         self.config, self.out, self.t0 = config, out, t0
-        self.deadline = t0 + config.budget_min * 60.0
+        self.waiting_since: dict[str, float] = {}  # what is awaited -> last progress line
         self.failure: str | None = None
         self.stage = "setup"
         self.router: Any = None
@@ -267,18 +303,25 @@ class _State:
         say(self.t0, msg)
 
     def check(self, tree: Tree, waiting_for: str) -> None:
-        """Raise ``Stalled`` past the budget, or if a child died."""
+        """Raise ``Stalled`` if a child died or the optional ``max_minutes`` passed; say every
+        ``HEARTBEAT_S`` what the round still waits for (a slow stage is not a failure)."""
         for c in tree.children:
             if c.name != "prep" and not c.alive():
                 raise Stalled(
                     f"{c.name} exited ({c.proc.returncode}) while waiting for {waiting_for}; "
                     f"its log {c.log}:\n{c.tail()}"
                 )
-        if time.monotonic() > self.deadline:
+        now = time.monotonic()
+        if time_limit_passed(self.config.max_minutes, self.t0, now):
             raise Stalled(
-                f"budget of {self.config.budget_min:g} min spent while waiting for "
-                f"{waiting_for} (stage {self.stage}); logs in {self.out / 'logs'}"
+                f"--max-minutes {self.config.max_minutes:g} reached while waiting for "
+                f"{waiting_for} (stage {self.stage}); nothing had failed: run without "
+                f"--max-minutes to let it finish; logs in {self.out / 'logs'}"
             )
+        last = self.waiting_since.setdefault(self.stage, now)
+        if now - last >= HEARTBEAT_S:
+            self.waiting_since[self.stage] = now
+            self.log(f"still waiting for {waiting_for} (stage {self.stage})")
 
     # -- setup ----------------------------------------------------------------------------------
     def setup(self, tree: Tree) -> None:
@@ -567,6 +610,7 @@ class _State:
             "urls": self.urls,
             "dashboard_served": dashboard_served,
             "timeline_s": self.timeline,
+            "phases_s": phases(self.timeline, round(time.monotonic() - self.t0, 1)),
             "keys": {"public": str(self.out / "keys" / "demo-release.pub"), "demo_only": True},
         }
         if self.ctx is None:
@@ -711,7 +755,10 @@ def render(summary: dict[str, Any]) -> str:
         f"dashboard  {urls.get('dashboard', '-')} (served during the run; saved as dashboard.html)"
     )
     lines.append(f"wall time  {summary.get('wall_s')} s; summary.json and logs/ in the out dir")
+    ph = summary.get("phases_s") or {}
+    if ph:
+        lines.append("phases     " + ", ".join(f"{k} {v:g} s" for k, v in ph.items()))
     return "\n".join(lines)
 
 
-__all__ = ["MODEL", "Stalled", "pipeline_values", "render", "run"]
+__all__ = ["MODEL", "Stalled", "phases", "pipeline_values", "render", "run", "time_limit_passed"]

@@ -11,7 +11,10 @@ def test_config_checks_itself(tmp_path):
     with pytest.raises(ValueError, match=r"DemoConfig\.buses"):
         DemoConfig(buses=0)
     c = small(tmp_path)
-    assert c.bus_source == "log" and c.budget_min < 4
+    assert c.bus_source == "log" and c.max_minutes is not None
+    assert DemoConfig().max_minutes is None  # the demo has no time limit unless asked
+    with pytest.raises(ValueError, match=r"DemoConfig\.max_minutes"):
+        DemoConfig(max_minutes=0)
     assert [c.route_of(i) for i in range(3)] == ["corridor-main"] * 3
     assert DemoConfig().bus_ids() == ["bus-1", "bus-2", "bus-3"]
 
@@ -56,3 +59,43 @@ def test_render_names_a_stall():
 
     text = render({"completed": False, "failure": "budget of 1 min spent", "urls": {}})
     assert "NOT COMPLETED: budget of 1 min spent" in text
+
+
+def test_no_time_limit_unless_one_is_asked_for():
+    from services.demo.loop import time_limit_passed
+
+    assert not time_limit_passed(None, 0.0, 1e9)  # a day, a year: a slow machine waits on
+    assert not time_limit_passed(2.0, 100.0, 100.0 + 119.0)
+    assert time_limit_passed(2.0, 100.0, 100.0 + 121.0)
+
+
+def test_a_waiting_stage_says_so_and_the_limit_names_what_it_waited_for(tmp_path, monkeypatch):
+    from services.demo import loop
+    from services.demo.config import small
+
+    clock = [1000.0]
+    monkeypatch.setattr(loop.time, "monotonic", lambda: clock[0])
+    said: list[str] = []
+    monkeypatch.setattr(loop, "say", lambda t0, msg: said.append(msg))
+    tree = loop.Tree(tmp_path / "logs")
+    state = loop._State(small(tmp_path, max_minutes=None), tmp_path, 1000.0)
+    state.stage = "clips"
+    for _ in range(100):  # 100 checks over 100 simulated hours: never stopped
+        clock[0] += 3600.0
+        state.check(tree, "8 kept, augmented clips (have 4)")
+    assert said and all("still waiting for 8 kept" in m for m in said)
+    limited = loop._State(small(tmp_path, max_minutes=5.0), tmp_path, clock[0])
+    limited.stage = "train"
+    clock[0] += 4 * 60.0
+    limited.check(tree, "the training run")
+    clock[0] += 2 * 60.0
+    with pytest.raises(loop.Stalled, match=r"--max-minutes 5 reached while waiting for the "):
+        limited.check(tree, "the training run")
+
+
+def test_phases_come_from_the_timeline():
+    from services.demo.loop import phases
+
+    marks = {"started": 10.0, "prep_done": 200.0, "train_requested": 150.0, "trained": 400.0}
+    got = phases(marks, end_s=450.0)
+    assert got == {"setup": 10.0, "clips": 140.0, "train": 250.0, "gate": 50.0, "heldout": 190.0}
