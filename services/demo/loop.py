@@ -188,7 +188,10 @@ class Tree:
 
 
 def _env(values: dict[str, Any]) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("DTCCL_")}
+    # The user's cache dir is theirs (the held-out set is kept there); other DTCCL_ settings
+    # are the demo's own.
+    keep = ("DTCCL_CACHE_DIR",)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DTCCL_") or k in keep}
     for key, value in values.items():
         if value is None:
             continue

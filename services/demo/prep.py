@@ -69,15 +69,23 @@ def prepare(spec: dict[str, Any]) -> dict[str, Any]:
     )
     say(f"replay buffer: {spec['replay_samples']} samples")
     h = spec["heldout"]
-    report = _passes(policy, "heldout", h["passes"], h["seed"], h["kind"], h["routes"])
-    kept = filter_clips(report.clips, policy, ReplayConfig(runs=h["replay_runs"]), seed=h["seed"])
-    out["heldout"] = {
-        **report.as_dict(),
-        "verdicts": kept.counts(),
-        "files": _write(kept.kept, Path(spec["heldout_dir"])),
-    }
+
+    def build_heldout(folder: Path) -> dict[str, Any]:
+        say(f"held-out set: driving {h['passes']} passes (batched), then replay-filtering")
+        report = _passes(policy, "heldout", h["passes"], h["seed"], h["kind"], h["routes"])
+        config = ReplayConfig(runs=h["replay_runs"])
+        kept = filter_clips(report.clips, policy, config, seed=h["seed"])
+        return {**report.as_dict(), "verdicts": kept.counts(), "files": _write(kept.kept, folder)}
+
+    from dtccl.planners.learned.checkpoint import checkpoint_sha256
+    from services.demo.heldout_cache import cached_heldout, code_digest, heldout_key
+
+    key = heldout_key(checkpoint_sha256(policy), h, code_digest())
+    out["heldout"] = cached_heldout(key, Path(spec["heldout_dir"]), build_heldout)
     say(
-        f"held-out set: {len(kept.kept)} kept of {len(report.clips)} events, {report.scenes} passes"
+        f"held-out set: {len(out['heldout']['files'])} kept of {out['heldout']['events']} events, "
+        f"{out['heldout']['scenes']} passes"
+        + (f" (reused from the cache, key {key[:12]})" if out["heldout"]["cached"] else "")
     )
     logs = spec.get("logs") or {}
     out["logs"] = {}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 
@@ -99,3 +101,36 @@ def test_phases_come_from_the_timeline():
     marks = {"started": 10.0, "prep_done": 200.0, "train_requested": 150.0, "trained": 400.0}
     got = phases(marks, end_s=450.0)
     assert got == {"setup": 10.0, "clips": 140.0, "train": 250.0, "gate": 50.0, "heldout": 190.0}
+
+
+def test_the_held_out_set_is_built_once_and_reused_by_its_inputs(tmp_path):
+    from services.demo.heldout_cache import cached_heldout, code_digest, heldout_key
+
+    spec = {"passes": 4, "seed": 1, "kind": "hotspot", "routes": [], "replay_runs": 3}
+    code = code_digest()
+    key = heldout_key("ab" * 32, spec, code)
+    builds: list[Path] = []
+
+    def build(folder):
+        builds.append(folder)
+        (folder / "c1.mcap").write_bytes(b"clip one")
+        return {"scenes": 4, "events": 1, "files": ["c1.mcap"]}
+
+    first = cached_heldout(key, tmp_path / "run1", build, cache_root=tmp_path / "cache")
+    again = cached_heldout(key, tmp_path / "run2", build, cache_root=tmp_path / "cache")
+    assert len(builds) == 1 and not first["cached"] and again["cached"]
+    assert (tmp_path / "run2" / "c1.mcap").read_bytes() == b"clip one"
+    # Another seed, other weights or other code: another entry.
+    assert heldout_key("ab" * 32, {**spec, "seed": 2}, code) != key
+    assert heldout_key("cd" * 32, spec, code) != key
+    assert heldout_key("ab" * 32, spec, "0" * 64) != key
+
+    def crash(folder):
+        (folder / "half.mcap").write_bytes(b"")
+        raise RuntimeError("killed mid-build")
+
+    other = heldout_key("ef" * 32, spec, code)
+    with pytest.raises(RuntimeError):
+        cached_heldout(other, tmp_path / "run3", crash, cache_root=tmp_path / "cache")
+    assert not (tmp_path / "cache" / "demo-heldout" / other).exists()
+    assert [p.name for p in (tmp_path / "cache" / "demo-heldout").iterdir()] == [key]
