@@ -582,6 +582,15 @@ class _State:
                 with urllib.request.urlopen(self.urls["dashboard"], timeout=10) as r:
                     page = r.read()
                 (self.out / "dashboard.html").write_bytes(page)
+            if page is not None:  # the saved copy carries its plot (no server behind it)
+                with contextlib.suppress(Exception):
+                    from services.gate.page import PLOT_URL, embed_plot
+
+                    plot = self.urls["dashboard"].rstrip("/") + PLOT_URL
+                    with urllib.request.urlopen(plot, timeout=30) as r:
+                        png = r.read()
+                    html = embed_plot(page.decode("utf-8"), png)
+                    (self.out / "dashboard.html").write_text(html, encoding="utf-8")
         summary = self.summary(dashboard_served=page is not None)
         self.log("stopping: buses, ingest, dashboard, workers")
         codes = tree.stop_all(first=("bus-",))

@@ -5,10 +5,12 @@ refreshes the fleet table from ``/fleet`` and the plot every ``REFRESH_S`` secon
 
 from __future__ import annotations
 
+import base64
 from collections.abc import Iterable
 from datetime import datetime
 from html import escape
 
+from services.gate.rates import MEANINGFUL_KM, per_100km
 from services.gate.service import BusView, VersionRow
 from services.ingest.fleet import VersionTally
 from services.registry.records import PromotionEntry
@@ -83,18 +85,30 @@ def _fleet(buses: list[BusView]) -> str:
 
 
 def _tallies(tallies: list[VersionTally]) -> str:
+    # The monitor tallies takeovers (every cruise -> off), not the paper's events (a takeover
+    # after >= 3 s of cruise, held >= 2 s): the page calls them what they are.
     def row(t: VersionTally) -> str:
+        r = per_100km(t.takeovers, t.km)
+        if r.per_100km is None or r.low is None or r.high is None:
+            rate = "<span class=muted>– (no km yet)</span>"
+        else:
+            rate = f"{r.per_100km:,.1f} <span class=muted>({r.low:,.1f}–{r.high:,.1f})</span>"
+            if not r.meaningful:
+                rate += f" <span class=muted>not yet meaningful (&lt; {MEANINGFUL_KM:g} km)</span>"
         return (
             f"<tr><td>{escape(t.version)}</td><td class=num>{t.buses}</td>"
             f"<td class=num>{t.km:.2f}</td><td class=num>{t.takeovers}</td>"
-            f"<td class=num>{_fmt(t.per_100km, 2)}</td></tr>"
+            f"<td class=num>{rate}</td></tr>"
         )
 
     return (
         "<table id=per-version><thead><tr><th>version</th><th>buses</th><th>km</th>"
-        "<th>disengagements</th><th>per 100 km</th></tr></thead><tbody>"
+        "<th>takeovers</th><th>takeovers per 100 km (95 % interval)</th></tr></thead><tbody>"
         + _rows(map(row, tallies), 5, "no bus status received yet")
         + "</tbody></table>"
+        + f"<div class=muted>Poisson 95 % intervals; a figure over less than {MEANINGFUL_KM:g} km"
+        " is not yet meaningful. Takeovers, not the paper's disengagement events (those are"
+        " counted per clip: a takeover after &ge; 3 s of cruise, held &ge; 2 s).</div>"
     )
 
 
@@ -170,8 +184,8 @@ JSON: <a href="/models">/models</a>, <a href="/promotions">/promotions</a>,
 <div class=grid>
 <section><h2>Fleet{live}</h2>{_fleet(buses)}
 <h2>Per version</h2>{_tallies(tallies)}</section>
-<section><h2>Disengagements per 100 km</h2>
-<img id=plot src="{PLOT_URL}" alt="disengagements per 100 km over time" width=800 height=320>
+<section><h2>Takeovers per 100 km</h2>
+<img id=plot src="{PLOT_URL}" alt="takeovers per 100 km over time" width=800 height=320>
 </section></div>
 <h2>Model versions</h2>{_versions(versions)}
 <h2>Promotion history</h2>{_promotions(promotions)}
@@ -180,4 +194,15 @@ JSON: <a href="/models">/models</a>, <a href="/promotions">/promotions</a>,
 """
 
 
-__all__ = ["PLOT_URL", "REFRESH_S", "render_page"]
+def embed_plot(html: str, png: bytes) -> str:
+    """The page with its plot inline (a ``data:`` URI), for a copy saved to disk: a saved page
+    has no server to fetch ``PLOT_URL`` from (its refresh script then fails quietly and keeps
+    the embedded picture)."""
+    uri = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+    target = f'<img id=plot src="{PLOT_URL}"'
+    if target not in html:
+        raise ValueError("the page has no plot to embed")
+    return html.replace(target, f'<img id=plot src="{uri}"', 1)
+
+
+__all__ = ["PLOT_URL", "REFRESH_S", "embed_plot", "render_page"]

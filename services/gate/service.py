@@ -201,8 +201,11 @@ def disengagement_plot(history: list[TallyPoint], *, width_in: float = 8, height
     else:
         ax.text(0.5, 0.5, "no bus status received yet", ha="center", va="center",
                 transform=ax.transAxes, color="#666")  # fmt: skip
-    ax.set_ylabel("disengagements / 100 km")
-    ax.set_title("Disengagements per 100 km by model version (cumulative)", fontsize=10)
+    ax.set_ylabel("takeovers / 100 km")
+    ax.set_title(
+        "Takeovers per 100 km by model version (cumulative; few km: not yet meaningful)",
+        fontsize=10,
+    )
     ax.grid(alpha=0.3)
     fig.tight_layout()
     buf = io.BytesIO()
