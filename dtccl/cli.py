@@ -428,18 +428,67 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif args.target == "link":
         from dtccl.cli_link import bench_link_doc
 
+        try:
+            args.buses = 4 if args.buses is None else int(args.buses)
+        except ValueError:
+            raise UserError(f"--buses must be a count for link, got {args.buses!r}") from None
         doc = bench_link_doc(args)
     elif args.target == "ingest":
         from services.ingest.bench import bench_ingest_doc
 
         doc = bench_ingest_doc(args)
+    elif args.target == "fleet":
+        doc = _bench_fleet_doc(args)
     else:
         raise UserError(
-            f"unknown benchmark {args.target!r}; available: sim, policy, augment, link, ingest"
+            f"unknown benchmark {args.target!r}; available: sim, policy, augment, link, ingest, "
+            "fleet"
         )
     text = "\n".join(f"{k}: {v}" for k, v in doc.items() if not isinstance(v, dict | list))
     _emit(args, doc, text)
     return 0
+
+
+def _bench_fleet_doc(args: argparse.Namespace) -> dict:
+    """``bench fleet``: bus-km per hour at each ``--buses`` size (docs/BENCHMARKS.md)."""
+    from dtccl.fleet.bench import bench_fleet
+    from dtccl.world.routes import get_route
+
+    try:
+        sizes = [int(x) for x in (args.buses or "1,16,64,256").split(",") if x.strip()]
+    except ValueError:
+        raise UserError(
+            f"--buses must be a comma-separated list of counts, got {args.buses!r}"
+        ) from None
+    if not sizes or min(sizes) < 1:
+        raise UserError(f"--buses must be >= 1, got {args.buses}")
+    if not args.km > 0:
+        raise UserError(f"--km must be > 0, got {args.km}")
+    if args.workers < 0:
+        raise UserError(f"--workers must be >= 0, got {args.workers}")
+    routes = tuple(get_route(r).name for r in args.route or ())
+    _load_policy(args.policy)
+    return bench_fleet(
+        buses=sizes,
+        km=args.km,
+        policy=args.policy,
+        seed=args.seed,
+        workers=args.workers,
+        threads=args.threads or 1,
+        routes=routes,
+    )
+
+
+def _load_policy(policy: str | None) -> tuple[Any, Path]:
+    """The learned planner at ``--policy`` (default: the base policy) and its path; a policy
+    that does not load is a user error, not a traceback."""
+    from dtccl.planners.learned.planner import LearnedPlanner, default_policy_path
+
+    path = Path(policy) if policy else default_policy_path()
+    try:
+        return LearnedPlanner.from_checkpoint(path), path
+    except Exception as exc:  # whatever the failure: the input is the user's
+        raise UserError(f"--policy {str(path)!r} does not load: {exc}") from None
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -567,7 +616,6 @@ def _add_clips_parser(sub) -> None:
 def cmd_fleet_drive(args: argparse.Namespace) -> int:
     from dtccl.fleet.fleet import FleetConfig, clip_sink, drive_fleet, policy_version
     from dtccl.planners.expert import ExpertPlanner
-    from dtccl.planners.learned.planner import LearnedPlanner, default_policy_path
     from dtccl.world.routes import get_route
 
     if args.buses < 1:
@@ -579,8 +627,7 @@ def cmd_fleet_drive(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
-    policy = Path(args.policy) if args.policy else default_policy_path()
-    planner = LearnedPlanner.from_checkpoint(policy)
+    planner, policy = _load_policy(args.policy)
     version = policy_version(policy)
     out = Path(args.out)
     t0 = time.perf_counter()
@@ -910,7 +957,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_metrics)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
-    p.add_argument("target", choices=["sim", "policy", "augment", "link", "ingest"])
+    p.add_argument("target", choices=["sim", "policy", "augment", "link", "ingest", "fleet"])
+    # --buses is shared: link takes one count (default 4), fleet a list (default 1,16,64,256)
+    p.add_argument("--buses", default=None, help="link: buses; fleet: sizes, comma-separated")
+    p.add_argument("--km", type=float, default=0.1, help="fleet: km each bus drives")
+    p.add_argument("--workers", type=int, default=0, help="fleet: scene-building processes")
+    p.add_argument("--route", action="append", help="fleet: only these routes (repeatable)")
+    p.add_argument("--threads", type=int, default=None, help="fleet: torch CPU threads (1)")
     p.add_argument("--policy", default=None, help="policy: checkpoint dir (default: shipped)")
     p.add_argument("--scenarios", type=int, default=256)
     p.add_argument("--single", type=int, default=8, help="scenarios run one at a time")

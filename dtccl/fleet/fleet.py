@@ -2,14 +2,18 @@
 
 ``FakeBus`` keeps a bus's place on its route and its counters per policy version (km driven,
 takeovers, disengagement events, km per disengagement); ``drive_fleet`` drives ``N`` buses in
-lockstep (one batched closed loop per round of scenes; a bus that has its ``km`` stops) and
-writes one MCAP clip per event. The bus clock starts at ``FleetConfig.start_time_ns`` and
-advances 15 s per scene. Every random choice comes from ``FleetConfig.seed``.
+batched groups (one batched closed loop per group of scenes; a bus that has its ``km``
+leaves, the rest are regrouped) and writes one MCAP clip per event. The bus clock starts at
+``FleetConfig.start_time_ns`` and advances 15 s per scene. Every random choice comes from
+``FleetConfig.seed`` (each bus its own generator).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import time
+from collections import deque
+from collections.abc import Callable, MutableMapping, Sequence
+from concurrent.futures import Future
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,10 +25,12 @@ from dtccl.fleet.clip_window import FRAME_NS, cut_clip
 from dtccl.fleet.mining import MiningRule, count_takeovers, find_disengagements
 from dtccl.fleet.route_plan import RouteCursor, advance_cursor, end_s, next_spec, start_cursor
 from dtccl.fleet.safety_driver import SafetyDriverConfig
+from dtccl.fleet.scene_source import InlineScenes, SceneSource
 from dtccl.fleet.supervised import SupervisedRun, drive_supervised
 from dtccl.planners.interface import Planner
-from dtccl.world.generator import generate_scenarios
+from dtccl.world.generator import ScenarioSpec
 from dtccl.world.route_types import NOMINAL
+from dtccl.world.scenario import Scenario
 
 # 2026-01-01T00:00:00Z: a fixed epoch, so the same seed writes the same clips.
 DEFAULT_START_NS = 1_767_225_600 * 1_000_000_000
@@ -66,11 +72,14 @@ class FleetConfig:
     safety: SafetyDriverConfig = field(default_factory=SafetyDriverConfig)
     mining: MiningRule = field(default_factory=MiningRule)
     start_time_ns: int = DEFAULT_START_NS
-    max_scenes: int = 10_000  # rounds of scenes: a stop for a fleet that makes no progress
+    max_scenes: int = 10_000  # scenes per bus: a stop for a fleet that makes no progress
+    batch_size: int = 256  # buses per batched closed loop; more buses drive in groups
 
     def __post_init__(self) -> None:
         if self.buses < 1:
             raise ValueError(f"FleetConfig.buses must be >= 1, got {self.buses}")
+        if self.batch_size < 1:
+            raise ValueError(f"FleetConfig.batch_size must be >= 1, got {self.batch_size}")
         if not self.km > 0:
             raise ValueError(f"FleetConfig.km must be > 0, got {self.km}")
 
@@ -153,22 +162,29 @@ class FleetReport:
 ClipSink = Callable[[ClipRecord], str]
 
 
-def drive_fleet(
-    planner: Planner,
-    expert: Planner,
-    policy_version: str,
-    config: FleetConfig,
-    sink: ClipSink,
-    *,
-    progress: bool = False,
-) -> FleetReport:
-    """Drive ``config.buses`` buses until each has ``config.km`` km; ``sink`` stores each clip
-    (e.g. writes the MCAP file) and returns where it went."""
+@dataclass
+class _Scene:
+    """One bus's next scene as asked for: its spec and the safety driver's seed."""
+
+    bus: FakeBus
+    spec: ScenarioSpec
+    driver_seed: int
+
+
+def _next_scene(bus: FakeBus) -> _Scene:
+    # Both seeds come from the bus's own generator, in a fixed order: a bus's scenes do not
+    # depend on the other buses, the batch it lands in, or when its scene is built.
+    spec = next_spec(bus.cursor, int(bus.rng.integers(2**31)))
+    return _Scene(bus, spec, int(bus.rng.integers(2**31)))
+
+
+def make_buses(config: FleetConfig) -> list[FakeBus]:
+    """The fleet's buses: ids ``bus-000`` ..., routes round robin, one seed each."""
     from dtccl.world.routes import list_routes
 
     routes: Sequence[str] = config.routes or tuple(r.name for r in list_routes())
     seeds = np.random.SeedSequence(config.seed).spawn(config.buses)
-    buses = [
+    return [
         FakeBus(
             f"bus-{i:03d}",
             routes[i % len(routes)],
@@ -177,40 +193,100 @@ def drive_fleet(
         )
         for i in range(config.buses)
     ]
+
+
+def drive_fleet(
+    planner: Planner,
+    expert: Planner,
+    policy_version: str,
+    config: FleetConfig,
+    sink: ClipSink,
+    *,
+    progress: bool = False,
+    scenes: SceneSource | None = None,
+    timer: MutableMapping[str, float] | None = None,
+) -> FleetReport:
+    """Drive ``config.buses`` buses until each has ``config.km`` km; ``sink`` stores each clip
+    (e.g. writes the MCAP file) and returns where it went.
+
+    The buses drive in groups of at most ``config.batch_size``, one batched closed loop per
+    group. A group's next scenes are asked of ``scenes`` (default: built here, in turn) as
+    soon as it has driven; with a ``WorkerScenes`` source the fleet runs as two groups, so
+    one group's scenes are built while the other drives. Buses that have their km leave;
+    the others are regrouped, so groups stay full. Every bus's results depend on its own
+    seed only: the same whatever ``buses``, ``batch_size`` or source (tested).
+
+    ``timer`` collects seconds: ``generate`` (building scenes, wherever), ``wait`` (here,
+    waiting for scenes), and ``drive_supervised``'s ``planner``, ``expert``, ``safety``,
+    ``loop``."""
+    buses = make_buses(config)
+    source: SceneSource = scenes or InlineScenes()
+    groups = 1 if isinstance(source, InlineScenes) else 2
+    timer = {} if timer is None else timer
     written: list[str] = []
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=round(config.km * config.buses * 1000), desc="fleet", unit="m")
-    scenes = 0  # rounds of scenes
-    while any(b.km < config.km for b in buses):
-        if scenes >= config.max_scenes:
-            raise RuntimeError(
-                f"fleet made no progress: {scenes} scenes, km {[b.km for b in buses]}"
+    queue: deque[tuple[Future[tuple[list[Scenario], float]], list[_Scene]]] = deque()
+    waiting: list[FakeBus] = []  # buses that have driven and wait to be asked for again
+
+    def ask(group: Sequence[FakeBus]) -> None:
+        asked = [_next_scene(b) for b in group]
+        queue.append((source.submit([a.spec for a in asked]), asked))
+
+    def group_size(active: int) -> int:
+        return max(1, min(config.batch_size, -(-active // groups)))
+
+    size = group_size(len(buses))
+    for i in range(0, len(buses), size):
+        ask(buses[i : i + size])
+    rounds = 0
+    try:
+        while queue:
+            future, asked = queue.popleft()
+            t0 = time.perf_counter()
+            scenarios, built_s = future.result()
+            timer["wait"] = timer.get("wait", 0.0) + time.perf_counter() - t0
+            timer["generate"] = timer.get("generate", 0.0) + built_s
+            runs = drive_supervised(
+                planner,
+                expert,
+                scenarios,
+                config=config.safety,
+                seed=[a.driver_seed for a in asked],
+                timer=timer,
             )
-        # Buses that have their km stop; the others drive on in one batch.
-        active = [b for b in buses if b.km < config.km]
-        specs = [next_spec(b.cursor, int(b.rng.integers(2**31))) for b in active]
-        scenarios = generate_scenarios(specs, batch_size=len(specs))
-        runs = drive_supervised(
-            planner,
-            expert,
-            scenarios,
-            config=config.safety,
-            seed=int(active[0].rng.integers(2**31)),
-        )
-        before = round(sum(min(b.km, config.km) for b in buses) * 1000)
-        for bus, spec, run in zip(active, specs, runs, strict=True):
-            for clip in bus.record_scene(spec.kind, run, policy_version, config.mining):
-                written.append(sink(clip))
-            bus.cursor = advance_cursor(bus.cursor, spec, end_s(run.scenario, run.ego))
-        scenes += 1
+            rounds += 1
+            before = round(sum(min(b.km, config.km) for b in buses) * 1000)
+            for a, run in zip(asked, runs, strict=True):
+                bus = a.bus
+                for clip in bus.record_scene(a.spec.kind, run, policy_version, config.mining):
+                    written.append(sink(clip))
+                bus.cursor = advance_cursor(bus.cursor, a.spec, end_s(run.scenario, run.ego))
+                if bus.km < config.km:
+                    if bus.cursor.scene >= config.max_scenes:
+                        raise RuntimeError(
+                            f"fleet made no progress: {bus.bus_id} drove "
+                            f"{bus.cursor.scene} scenes for {bus.km:.3f} km"
+                        )
+                    waiting.append(bus)
+            # Regroup: the waiting buses are asked for together once they make a full group
+            # (or nothing else is under way), so leaving buses do not shrink the batches.
+            active = len(waiting) + sum(len(q[1]) for q in queue)
+            size = group_size(active)
+            while waiting and (len(waiting) >= size or not queue):
+                ask(waiting[:size])
+                del waiting[:size]
+            if bar is not None:
+                bar.update(round(sum(min(b.km, config.km) for b in buses) * 1000) - before)
+                bar.set_postfix(events=sum(c.events for b in buses for c in b.counters.values()))
+    finally:
+        if scenes is None:  # a source the caller gave is the caller's to close
+            source.close()
         if bar is not None:
-            bar.update(round(sum(min(b.km, config.km) for b in buses) * 1000) - before)
-            bar.set_postfix(events=sum(c.events for b in buses for c in b.counters.values()))
-    if bar is not None:
-        bar.close()
+            bar.close()
     report = {
         b.bus_id: {
             "route": b.route,
@@ -219,7 +295,8 @@ def drive_fleet(
         }
         for b in buses
     }
-    return FleetReport(buses=report, clips=tuple(written), rounds=scenes)
+    # Sorted (OUT/<bus>/<bus>-s<scene>-...): the same list whatever order the groups drove.
+    return FleetReport(buses=report, clips=tuple(sorted(written)), rounds=rounds)
 
 
 def policy_version(policy_dir: str | Path) -> str:
@@ -250,5 +327,6 @@ __all__ = [
     "clip_path",
     "clip_sink",
     "drive_fleet",
+    "make_buses",
     "policy_version",
 ]

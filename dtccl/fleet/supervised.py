@@ -9,7 +9,8 @@ Everything is recorded per frame, so an event can be cut out and replayed exactl
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import time
+from collections.abc import MutableMapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -67,7 +68,12 @@ class SafetyDriven(Planner):
     ``status``, ``trigger`` and both plans into ``(B, T, ...)`` arrays.
 
     With ``take_over=False`` the driver only watches (the cloud's replays): the triggers are
-    still assessed and recorded, the stall still timed, but the planner drives on."""
+    still assessed and recorded, the stall still timed, but the planner drives on.
+
+    ``seed``: one seed draws the whole batch's discretionary takeovers from one generator (a
+    row's draws then depend on the batch it is in); a sequence of ``B`` seeds gives each row
+    its own generator, so a bus's scene does not depend on the scenes beside it (the fleet).
+    ``timer``, when given, collects seconds under ``planner``, ``expert`` and ``safety``."""
 
     name = "safety-driven"
 
@@ -79,8 +85,9 @@ class SafetyDriven(Planner):
         batch_size: int,
         num_frames: int,
         dt: float,
-        seed: int,
+        seed: int | Sequence[int],
         take_over: bool = True,
+        timer: MutableMapping[str, float] | None = None,
     ) -> None:
         super().__init__()
         self.planner, self.expert, self.config, self.dt = planner, expert, config, dt
@@ -91,17 +98,40 @@ class SafetyDriven(Planner):
         self.planner_plans = np.full((b, t, TRAJECTORY_STEPS, 3), np.nan)
         self.human_plans = np.full((b, t, TRAJECTORY_STEPS, 3), np.nan)
         self.driver = DriverState.cruising(b)
-        self.rng = np.random.default_rng(seed)
+        if isinstance(seed, int | np.integer):
+            self.rng: np.random.Generator | None = np.random.default_rng(seed)
+            self.row_rngs: list[np.random.Generator] = []
+        else:
+            if len(seed) != b:
+                raise ValueError(f"{len(seed)} seeds for a batch of {b}")
+            self.rng, self.row_rngs = None, [np.random.default_rng(s) for s in seed]
+        self.timer = timer
         self.frame: RouteFrame | None = None  # the route frame: the same for the whole scene
 
     def compute_planner_trajectories(self, inputs: PlannerInput) -> FloatArray:
         f = round(inputs.time_s / self.dt)
         self.frame = self.frame or RouteFrame.from_input(inputs)
+        t0 = time.perf_counter()
         p = self.planner.compute_trajectories(inputs)
+        t1 = time.perf_counter()
         e = self.expert.compute_trajectories(inputs)
+        t2 = time.perf_counter()
         bits, stalled = assess(inputs, p, e, self.config, self.frame)
-        whim = draw_discretionary(self.rng, inputs.ego[:, 3], self.config)
-        self.driver, bits = advance(self.driver, bits, stalled, inputs.ego[:, 3], self.config, whim)
+        speed = inputs.ego[:, 3]
+        if self.rng is not None:
+            whim = draw_discretionary(self.rng, speed, self.config)
+        else:
+            whim = np.concatenate(
+                [
+                    draw_discretionary(r, speed[i : i + 1], self.config)
+                    for i, r in enumerate(self.row_rngs)
+                ]
+            )
+        self.driver, bits = advance(self.driver, bits, stalled, speed, self.config, whim)
+        if self.timer is not None:
+            for key, dt in (("planner", t1 - t0), ("expert", t2 - t1)):
+                self.timer[key] = self.timer.get(key, 0.0) + dt
+            self.timer["safety"] = self.timer.get("safety", 0.0) + time.perf_counter() - t2
         if not self.take_over:  # back to cruising every frame, the stall count carried on
             stall = self.driver.stall_frames
             self.driver = replace(DriverState.cruising(len(bits)), stall_frames=stall)
@@ -118,17 +148,26 @@ def drive_supervised(
     config: SafetyDriverConfig | None = None,
     simulator: Simulator | None = None,
     reactive: bool = True,
-    seed: int = 0,
+    seed: int | Sequence[int] = 0,
+    timer: MutableMapping[str, float] | None = None,
 ) -> list[SupervisedRun]:
     """Drive ``scenarios`` (same length) with ``planner`` under the safety driver; ``seed``
-    drives the driver's discretionary takeovers (``SafetyDriverConfig.discretionary_per_km``)."""
+    drives the driver's discretionary takeovers (``SafetyDriverConfig.discretionary_per_km``;
+    one per scenario for draws independent of the batch, see ``SafetyDriven``). ``timer``
+    collects seconds per part: ``planner``, ``expert``, ``safety`` and ``loop`` (the whole
+    rollout; the simulator's share is what the others leave)."""
     if not scenarios:
         return []
     sim = simulator or Simulator()
     config = config or SafetyDriverConfig()
     t, h = scenarios[0].num_frames, scenarios[0].history_steps
-    seat = SafetyDriven(planner, expert, config, len(scenarios), t, scenarios[0].dt, seed)
+    seat = SafetyDriven(
+        planner, expert, config, len(scenarios), t, scenarios[0].dt, seed, timer=timer
+    )
+    t0 = time.perf_counter()
     result = sim.rollout(seat, scenarios, reactive=reactive)
+    if timer is not None:
+        timer["loop"] = timer.get("loop", 0.0) + time.perf_counter() - t0
     # The last frame has no plan; its status carries the last decision on.
     seat.status[:, -1] = seat.status[:, -2]
     runs = []
