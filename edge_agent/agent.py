@@ -163,7 +163,11 @@ class EdgeAgent:
             spool_bytes=self.spool.bytes,
             clips_acked=self.forwarder.counters["acked"],
             clips_dropped=self.spool.dropped + self.forwarder.counters["rejected"],
-            malformed=self.forwarder.counters["malformed"] + self.updater.counters["malformed"],
+            # Refused inputs all count here: malformed acks and updates, and acks that did not
+            # echo the clip's sha256 (forged or unreadable: edge_agent/sender.py).
+            malformed=self.forwarder.counters["malformed"]
+            + self.forwarder.counters["unverified_ack"]
+            + self.updater.counters["malformed"],
         )
 
     def publish_status(self) -> None:

@@ -6,6 +6,10 @@ never sent, or when its last send got no ack within its backoff: ``initial_s`` d
 attempt up to ``max_s``, with ±20 % seeded jitter so that buses that lost the same router do
 not resend in step. Nothing is kept in memory that the spool does not have: after a restart
 every spooled clip is simply due again, and the receiver dedupes by clip id.
+
+An ack is acted on only if it echoes the sha256 of the spooled clip (``ClipAck.sha256``):
+whoever can put on the bus's ack keys without the clip's hash cannot make it delete a clip
+the cloud never got (``counters["unverified_ack"]``; docs/SECURITY.md).
 """
 
 from __future__ import annotations
@@ -79,11 +83,23 @@ class Forwarder:
             return
         entry = self.spool.get(clip_id)
         self.wake.set()
+        if entry is None:  # acked before (a resend's second ack) or dropped by the cap
+            self._count("ack_not_spooled")
+            return
+        if ack.sha256 != entry.sha256:
+            # Only an ack that echoes the sha256 this bus sent may change the spool: one
+            # without it (a forgery, or the cloud could not read the header) or naming other
+            # bytes is counted and logged, and the clip stays until a verified ack comes.
+            self._count("unverified_ack")
+            log.warning(
+                "ignored a %s ack for %s that %s (reason: %s); keeping the clip",
+                ack.status,
+                clip_id,
+                "echoes no sha256" if ack.sha256 is None else "names another sha256",
+                ack.reason or "-",
+            )
+            return
         if ack.status in ("stored", "duplicate"):
-            if entry is not None and ack.sha256 not in (None, entry.sha256):
-                self._count("malformed")
-                log.warning("ack for %s names another sha256; keeping the clip", clip_id)
-                return
             with self._lock:
                 self._sent.pop(clip_id, None)
                 if self.spool.remove(clip_id):

@@ -22,7 +22,8 @@ import re
 FLEET = "dtccl/fleet"
 MODELS = "dtccl/models"
 
-_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
+ID_PATTERN = r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}"
+_ID = re.compile(ID_PATTERN)
 
 
 class KeyExprError(ValueError):

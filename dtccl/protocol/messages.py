@@ -7,7 +7,10 @@ message or raises ``MessageError`` naming the schema and what is wrong: the daem
 count it and go on (a malformed message never crashes them).
 
 Unknown fields are refused (``extra="forbid"``): a field the receiver would silently ignore is
-a version mismatch, and the ``protocol`` field says so first.
+a version mismatch, and the ``protocol`` field says so first. Numbers are finite (``NaN`` and
+``Infinity``, which Python's JSON reader accepts, are refused when decoding and by the float
+fields themselves). ``json_schemas()`` gives the JSON Schemas of the messages a third party
+writes or reads (published as docs/schemas/*.schema.json, a test keeps them equal).
 """
 
 from __future__ import annotations
@@ -18,14 +21,17 @@ from typing import Annotated, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from dtccl.protocol import PROTOCOL_VERSION
-from dtccl.protocol.keys import KeyExprError, check_id
-from dtccl.protocol.manifest import SignedManifest
+from dtccl.protocol.keys import ID_PATTERN, KeyExprError, check_id
+from dtccl.protocol.manifest import SignedManifest, parse_version
 
 CLIP_ENCODING = "application/mcap;dtccl.clip/1"
 JSON_ENCODING = "application/json"
 ARTIFACT_ENCODING = "application/x-tar;dtccl.model/1"
 
 Sha256 = Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
+# An id chunk (keys.check_id): the validators below give the readable error, the pattern
+# is for the published JSON Schema.
+Id = Annotated[str, Field(json_schema_extra={"pattern": f"^{ID_PATTERN}$"})]
 
 
 class MessageError(ValueError):
@@ -37,7 +43,7 @@ class Message(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    protocol: int = PROTOCOL_VERSION
+    protocol: int = Field(default=PROTOCOL_VERSION, json_schema_extra={"const": PROTOCOL_VERSION})
 
     @field_validator("protocol")
     @classmethod
@@ -60,8 +66,8 @@ def _id(what: str):
 class ClipHeader(Message):
     """The attachment of a clip put: who sent it and what the payload must hash to."""
 
-    bus_id: str
-    clip_id: str
+    bus_id: Id
+    clip_id: Id
     sha256: Sha256
     length: int = Field(ge=1)
     policy_version: str = ""
@@ -77,10 +83,15 @@ AckStatus = Literal["stored", "duplicate", "rejected"]
 class ClipAck(Message):
     """The cloud's answer to a clip. ``stored`` and ``duplicate`` let the bus delete its copy;
     ``rejected`` with ``retry`` (the bytes were damaged on the way) asks for a resend, without
-    ``retry`` (the clip itself is invalid) the bus drops it and counts it."""
+    ``retry`` (the clip itself is invalid) the bus drops it and counts it.
 
-    bus_id: str
-    clip_id: str
+    ``sha256`` echoes the header's: a bus acts on an ack only if it names the sha256 of the
+    clip the bus sent under that id (an ack without one, or with another, is counted and
+    ignored: the clip stays spooled). It is absent only where the cloud could not read the
+    header at all; such an ack informs (its ``reason`` is logged), it never deletes."""
+
+    bus_id: Id
+    clip_id: Id
     status: AckStatus
     sha256: Sha256 | None = None
     retry: bool = False
@@ -90,18 +101,28 @@ class ClipAck(Message):
     _clip = field_validator("clip_id")(_id("clip id"))
 
 
+Finite = Field(ge=0, allow_inf_nan=False)
+# What a bus reports it runs, ``<dir>@<sha256[:12]>`` (dtccl.fleet.policy_version): id
+# characters and ``@`` only (no markup, no control characters reach the dashboard).
+_POLICY_VERSION = r"^[A-Za-z0-9._@-]{0,160}$"
+
+
 class BusStatus(Message):
-    """A bus's periodic status (its liveliness token says whether it is up at all)."""
+    """A bus's periodic status (its liveliness token says whether it is up at all).
+
+    Every figure is finite and non-negative; ``model`` is an id and ``model_version`` a
+    release version (``N[.N[.N[.N]]]``, ``0`` the shipped base): anything else is refused
+    when decoding, before the fleet monitor or the registry sees it."""
 
     bus_id: str
-    route: str
-    time_ns: int
-    uptime_s: float = Field(ge=0)
-    policy_version: str
+    route: str = Field(max_length=128)
+    time_ns: int = Field(ge=0)
+    uptime_s: float = Finite
+    policy_version: str = Field(pattern=_POLICY_VERSION)
     model: str
     model_version: str
     release_counter: int = Field(ge=0)
-    km: float = Field(ge=0)
+    km: float = Finite
     takeovers: int = Field(ge=0)
     events: int = Field(ge=0)
     spool_depth: int = Field(ge=0)
@@ -111,6 +132,13 @@ class BusStatus(Message):
     malformed: int = Field(ge=0)
 
     _bus = field_validator("bus_id")(_id("bus id"))
+    _model = field_validator("model")(_id("model"))
+
+    @field_validator("model_version")
+    @classmethod
+    def _version(cls, v: str) -> str:
+        parse_version(v)  # ValueError naming the version
+        return v
 
 
 class ModelAnnouncement(Message):
@@ -148,6 +176,32 @@ def encode(message: BaseModel) -> bytes:
     ).encode()
 
 
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a JSON number (only finite numbers are)")
+
+
+# The messages with a published JSON Schema (docs/schemas/<file>): the ones a third-party
+# sender or receiver of clips must write or read.
+PUBLISHED_SCHEMAS: dict[str, type[Message]] = {
+    "clip-header.schema.json": ClipHeader,
+    "clip-ack.schema.json": ClipAck,
+}
+
+
+def json_schemas() -> dict[str, dict]:
+    """File name -> the JSON Schema (2020-12) of each published message, as pydantic
+    generates it from the model (validation mode: what a receiver accepts)."""
+    out = {}
+    for name, model in PUBLISHED_SCHEMAS.items():
+        schema = model.model_json_schema(mode="validation")
+        out[name] = {
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "$id": f"urn:dtccl:schema:{name.removesuffix('.schema.json')}:{PROTOCOL_VERSION}",
+            **schema,
+        }
+    return out
+
+
 def decode(schema: type[M], data: bytes | None) -> M:
     """``schema`` parsed from JSON ``data``; ``MessageError`` naming the schema and the first
     problems if it is not one."""
@@ -155,9 +209,11 @@ def decode(schema: type[M], data: bytes | None) -> M:
     if data is None:
         raise MessageError(f"{name}: no bytes (missing payload or attachment)")
     try:
-        doc = json.loads(data)
+        doc = json.loads(data, parse_constant=_no_constant)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise MessageError(f"{name}: not JSON: {exc}") from None
+    except ValueError as exc:  # NaN / Infinity
+        raise MessageError(f"{name}: {exc}") from None
     if not isinstance(doc, dict):
         raise MessageError(f"{name}: expected a JSON object, got {type(doc).__name__}")
     try:
@@ -174,6 +230,7 @@ __all__ = [
     "ARTIFACT_ENCODING",
     "CLIP_ENCODING",
     "JSON_ENCODING",
+    "PUBLISHED_SCHEMAS",
     "BusStatus",
     "ClipAck",
     "ClipHeader",
@@ -183,4 +240,5 @@ __all__ = [
     "UpdateReport",
     "decode",
     "encode",
+    "json_schemas",
 ]

@@ -9,8 +9,13 @@ Outcomes and acks:
 
 - damaged on the way (length / hash differ from the header): ``rejected`` with ``retry``
 - the clip file itself is invalid (``FileClipStore`` validates the MCAP): ``rejected``
-- anything that cannot even be attributed (bad key, no or malformed header): no ack, the
-  ``malformed`` counter goes up and a warning is logged; the bus resends after its backoff
+- a key that does not parse: no ack (there is nobody to address), ``malformed`` counted
+- a header that does not parse (none, garbage, another protocol version): ``rejected`` naming
+  the problem but with no ``sha256``, ``malformed`` counted. A bus acts only on acks echoing
+  the sha256 it sent, so this one is logged there and the clip stays spooled (resent after
+  its backoff): a forged or garbled sample can never make a bus drop a clip.
+
+Every other ack echoes the header's ``sha256`` (docs/PROTOCOL.md, "Acks").
 """
 
 from __future__ import annotations
@@ -164,17 +169,37 @@ class ClipReceiver:
         self._count("received")
         try:
             bus_id, clip_id = parse_fleet_key(sample.key, "clips")
-            header = decode(ClipHeader, sample.attachment)
-        except (KeyExprError, MessageError) as exc:
+        except KeyExprError as exc:
             self._count("malformed")
-            log.warning("dropped a malformed clip sample on %s: %s", sample.key, exc)
+            log.warning("dropped a clip sample on a bad key %s: %s", sample.key, exc)
             return
-        ack = self._handle_clip(bus_id, clip_id, header, sample.payload)
-        self._count(ack.status)
-        self.link.put(ack_key(bus_id, clip_id), encode(ack), block=True)
+        try:
+            header = decode(ClipHeader, sample.attachment)
+        except MessageError as exc:
+            self._count("malformed")
+            log.warning("malformed clip header on %s: %s", sample.key, exc)
+            # Answered (the bus learns why) but without a sha256: it cannot delete anything.
+            ack: ClipAck | None = ClipAck(
+                bus_id=bus_id,
+                clip_id=clip_id,
+                status="rejected",
+                reason=f"malformed clip header: {exc}",
+            )
+        else:
+            ack = self._admit(bus_id, clip_id, header, sample.payload)
+            if ack is not None:
+                self._count(ack.status)
+        if ack is not None:
+            self.link.put(ack_key(bus_id, clip_id), encode(ack), block=True)
+
+    def _admit(self, bus_id: str, clip_id: str, header: ClipHeader, data: bytes) -> ClipAck | None:
+        """The ack for a clip whose key and header parsed (None: answer nothing). Subclasses
+        add their own checks before ``_handle_clip`` (services/ingest/bridge.py)."""
+        return self._handle_clip(bus_id, clip_id, header, data)
 
     def _handle_clip(self, bus_id: str, clip_id: str, header: ClipHeader, data: bytes) -> ClipAck:
         def ack(status: AckStatus, **kw) -> ClipAck:
+            kw.setdefault("sha256", header.sha256)  # the echo a bus checks before acting
             return ClipAck(bus_id=bus_id, clip_id=clip_id, status=status, **kw)
 
         if (header.bus_id, header.clip_id) != (bus_id, clip_id):

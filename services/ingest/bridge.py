@@ -9,7 +9,7 @@ the header says) with the registry and the object store behind it instead of fil
   ``store`` calls ``intake_clip`` (validate, dedupe, store, row, enqueue) and turns an
   ``IntakeError`` into ``ClipRejected`` with the intake's kind and detail
 - ``ClipBridge`` adds what a cloud must check first: the bus is registered and not
-  disabled, the clip is under the size cap, and the header parses at all
+  disabled, and the clip is under the size cap
 
 Acks (docs/INGEST.md, "The Zenoh bridge"):
 
@@ -17,8 +17,11 @@ Acks (docs/INGEST.md, "The Zenoh bridge"):
 a new clip                                      ``stored`` (sha256)
 the same bytes again (a resend)                 ``duplicate``, nothing stored twice
 truncated / damaged on the way                  ``rejected`` + ``retry`` (the bus resends now)
-invalid clip, over the cap, a malformed header  ``rejected`` with the reason (the bus drops it)
+invalid clip, over the cap                      ``rejected`` with the reason (the bus drops it)
 a disabled bus                                  ``rejected``: ``bus ... is disabled``
+a malformed header                              ``rejected`` with the reason and no sha256:
+                                                the bus logs it and keeps the clip (an ack
+                                                that echoes no sha256 deletes nothing)
 an unknown bus, a key that is not a clip key    no ack (counted, logged); the bus keeps it
                                                 spooled and resends after its backoff, so
                                                 registering it later loses nothing
@@ -41,9 +44,9 @@ from typing import Annotated
 from pydantic import Field, field_validator
 from pydantic_settings import NoDecode
 
-from dtccl.protocol.keys import ALL_CLIPS, KeyExprError, ack_key, parse_fleet_key
-from dtccl.protocol.link import Link, Sample
-from dtccl.protocol.messages import ClipAck, ClipHeader, MessageError, decode, encode
+from dtccl.protocol.keys import ALL_CLIPS
+from dtccl.protocol.link import Link
+from dtccl.protocol.messages import ClipAck, ClipHeader
 from dtccl.protocol.receiver import ClipReceiver, ClipRejected
 from dtccl.protocol.settings_util import split_csv
 from services.ingest.config import IngestSettings
@@ -130,32 +133,6 @@ class ClipBridge(ClipReceiver):
         intake = IntakeStore(registry, store, max_bytes=max_bytes, enqueue=enqueue)
         super().__init__(link, intake, key=key, workers=workers)
 
-    def on_sample(self, sample: Sample) -> None:
-        self._count("received")
-        try:
-            bus_id, clip_id = parse_fleet_key(sample.key, "clips")
-        except KeyExprError as exc:
-            self._count("malformed")
-            log.warning("dropped a clip sample on a bad key %s: %s", sample.key, exc)
-            return
-        try:
-            header = decode(ClipHeader, sample.attachment)
-        except MessageError as exc:
-            # Unlike the reference receiver, answer: the key names the bus and the clip, and
-            # a bus whose headers do not parse here will not do better by resending.
-            ack: ClipAck | None = ClipAck(
-                bus_id=bus_id,
-                clip_id=clip_id,
-                status="rejected",
-                reason=f"malformed clip header: {exc}",
-            )
-        else:
-            ack = self._admit(bus_id, clip_id, header, sample.payload)
-        if ack is None:
-            return
-        self._count(ack.status)
-        self.link.put(ack_key(bus_id, clip_id), encode(ack), block=True)
-
     def _admit(self, bus_id: str, clip_id: str, header: ClipHeader, data: bytes) -> ClipAck | None:
         """The bridge's own checks, then the receiver's (transport, dedupe, intake)."""
         try:
@@ -166,7 +143,13 @@ class ClipBridge(ClipReceiver):
             return None
 
         def rejected(reason: str) -> ClipAck:
-            return ClipAck(bus_id=bus_id, clip_id=clip_id, status="rejected", reason=reason)
+            return ClipAck(
+                bus_id=bus_id,
+                clip_id=clip_id,
+                status="rejected",
+                sha256=header.sha256,  # the echo the bus checks before it drops the clip
+                reason=reason,
+            )
 
         if bus.disabled:
             return rejected(f"bus {bus_id!r} is disabled")

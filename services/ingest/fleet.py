@@ -3,9 +3,11 @@
 
 ``FleetMonitor`` subscribes to every bus's status; with a registry it records what each
 registered bus runs (``Registry.record_bus_report``, as ``<model>@<version>``, the
-registry's convention). Buses online come from the liveliness tokens
-``dtccl/fleet/{bus}/alive`` (asked on demand: a token disappears by itself when its bus's
-session dies, so there is no state here to go stale).
+registry's convention); a status from a bus the registry does not know, or naming a version
+it does not know, is refused (counted, logged) and reaches neither the registry nor the
+tallies. Buses online come from the liveliness tokens ``dtccl/fleet/{bus}/alive`` (asked on
+demand: a token disappears by itself when its bus's session dies, so there is no state here
+to go stale).
 
 Kilometres and takeovers per version are tallied from successive statuses of a bus: the
 difference between two statuses goes to the version the later one names (a bus swaps models
@@ -95,12 +97,34 @@ class FleetMonitor:
             self.counters["malformed"] += 1
             log.warning("dropped a malformed status on %s: %s", sample.key, exc)
             return
-        self.observe(status)
         if self.registry is not None:
-            try:
-                self.registry.record_bus_report(bus_id, running_version=running_version(status))
-            except NotFoundError:  # not registered (yet): its status still shows as online
-                self.counters["unregistered"] += 1
+            refusal = self._refusal(status)
+            if refusal is not None:
+                self.counters[refusal] += 1
+                log.warning("refused the status of %s: %s", bus_id, refusal)
+                return
+            self.registry.record_bus_report(bus_id, running_version=running_version(status))
+        self.observe(status)
+
+    def _refusal(self, status: BusStatus) -> str | None:
+        """Why the registry must not take this status (its counter), or None. The schema
+        already refused non-finite and negative figures and malformed versions; here the bus
+        must be registered and its version one the registry knows (``0`` is the shipped
+        base policy): a status naming ``planner@999`` is refused, not recorded or tallied.
+        (Its bus still shows as online: that is its liveliness token.)"""
+        assert self.registry is not None
+        try:
+            self.registry.get_bus(status.bus_id)
+        except NotFoundError:
+            return "unregistered"
+        version = status.model_version
+        if version == "0":
+            return None
+        try:
+            self.registry.get_model_version(status.model, int(version))
+        except (ValueError, NotFoundError):  # "1.2" is not a registry version number
+            return "unknown_version"
+        return None
 
     def observe(self, status: BusStatus) -> None:
         """Fold one status into the tallies (pure bookkeeping; tests call it directly)."""

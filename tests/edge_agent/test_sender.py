@@ -70,21 +70,51 @@ def test_acks_that_do_not_fit_are_counted_and_ignored(tmp_path) -> None:
     f.pump()
     hub.online = True
     link = hub.link()
+    digest = spool.get("bus-1-c0").sha256
     link.put(ack_key("bus-1", "bus-1-c0"), b"{oops")
-    wrong_bus = ClipAck(bus_id="bus-2", clip_id="bus-1-c0", status="stored")
+    wrong_bus = ClipAck(bus_id="bus-2", clip_id="bus-1-c0", status="stored", sha256=digest)
     link.put(ack_key("bus-1", "bus-1-c0"), encode(wrong_bus))
-    wrong_hash = ClipAck(bus_id="bus-1", clip_id="bus-1-c0", status="stored", sha256="0" * 64)
-    link.put(ack_key("bus-1", "bus-1-c0"), encode(wrong_hash))
-    assert f.counters["malformed"] == 3 and spool.depth == 1
+    assert f.counters["malformed"] == 2 and spool.depth == 1
     # a retry request makes the clip due at once; a final rejection drops it
-    retry = ClipAck(bus_id="bus-1", clip_id="bus-1-c0", status="rejected", retry=True)
+    retry = ClipAck(
+        bus_id="bus-1", clip_id="bus-1-c0", status="rejected", retry=True, sha256=digest
+    )
     link.put(ack_key("bus-1", "bus-1-c0"), encode(retry))
     hub.online = False
     assert f.pump() == 1  # due now, although its backoff has not passed
     hub.online = True
-    final = ClipAck(bus_id="bus-1", clip_id="bus-1-c0", status="rejected", reason="invalid")
+    final = ClipAck(
+        bus_id="bus-1", clip_id="bus-1-c0", status="rejected", reason="invalid", sha256=digest
+    )
     link.put(ack_key("bus-1", "bus-1-c0"), encode(final))
     assert spool.depth == 0 and f.counters["rejected"] == 1 and f.counters["acked"] == 0
+
+
+def test_an_ack_must_echo_the_sha256_sent_or_nothing_is_deleted(tmp_path, caplog) -> None:
+    """Forged acks of every kind, without the clip's sha256 or with another one: the clip
+    stays spooled, each is counted and logged, its resend schedule is untouched; the genuine
+    ack (the receiver's, echoing the sha256) then deletes it."""
+    hub, clock, receiver, spool, f = _setup(tmp_path, n=1)
+    hub.online = False
+    assert f.pump() == 1  # sent into the void: awaiting its ack
+    hub.online = True
+    link = hub.link()
+    forged = [
+        ClipAck(bus_id="bus-1", clip_id="bus-1-c0", status=status, sha256=digest, **kw)
+        for status, kw in (("stored", {}), ("duplicate", {}), ("rejected", {"reason": "x"}),
+                           ("rejected", {"retry": True}))
+        for digest in (None, "0" * 64)
+    ]  # fmt: skip
+    with caplog.at_level("WARNING", logger="edge_agent.sender"):
+        for ack in forged:
+            link.put(ack_key("bus-1", "bus-1-c0"), encode(ack))
+    assert spool.depth == 1 and f.counters["unverified_ack"] == len(forged) == 8
+    assert (f.counters["acked"], f.counters["rejected"], f.counters["retry_requested"]) == (0,) * 3
+    assert sum("keeping the clip" in r.message for r in caplog.records) == len(forged)
+    assert f.pump() == 0  # a forged retry request did not make it due either
+    clock.t = 1.3
+    assert f.pump() == 1 and spool.depth == 0 and f.counters["acked"] == 1
+    assert receiver.counters["stored"] == 1
 
 
 def test_unacked_clips_are_resent_oldest_first_before_newer_ones(tmp_path) -> None:

@@ -140,6 +140,10 @@ def test_oversized_and_malformed_headers_are_nacked(router, cloud, clip_files) -
     assert [(a.status, a.retry) for a in acks] == [("rejected", False)] * 2
     assert acks[0].reason.startswith(f"too_large: clip of {len(data)} bytes over the limit")
     assert acks[1].reason.startswith("malformed clip header: ClipHeader: ")
+    # the refusal echoes the header's sha256 (the bus drops the clip); the unreadable header
+    # gets none (the bus logs it and keeps the clip: docs/PROTOCOL.md, "Acks")
+    assert (acks[0].sha256, acks[1].sha256) == (sha(data), None)
+    assert bridge.counters["malformed"] == 1 and bridge.counters["rejected"] == 1
     assert cloud.rows() == [] and cloud.objects() == []
 
 
@@ -224,6 +228,10 @@ def test_the_fleet_monitor_sees_tokens_and_records_statuses(router, cloud) -> No
             clips_acked=0, clips_dropped=0, malformed=0,
         )  # fmt: skip
 
+    for digest in ("a", "b"):  # planner versions 1 and 2: the monitor takes known ones only
+        cloud.registry.register_model_version(
+            model_name="planner", artifact_sha256=digest * 64, config={}, metrics={}
+        )
     with _link(router) as cloud_link, _link(router) as bus_link:
         monitor = FleetMonitor(cloud_link, cloud.registry)
         try:
@@ -245,6 +253,45 @@ def test_the_fleet_monitor_sees_tokens_and_records_statuses(router, cloud) -> No
     }
     assert latest["bus-07"].km == 9.0 and history
     assert cloud.registry.get_bus("bus-07").running_version == "planner@2"
+
+
+def test_forged_figures_never_reach_the_registry_or_the_tallies(router, cloud) -> None:
+    """Over real Zenoh: a status naming a version the registry does not know (planner@999),
+    one from an unregistered bus, and ``km: Infinity`` / a negative count are refused, counted
+    and logged; the registry keeps what the bus really runs and the tallies stay empty."""
+    cloud.registry.register_model_version(
+        model_name="planner", artifact_sha256="a" * 64, config={}, metrics={}
+    )
+    cloud.registry.record_bus_report("bus-07", running_version="planner@1")
+    good = BusStatus(
+        bus_id="bus-07", route="corridor-main", time_ns=1, uptime_s=1.0, policy_version="p",
+        model="planner", model_version="1", release_counter=1, km=3.0, takeovers=1, events=1,
+        spool_depth=0, spool_bytes=0, clips_acked=0, clips_dropped=0, malformed=0,
+    )  # fmt: skip
+    forged_version = good.model_copy(update={"model_version": "999", "km": 100_000.0})
+    stranger = good.model_copy(update={"bus_id": "bus-66"})
+    raw = encode(good).replace(b'"km":3.0', b'"km":Infinity')
+    negative = encode(good).replace(b'"takeovers":1', b'"takeovers":-4')
+    assert raw != encode(good) and negative != encode(good)
+    with _link(router) as cloud_link, _link(router) as bus_link:
+        monitor = FleetMonitor(cloud_link, cloud.registry)
+        try:
+            for key, payload in (
+                (status_key("bus-07"), encode(forged_version)),
+                (status_key("bus-66"), encode(stranger)),
+                (status_key("bus-07"), raw),
+                (status_key("bus-07"), negative),
+            ):
+                bus_link.put(key, payload, block=True)
+            refused = ("unknown_version", "unregistered", "malformed")
+            assert wait_for(lambda: sum(monitor.counters[k] for k in refused) == 4)
+        finally:
+            monitor.close()
+    assert dict(monitor.counters) == {"unknown_version": 1, "unregistered": 1, "malformed": 2}
+    latest, tallies, _ = monitor.snapshot()
+    assert latest == {} and tallies == []
+    assert cloud.registry.get_bus("bus-07").running_version == "planner@1"
+    assert "bus-66" not in {b.id for b in cloud.registry.list_buses()}
 
 
 def test_tallies_survive_a_bus_restart_and_ignore_reordered_statuses(cloud) -> None:
@@ -293,7 +340,8 @@ def test_the_bridge_process_serves_and_exits_on_sigterm(router, tmp_path, clip_f
             return wait_for(lambda: bool(bus.acks), timeout_s=1.0)
 
         assert wait_for(acked, timeout_s=40), "the bridge process never acked"
-        assert bus.acks[0].status == "stored"
+        # (under load two sends may both arrive: whichever is acked first, one is stored)
+        assert {a.status for a in bus.acks} <= {"stored", "duplicate"}
         assert registry.get_clip("bus-07-c00000").sha256 == sha(data)
     finally:
         bus.link.close()

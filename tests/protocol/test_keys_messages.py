@@ -104,6 +104,74 @@ def test_malformed_bytes_raise_a_message_error_naming_the_problem(data, match: s
     assert str(info.value).startswith("ClipHeader")
 
 
+def _status(**changes) -> bytes:
+    doc = {
+        "bus_id": "bus-07", "route": "corridor-main", "time_ns": 1, "uptime_s": 60.0,
+        "policy_version": "planner@0123456789ab", "model": "planner", "model_version": "2",
+        "release_counter": 2, "km": 12.5, "takeovers": 1, "events": 3, "spool_depth": 0,
+        "spool_bytes": 0, "clips_acked": 3, "clips_dropped": 0, "malformed": 0, **changes,
+    }  # fmt: skip
+    return json.dumps(doc).encode()
+
+
+def test_a_valid_status_decodes() -> None:
+    status = decode(BusStatus, _status())
+    assert status.km == 12.5
+    with pytest.raises(ValueError, match="finite"):  # built in code, not only decoded
+        status.model_validate({**status.model_dump(), "km": float("inf")})
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        (_status().replace(b'"km": 12.5', b'"km": Infinity'), "Infinity is not a JSON number"),
+        (_status().replace(b'"km": 12.5', b'"km": NaN'), "NaN is not a JSON number"),
+        (_status().replace(b'"uptime_s": 60.0', b'"uptime_s": -Infinity'), "-Infinity"),
+        # a number too large for a float: JSON's reader makes it inf, the field refuses it
+        (_status().replace(b'"km": 12.5', b'"km": 1e400'), "km: Input should be a finite number"),
+        (_status(km=-1.0), "km: Input should be greater than or equal to 0"),
+        (_status(takeovers=-1), "takeovers"),
+        (_status(time_ns=-5), "time_ns"),
+        (_status(model_version="999x"), "version '999x' is not N"),
+        (_status(model_version="planner@999"), "model_version"),
+        (_status(model="plan ner"), "model 'plan ner' is not a valid id"),
+        (_status(policy_version="<script>"), "policy_version"),
+        (_status(route="r" * 129), "route"),
+    ],
+)
+def test_a_status_with_a_bad_figure_or_version_is_refused(data, match: str) -> None:
+    with pytest.raises(MessageError, match=match):
+        decode(BusStatus, data)
+
+
+def test_the_published_schemas_are_the_models_and_validate_real_messages() -> None:
+    """docs/schemas/clip-{header,ack}.schema.json are what the models generate (regenerate
+    with ``python -m dtccl.protocol.schemas``) and accept / refuse what decode does."""
+    from pathlib import Path
+
+    import jsonschema
+
+    from dtccl.protocol.messages import json_schemas
+    from dtccl.protocol.schemas import render
+
+    docs = Path(__file__).resolve().parents[2] / "docs" / "schemas"
+    schemas = json_schemas()
+    assert set(schemas) == {"clip-header.schema.json", "clip-ack.schema.json"}
+    for name, schema in schemas.items():
+        assert (docs / name).read_text(encoding="utf-8") == render(schema), name
+        jsonschema.Draft202012Validator.check_schema(schema)
+    header = jsonschema.Draft202012Validator(schemas["clip-header.schema.json"])
+    ack = jsonschema.Draft202012Validator(schemas["clip-ack.schema.json"])
+    h = ClipHeader(bus_id="bus-1", clip_id="c-1", sha256=SHA, length=10)
+    header.validate(json.loads(encode(h)))
+    ack.validate(json.loads(encode(ClipAck(bus_id="b", clip_id="c", status="stored", sha256=SHA))))
+    for bad in (_header(sha256="xyz"), _header(x=1), _header(length=0), _header(bus_id="b/x")):
+        assert not header.is_valid(json.loads(bad))
+        with pytest.raises(MessageError):
+            decode(ClipHeader, bad)
+    assert not ack.is_valid({"bus_id": "b", "clip_id": "c", "status": "lost"})
+
+
 def test_the_protocol_package_does_not_import_torch() -> None:
     code = (
         "import sys\n"

@@ -63,6 +63,10 @@ def test_bad_clips_are_rejected_with_a_reason(tmp_path, clip) -> None:
     assert "invalid clip file" in acks[2].reason
     assert "the key says bus-001/bus-001-other" in acks[3].reason
     assert "header names" in acks[4].reason
+    # each echoes the sha256 its header claimed: the bus acts only on that
+    assert [a.sha256 for a in acks] == [sha(clip), "0" * 64, sha(b"not an mcap file")] + [
+        sha(clip)
+    ] * 2
     assert not list((tmp_path / "store").rglob("*.mcap"))
 
 
@@ -74,14 +78,20 @@ def test_bad_clips_are_rejected_with_a_reason(tmp_path, clip) -> None:
         ("dtccl/fleet/bus-001/clips/c1", b'{"protocol": 7}'),
     ],
 )
-def test_unattributable_samples_are_counted_and_dropped(key, attachment) -> None:
+def test_unreadable_headers_are_counted_and_answered_without_a_sha256(key, attachment) -> None:
+    """The bus learns why (the reason), but an ack without a sha256 cannot make it delete
+    anything (docs/PROTOCOL.md, "Acks"); nothing is stored."""
     hub = MemoryHub()
     cloud, bus = hub.link(), hub.link()
-    receiver = ClipReceiver(cloud, MemoryClipStore())
+    store = MemoryClipStore()
+    receiver = ClipReceiver(cloud, store)
     acks = _acks(bus, "bus-001")
     bus.put(key, b"x", attachment=attachment)
-    assert receiver.counters["malformed"] == 1 and acks == []
-    assert cloud.callback_errors == 0
+    assert receiver.counters["malformed"] == 1 and receiver.counters["rejected"] == 0
+    (ack,) = acks
+    assert ack.status == "rejected" and ack.sha256 is None and not ack.retry
+    assert ack.reason.startswith("malformed clip header: ClipHeader:")
+    assert store.clips == {} and cloud.callback_errors == 0
 
 
 def test_a_bad_key_is_counted_too() -> None:
