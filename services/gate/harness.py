@@ -10,7 +10,11 @@ Two held-out sets (``EvalSets``):
 
 ``evaluate_policy`` runs a planner on both (reactive traffic by default, as on the road),
 scores every run with the nuPlan-style metrics and keeps per-scenario scores as well as the
-``aggregate`` tables, so that callers can compare policies scene by scene; given an
+``aggregate`` tables, so that callers can compare policies scene by scene. Per scene it also
+keeps whether the bus caused a collision and the **would-be takeovers**: the fleet's safety
+driver (``dtccl.fleet.safety_driver``, its trigger rules and state machine) rides along in
+shadow and counts how often it would have taken the wheel; the planner drives on regardless,
+so the scores are those of the plain closed loop. Given an
 ``EvaluationCache`` (eval_cache.py) it reuses a policy's figures on a split it drove before.
 ``gate`` checks a candidate checkpoint (finite weights first: a NaN-weight candidate never
 drives), evaluates it and applies ``rules.decide`` against the incumbent's evaluation.
@@ -47,10 +51,23 @@ class EvalSets:
     disengagement: tuple[Scenario, ...]
     nominal: tuple[Scenario, ...]
     disengagement_ids: tuple[str, ...] = ()
+    # Optional per-scene labels, in set order (empty: none): where a scene comes from
+    # (``clip`` / ``generated``) and its id (a clip id, or the generated scene's id).
+    sources: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    ids: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.disengagement_ids and len(self.disengagement_ids) != len(self.disengagement):
             raise ValueError("EvalSets: one disengagement id per disengagement scene")
+        for label, per_split in (("sources", self.sources), ("ids", self.ids)):
+            for split, values in per_split.items():
+                if split not in SPLITS:
+                    raise ValueError(f"EvalSets.{label}: unknown split {split!r}")
+                if len(values) != len(getattr(self, split)):
+                    raise ValueError(
+                        f"EvalSets.{label}[{split!r}]: {len(values)} labels for "
+                        f"{len(getattr(self, split))} scenes"
+                    )
 
     def split(self, name: str) -> tuple[Scenario, ...]:
         if name not in SPLITS:
@@ -85,13 +102,22 @@ class PolicyEvaluation:
 
     ``tables[split]``: ``aggregate`` output (``mean`` over all scenes, ``groups`` per
     scenario kind; values in [0, 1]); ``scores[split]``: the composite score of each scene,
-    in the set's order; ``collisions[split]``: scenes with an at-fault collision.
+    in the set's order; ``collisions[split]``: scenes with an at-fault collision;
+    ``at_fault[split]`` / ``takeovers[split]``: per scene in the set's order, whether it had
+    an at-fault collision and how often the safety driver would have taken over.
     """
 
     tables: dict[str, dict[str, Any]]
     scores: dict[str, tuple[float, ...]]
     collisions: dict[str, int] = field(default_factory=dict)
     cached: tuple[str, ...] = ()  # splits whose figures came from an ``EvaluationCache``
+    at_fault: dict[str, tuple[bool, ...]] = field(default_factory=dict)
+    takeovers: dict[str, tuple[int, ...]] = field(default_factory=dict)
+
+    def takeovers_per_scene(self, split: str) -> float | None:
+        """Mean would-be takeovers per scene on ``split`` (None: not counted)."""
+        counts = self.takeovers.get(split, ())
+        return sum(counts) / len(counts) if counts else None
 
     def means(self) -> dict[str, dict[str, Any]]:
         """``{split: mean table}``: what ``rules.decide`` reads."""
@@ -104,6 +130,7 @@ class PolicyEvaluation:
                 "mean": t["mean"],
                 "kinds": {k: g["mean"].get("score") for k, g in t["groups"].items()},
                 "collisions": self.collisions.get(s, 0),
+                "takeovers_per_scene": self.takeovers_per_scene(s),
             }
             for s, t in self.tables.items()
         }
@@ -118,44 +145,75 @@ def run_split(
 ) -> list[ScenarioScore]:
     """Scores of ``planner`` on ``scenarios`` in their order; scenes of different lengths or
     history (clips end with their scene) run in separate batches."""
+    return run_split_watched(planner, scenarios, reactive=reactive, batch_size=batch_size)[0]
+
+
+def run_split_watched(
+    planner: Planner,
+    scenarios: Sequence[Scenario],
+    *,
+    reactive: bool = True,
+    batch_size: int = 64,
+    watch: bool = False,
+) -> tuple[list[ScenarioScore], list[int]]:
+    """``run_split``, and with ``watch`` the would-be takeovers of each scene (``TakeoverWatch``;
+    the same batches, so the same scores)."""
+    from services.gate.takeovers import TakeoverWatch
+
     groups: dict[tuple[int, int], list[int]] = {}
     for i, sc in enumerate(scenarios):
         groups.setdefault((sc.num_frames, sc.history_steps), []).append(i)
     out: list[ScenarioScore | None] = [None] * len(scenarios)
+    takeovers = [0] * len(scenarios)
     for members in groups.values():
-        report = evaluate_planner(
-            planner, [scenarios[i] for i in members], reactive=reactive, batch_size=batch_size
-        )
-        for i, score in zip(members, report.scores, strict=True):
-            out[i] = score
-    return [s for s in out if s is not None]
+        # The batches evaluate_planner would cut, one at a time, so a watch sees one rollout.
+        for start in range(0, len(members), batch_size):
+            chunk = members[start : start + batch_size]
+            seat: Planner = TakeoverWatch(planner, len(chunk)) if watch else planner
+            report = evaluate_planner(
+                seat, [scenarios[i] for i in chunk], reactive=reactive, batch_size=len(chunk)
+            )
+            for j, (i, score) in enumerate(zip(chunk, report.scores, strict=True)):
+                out[i] = score
+                if isinstance(seat, TakeoverWatch):
+                    takeovers[i] = int(seat.takeovers[j])
+    return [s for s in out if s is not None], takeovers
 
 
 @dataclass(frozen=True)
 class SplitEvaluation:
     """A policy's figures on one split: ``aggregate`` table, composite score per scene (in
-    the set's order, NaN where invalid), scenes with an at-fault collision."""
+    the set's order, NaN where invalid), scenes with an at-fault collision; per scene in the
+    set's order, ``at_fault`` (an at-fault collision) and ``takeovers`` (would-be takeovers
+    of the safety driver)."""
 
     table: dict[str, Any]
     scores: tuple[float, ...]
     collisions: int
+    at_fault: tuple[bool, ...] = ()
+    takeovers: tuple[int, ...] = ()
 
 
 def evaluate_split(
     planner: Planner, scenes: Sequence[Scenario], *, reactive: bool = True, batch_size: int = 64
 ) -> SplitEvaluation:
-    """``planner`` closed loop on ``scenes``, scored."""
-    sc = run_split(planner, scenes, reactive=reactive, batch_size=batch_size)
-    collisions = sum(
-        1
+    """``planner`` closed loop on ``scenes``, scored, with the safety driver watching."""
+    sc, takeovers = run_split_watched(
+        planner, scenes, reactive=reactive, batch_size=batch_size, watch=True
+    )
+    at_fault = tuple(
+        bool(
+            s.results["no_ego_at_fault_collisions"].valid
+            and s.results["no_ego_at_fault_collisions"].value < 1.0
+        )
         for s in sc
-        if s.results["no_ego_at_fault_collisions"].valid
-        and s.results["no_ego_at_fault_collisions"].value < 1.0
     )
     return SplitEvaluation(
         aggregate(sc, groups=[s.kind for s in scenes]),
         tuple(float(s.score) if s.valid else math.nan for s in sc),
-        collisions,
+        sum(at_fault),
+        at_fault,
+        tuple(takeovers),
     )
 
 
@@ -174,6 +232,8 @@ def evaluate_policy(
     if cache is not None and not policy_key:
         raise ValueError("evaluate_policy: a cache needs the policy's key (its artifact sha256)")
     tables, scores, collisions, cached = {}, {}, {}, []
+    at_fault: dict[str, tuple[bool, ...]] = {}
+    takeovers: dict[str, tuple[int, ...]] = {}
     for split in SPLITS:
         scenes = sets.split(split)
         if not scenes:
@@ -191,7 +251,8 @@ def evaluate_policy(
         # a copy: what a caller does to its tables must not reach the cached ones
         tables[split], scores[split] = copy.deepcopy(found.table), found.scores
         collisions[split] = found.collisions
-    return PolicyEvaluation(tables, scores, collisions, tuple(cached))
+        at_fault[split], takeovers[split] = found.at_fault, found.takeovers
+    return PolicyEvaluation(tables, scores, collisions, tuple(cached), at_fault, takeovers)
 
 
 def _split_key(policy: str, scenes: Sequence[Scenario], reactive: bool, batch: int) -> SplitKey:
@@ -282,4 +343,5 @@ __all__ = [
     "nonfinite_weights",
     "rejected",
     "run_split",
+    "run_split_watched",
 ]
