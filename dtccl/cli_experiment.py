@@ -24,9 +24,16 @@ def _data_config(args: argparse.Namespace):
 
     base = quick_data(args.seed) if args.quick else DataConfig(seed=args.seed)
     kw: dict[str, Any] = {}
-    for name in ("train_passes", "test_passes", "nominal_scenarios", "replay_samples"):
+    fields = {  # flag (dest) -> DataConfig field
+        "min_train_clips": "min_train_clips_per_kind",
+        "max_passes_per_kind": "max_passes_per_kind",
+        "test_passes": "max_test_passes_per_kind",
+        "nominal_scenarios": "test_nominal",
+        "replay_samples": "replay_samples",
+    }
+    for name, field in fields.items():
         if getattr(args, name, None) is not None:
-            kw[name] = getattr(args, name)
+            kw[field] = getattr(args, name)
     if args.route:
         kw["routes"] = tuple(args.route)
     return dataclasses.replace(base, **kw)
@@ -138,7 +145,10 @@ def add_experiment_parsers(sub) -> None:
     e = esub.add_parser("paper-table", help="the paper's table: methods, ablations, forgetting")
     _common(e, "out/experiment/paper-table")
     e.add_argument("--seeds", type=int, default=3, help="training seeds per variant")
-    e.add_argument("--train-passes", dest="train_passes", type=int, default=None)
+    e.add_argument("--min-train-clips", dest="min_train_clips", type=int, default=None,
+                   help="kept train clips wanted per hotspot kind (default 30)")  # fmt: skip
+    e.add_argument("--max-passes-per-kind", dest="max_passes_per_kind", type=int, default=None,
+                   help="cap of targeted train passes per hotspot kind")  # fmt: skip
     e.add_argument(
         "--train-clips", dest="train_clips", type=int, default=None,
         help="train on a seeded sample of this many kept train clips (a small round)",

@@ -4,7 +4,8 @@ Both run the platform's own functions: hotspot passes and fleet drives (``dtccl.
 the replay filter and the augmentation (``services.augment``), fine-tuning
 (``services.trainer.finetune``) and the gate's harness (``services.gate``).
 
-Data: ``services.trainer.data`` (``prepare_data``).
+Data: ``services.trainer.data`` (``prepare_experiment_data``: train clips, validation and
+test splits; the table reports the test split).
 
 ``paper_table`` fine-tunes every variant (``variants``) from the same π_0 for ``seeds``
 seeds: the seed drives the augmentation and the fine-tuning (the clip sets stay fixed, so
@@ -32,7 +33,7 @@ from services.gate.harness import (
 from services.trainer.data import (
     DataConfig,
     ExperimentData,
-    prepare_data,
+    prepare_experiment_data,
     with_train_clips,
 )
 from services.trainer.finetune import FinetuneConfig, FinetuneError
@@ -154,14 +155,14 @@ def paper_table(
     work.mkdir(parents=True, exist_ok=True)
     runs_dir = out / "runs"
     t0 = time.perf_counter()
-    data = prepare_data(
-        policy_dir, config.data, work, reactive=config.reactive, progress=progress, log=log
+    data = prepare_experiment_data(
+        policy_dir, config.data, work, progress=progress, log=log, jobs=config.jobs
     )
     data = with_train_clips(data, config.train_clips, config.data.seed)
-    if not data.test_clips:
+    if not data.test.disengagement:
         raise FinetuneError(
-            "paper-table: the test passes produced no kept disengagement clip: "
-            "no disengagement set to evaluate on (more --test-passes?)"
+            "paper-table: the test split has no disengagement scene (no kept clip and no "
+            "generated hotspot scene: more test passes or test_generated_per_kind?)"
         )
     t = time.perf_counter()
     base_eval = evaluate_policy(

@@ -169,10 +169,10 @@ def _init_worker(
 ) -> None:
     import torch
 
-    from services.trainer.data import prepare_data, with_train_clips
+    from services.trainer.data import prepare_experiment_data, with_train_clips
 
     torch.set_num_threads(threads)
-    data = prepare_data(policy_dir, data_config, Path(work), reactive=reactive)
+    data = prepare_experiment_data(policy_dir, data_config, Path(work))  # the parent's, reused
     _WORKER["policy_dir"] = policy_dir
     _WORKER["data"] = with_train_clips(data, train_clips, data_config.seed)
 
