@@ -24,9 +24,21 @@ def _data_config(args: argparse.Namespace):
 
     base = quick_data(args.seed) if args.quick else DataConfig(seed=args.seed)
     kw: dict[str, Any] = {}
-    for name in ("train_passes", "test_passes", "nominal_scenarios", "replay_samples"):
+    fields = {  # flag (dest) -> DataConfig field
+        "min_train_clips": "min_train_clips_per_kind",
+        "max_passes_per_kind": "max_passes_per_kind",
+        "test_passes": "max_test_passes_per_kind",
+        "nominal_scenarios": "test_nominal",
+        "replay_samples": "replay_samples",
+        "test_generated": "test_generated_per_kind",
+        "validation_clips": "min_validation_clips_per_kind",
+        "validation_passes": "max_validation_passes_per_kind",
+        "validation_generated": "validation_generated_per_kind",
+        "validation_nominal": "validation_nominal",
+    }
+    for name, field in fields.items():
         if getattr(args, name, None) is not None:
-            kw[name] = getattr(args, name)
+            kw[field] = getattr(args, name)
     if args.route:
         kw["routes"] = tuple(args.route)
     return dataclasses.replace(base, **kw)
@@ -177,7 +189,18 @@ def add_experiment_parsers(sub) -> None:
     e.add_argument(
         "--resamples", type=int, default=None, help="paired bootstrap resamples (default 10000)"
     )
-    e.add_argument("--train-passes", dest="train_passes", type=int, default=None)
+    for flag, what in (
+        ("test-generated", "generated hotspot test scenes per kind (default 32)"),
+        ("validation-clips", "kept validation clips wanted per kind (default 8)"),
+        ("validation-passes", "cap of validation passes per kind (default 32)"),
+        ("validation-generated", "generated hotspot validation scenes per kind (default 16)"),
+        ("validation-nominal", "nominal validation scenes (default 64)"),
+    ):
+        e.add_argument(f"--{flag}", dest=flag.replace("-", "_"), type=int, default=None, help=what)
+    e.add_argument("--min-train-clips", dest="min_train_clips", type=int, default=None,
+                   help="kept train clips wanted per hotspot kind (default 30)")  # fmt: skip
+    e.add_argument("--max-passes-per-kind", dest="max_passes_per_kind", type=int, default=None,
+                   help="cap of targeted train passes per hotspot kind")  # fmt: skip
     e.add_argument(
         "--train-clips", dest="train_clips", type=int, default=None,
         help="train on a seeded sample of this many kept train clips (a small round)",

@@ -4,7 +4,8 @@ Both run the platform's own functions: hotspot passes and fleet drives (``dtccl.
 the replay filter and the augmentation (``services.augment``), fine-tuning
 (``services.trainer.finetune``) and the gate's harness (``services.gate``).
 
-Data: ``services.trainer.data`` (``prepare_data``).
+Data: ``services.trainer.data`` (``prepare_experiment_data``: train clips, validation and
+test splits; the table reports the test split).
 
 ``paper_table`` fine-tunes every variant (``variants``) from the same π_0 for ``seeds``
 seeds: the seed drives the augmentation and the fine-tuning (the clip sets stay fixed, so
