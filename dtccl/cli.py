@@ -115,7 +115,15 @@ def _make_planner(name: str, policy: str | None = None):
 
 
 def _scenarios(args: argparse.Namespace):
-    from dtccl.world.generator import generate_scenarios, split_specs
+    from dtccl.world.generator import generate_scenarios
+
+    return generate_scenarios(list(_split_plan(args).specs), progress=True)
+
+
+def _split_plan(args: argparse.Namespace):
+    """The split the scenario options name (``--split/--scenarios/--seed/--route``), with the
+    hotspot places it left out for want of their cue."""
+    from dtccl.world.generator import split_plan
     from dtccl.world.route_types import HOTSPOT_KINDS, NOMINAL
     from dtccl.world.routes import get_route
 
@@ -127,8 +135,17 @@ def _scenarios(args: argparse.Namespace):
     routes = None
     if args.route:
         routes = [get_route(args.route).name]
-    specs = split_specs(args.split, args.scenarios, args.seed, routes)
-    return generate_scenarios(specs, progress=True)
+    try:
+        return split_plan(args.split, args.scenarios, args.seed, routes)
+    except ValueError as e:  # e.g. no place of that kind holds its cue
+        raise UserError(str(e)) from e
+
+
+def _skipped_doc(plan) -> list[dict]:
+    return [
+        {"route": p.route, "place": p.place, "kind": p.kind, "reason": p.reason}
+        for p in plan.skipped
+    ]
 
 
 def _report_doc(report, args: argparse.Namespace, extra: dict | None = None) -> dict:
@@ -367,9 +384,11 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
 
 
 def cmd_scenarios_generate(args: argparse.Namespace) -> int:
+    from dtccl.world.generator import generate_scenarios
     from dtccl.world.serialization import save_scenario, save_trajectory
 
-    scenarios = _scenarios(args)
+    plan = _split_plan(args)
+    scenarios = generate_scenarios(list(plan.specs), progress=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     files = []
@@ -382,8 +401,51 @@ def cmd_scenarios_generate(args: argparse.Namespace) -> int:
             tpath = out / f"{name}.expert.trajectory.json"
             save_trajectory(sc.id, sc.ego_log[sc.history_steps :], tpath, dt=sc.dt)
             files.append(str(tpath))
-    _emit(args, {"files": files}, "\n".join(files))
+    skipped = _skipped_doc(plan)
+    text = "\n".join(
+        files + [f"skipped {p['place']} ({p['route']}): {p['reason']}" for p in skipped]
+    )
+    _emit(args, {"files": files, "skipped_places": skipped}, text)
     return 0
+
+
+def cmd_scenarios_check(args: argparse.Namespace) -> int:
+    """Per kind, how many scenes hold their decisive cue (``dtccl.world.cue_check``): the
+    scenario files given, or the split the options name, generated here."""
+    from dtccl.world.cue_check import check_cue, cue_summary
+    from dtccl.world.generator import generate_scenarios, route_world
+
+    skipped: list[dict] = []
+    if args.files:
+        from dtccl.world.serialization import load_scenario
+
+        scenarios = [load_scenario(f) for f in args.files]
+    else:
+        plan = _split_plan(args)
+        skipped = _skipped_doc(plan)
+        scenarios = generate_scenarios(list(plan.specs), progress=True)
+
+    def place_of(sc):
+        try:
+            route = route_world(sc.route)[1]
+        except (KeyError, ValueError):
+            return None  # a route this install does not know: judge the scene alone
+        return next((p for p in route.places if p.name == sc.place), None)
+
+    summary = cue_summary(check_cue(sc, place_of(sc)) for sc in scenarios)
+    missing = sum(len(row["without"]) for row in summary.values())
+    doc = {"kinds": summary, "scenes": len(scenarios), "without_cue": missing}
+    doc["skipped_places"] = skipped
+    lines = [f"{'kind':22s} {'scenes':>6s} {'with cue':>8s}"]
+    lines += [f"{k:22s} {r['scenes']:6d} {r['with_cue']:8d}" for k, r in summary.items()]
+    lines += [
+        f"  without: {w['scenario_id']}: {w['reason']}"
+        for r in summary.values()
+        for w in r["without"]
+    ]
+    lines += [f"skipped {p['place']} ({p['route']}): {p['reason']}" for p in skipped]
+    _emit(args, doc, "\n".join(lines))
+    return 1 if missing else 0
 
 
 def cmd_metrics(args: argparse.Namespace) -> int:
@@ -428,6 +490,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif args.target == "link":
         from dtccl.cli_link import bench_link_doc
 
+        try:
+            args.buses = 4 if args.buses is None else int(args.buses)
+        except ValueError:
+            raise UserError(f"--buses must be a count for link, got {args.buses!r}") from None
         doc = bench_link_doc(args)
     elif args.target == "ingest":
         from services.ingest.bench import bench_ingest_doc
@@ -437,14 +503,58 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from services.ingest.bench_bombs import bench_bombs_doc
 
         doc = bench_bombs_doc(args)
+    elif args.target == "fleet":
+        doc = _bench_fleet_doc(args)
     else:
         raise UserError(
-            f"unknown benchmark {args.target!r}; "
-            "available: sim, policy, augment, link, ingest, bombs"
+            f"unknown benchmark {args.target!r}; available: sim, policy, augment, link, ingest, "
+            "fleet, bombs"
         )
     text = "\n".join(f"{k}: {v}" for k, v in doc.items() if not isinstance(v, dict | list))
     _emit(args, doc, text)
     return 0
+
+
+def _bench_fleet_doc(args: argparse.Namespace) -> dict:
+    """``bench fleet``: bus-km per hour at each ``--buses`` size (docs/BENCHMARKS.md)."""
+    from dtccl.fleet.bench import bench_fleet
+    from dtccl.world.routes import get_route
+
+    try:
+        sizes = [int(x) for x in (args.buses or "1,16,64,256").split(",") if x.strip()]
+    except ValueError:
+        raise UserError(
+            f"--buses must be a comma-separated list of counts, got {args.buses!r}"
+        ) from None
+    if not sizes or min(sizes) < 1:
+        raise UserError(f"--buses must be >= 1, got {args.buses}")
+    if not args.km > 0:
+        raise UserError(f"--km must be > 0, got {args.km}")
+    if args.workers < 0:
+        raise UserError(f"--workers must be >= 0, got {args.workers}")
+    routes = tuple(get_route(r).name for r in args.route or ())
+    _load_policy(args.policy)
+    return bench_fleet(
+        buses=sizes,
+        km=args.km,
+        policy=args.policy,
+        seed=args.seed,
+        workers=args.workers,
+        threads=args.threads or 1,
+        routes=routes,
+    )
+
+
+def _load_policy(policy: str | None) -> tuple[Any, Path]:
+    """The learned planner at ``--policy`` (default: the base policy) and its path; a policy
+    that does not load is a user error, not a traceback."""
+    from dtccl.planners.learned.planner import LearnedPlanner, default_policy_path
+
+    path = Path(policy) if policy else default_policy_path()
+    try:
+        return LearnedPlanner.from_checkpoint(path), path
+    except Exception as exc:  # whatever the failure: the input is the user's
+        raise UserError(f"--policy {str(path)!r} does not load: {exc}") from None
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -572,7 +682,6 @@ def _add_clips_parser(sub) -> None:
 def cmd_fleet_drive(args: argparse.Namespace) -> int:
     from dtccl.fleet.fleet import FleetConfig, clip_sink, drive_fleet, policy_version
     from dtccl.planners.expert import ExpertPlanner
-    from dtccl.planners.learned.planner import LearnedPlanner, default_policy_path
     from dtccl.world.routes import get_route
 
     if args.buses < 1:
@@ -584,8 +693,7 @@ def cmd_fleet_drive(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
-    policy = Path(args.policy) if args.policy else default_policy_path()
-    planner = LearnedPlanner.from_checkpoint(policy)
+    planner, policy = _load_policy(args.policy)
     version = policy_version(policy)
     out = Path(args.out)
     t0 = time.perf_counter()
@@ -792,14 +900,18 @@ def _add_finetune_parser(sub) -> None:
     p.add_argument("--policy", required=True, help="checkpoint dir of pi_t")
     p.add_argument("--triplets", action="append", required=True, help="triplet shard, repeatable")
     p.add_argument("--replay", action="append", default=None, help="pretraining DATA_DIR")
-    p.add_argument("--method", choices=("direct-il", "augmented-il", "dtccl"), default="dtccl")
+    p.add_argument(
+        "--method", choices=("direct-il", "augmented-il", "dtccl", "dtccl-plus"), default="dtccl"
+    )
     p.add_argument("--steps", type=int, default=200, help="the budget, same for every method")
     p.add_argument("--out", required=True, help="DIR: candidate/ checkpoint + metrics.json")
     p.add_argument("--batch-size", dest="batch_size", type=int, default=None)
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--w1", type=float, default=None, help="imitation weight (dtccl)")
     p.add_argument("--w2", type=float, default=None, help="contrastive weight (dtccl)")
-    p.add_argument("--w3", type=float, default=None, help="stability weight (dtccl)")
+    p.add_argument(
+        "--w3", type=float, default=None, help="stability weight (default: 1 for dtccl[-plus])"
+    )
     p.add_argument("--tau", type=float, default=None, help="InfoNCE temperature")
     p.add_argument("--replay-ratio", dest="replay_ratio", type=float, default=None)
     p.add_argument("--stab-l2", dest="stab_l2", type=float, default=None)
@@ -915,6 +1027,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--with-expert", action="store_true", help="also write the expert's drive")
     g.add_argument("--json", action="store_true")
     g.set_defaults(func=cmd_scenarios_generate)
+    c = ssub.add_parser(
+        "check", help="per kind, how many scenes hold their decisive cue (exit 1 if any not)"
+    )
+    c.add_argument("files", nargs="*", help="SCENARIO.json files (default: generate the split)")
+    _add_scenario_args(c, default_n=64)
+    c.set_defaults(split="hotspot")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_scenarios_check)
 
     p = sub.add_parser("metrics", help="score an ego trajectory for a serialised scenario")
     p.add_argument("scenario", help="SCENARIO.json (docs/FORMATS.md)")
@@ -923,7 +1043,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_metrics)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
-    p.add_argument("target", choices=["sim", "policy", "augment", "link", "ingest", "bombs"])
+    p.add_argument(
+        "target", choices=["sim", "policy", "augment", "link", "ingest", "fleet", "bombs"]
+    )
+    # --buses is shared: link takes one count (default 4), fleet a list (default 1,16,64,256)
+    p.add_argument("--buses", default=None, help="link: buses; fleet: sizes, comma-separated")
+    p.add_argument("--km", type=float, default=0.1, help="fleet: km each bus drives")
+    p.add_argument("--workers", type=int, default=0, help="fleet: scene-building processes")
+    p.add_argument("--route", action="append", help="fleet: only these routes (repeatable)")
+    p.add_argument("--threads", type=int, default=None, help="fleet: torch CPU threads (1)")
     p.add_argument("--policy", default=None, help="policy: checkpoint dir (default: shipped)")
     p.add_argument("--scenarios", type=int, default=256)
     p.add_argument("--single", type=int, default=8, help="scenarios run one at a time")

@@ -4,13 +4,8 @@ Both run the platform's own functions: hotspot passes and fleet drives (``dtccl.
 the replay filter and the augmentation (``services.augment``), fine-tuning
 (``services.trainer.finetune``) and the gate's harness (``services.gate``).
 
-Data (``prepare_data``, deterministic in ``DataConfig.seed``):
-
-- **train clips**: disengagements of π_0 on ``train_passes`` hotspot passes, kept by the
-  replay filter; **test clips**: the same on ``test_passes`` *other* passes (other seeds);
-  the held-out disengagement set is the test clips' scenes from their replay starts;
-- **nominal set**: ``nominal_scenarios`` generated nominal scenes (forgetting);
-- **replay buffer**: ``replay_samples`` expert samples built like the pretraining data.
+Data: ``services.trainer.data`` (``prepare_experiment_data``: train clips, validation and
+test splits; the table reports the test split).
 
 ``paper_table`` fine-tunes every variant (``variants``) from the same π_0 for ``seeds``
 seeds: the seed drives the augmentation and the fine-tuning (the clip sets stay fixed, so
@@ -20,64 +15,37 @@ the interval measures the training's spread, not the fleet's).
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dtccl.clips.record import ClipRecord
-from dtccl.fleet.passes import PassReport, drive_passes, pass_specs
 from dtccl.planners.learned.dataset import write_json_atomic
 from services.augment.negatives import NEGATIVE_OPERATORS
 from services.gate.harness import (
     DISENGAGEMENT,
     NOMINAL,
     SPLITS,
-    EvalSets,
     PolicyEvaluation,
-    disengagement_scenarios,
     evaluate_policy,
 )
-from services.trainer.continual import FilterResult, filter_clips
+from services.trainer.data import (
+    DataConfig,
+    ExperimentData,
+    prepare_experiment_data,
+    scene_infos,
+    with_train_clips,
+)
 from services.trainer.finetune import FinetuneConfig, FinetuneError
+from services.trainer.naming import Log, quiet
 from services.trainer.stats import COLUMNS, mean_ci, relative_gain
 from services.trainer.variant_jobs import groups_of, run_groups
 
-Log = Callable[[str], None]
-DATA_FILE = "data.json"  # the kept clips' ids and the configuration that made them
-
-
-def _quiet(_: str) -> None:
-    return None
-
-
 # ---------------------------------------------------------------------------------------------
 # Configuration
-
-
-@dataclass(frozen=True)
-class DataConfig:
-    seed: int = 0
-    train_passes: int = 320
-    test_passes: int = 256
-    nominal_scenarios: int = 48
-    replay_samples: int = 3000
-    routes: tuple[str, ...] = ()
-
-    def __post_init__(self) -> None:
-        for name in ("train_passes", "test_passes", "nominal_scenarios", "replay_samples"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"DataConfig.{name} must be >= 1, got {getattr(self, name)}")
-
-    def seeds(self) -> dict[str, int]:
-        """Independent seeds for each data source, derived from ``seed``."""
-        names = ("train", "test", "nominal", "replay")
-        states = np.random.SeedSequence([self.seed, 6]).spawn(len(names))
-        return {n: int(s.generate_state(1)[0] % 2**31) for n, s in zip(names, states, strict=True)}
 
 
 @dataclass(frozen=True)
@@ -96,17 +64,36 @@ class Variant:
 
 
 PRETRAINED = Variant("pretrained-il", None)
+# The paper's baselines imitate without L_stab; "direct-il + L_stab" gets the contrastive
+# methods' stability term, so that DTCCL's gain over it is not the stability term's.
 METHOD_VARIANTS = (
     PRETRAINED,
-    Variant("direct-il", "direct-il"),
-    Variant("augmented-il", "augmented-il"),
+    Variant("direct-il", "direct-il", (("w3", 0.0),)),
+    Variant("direct-il + L_stab", "direct-il", (("w3", 1.0),)),
+    Variant("augmented-il", "augmented-il", (("w3", 0.0),)),
     Variant("dtccl", "dtccl"),
+    Variant("dtccl-plus", "dtccl-plus"),
+)
+# The contrastive term's own contribution (the primary endpoints) needs the full seeds.
+PRIMARY_ABLATIONS = (
+    Variant("dtccl w2=0", "dtccl", (("w2", 0.0),), ablation=True),
+    Variant("dtccl-plus w/o L_CL", "dtccl-plus", (("w2", 0.0),), ablation=True),
 )
 ABLATION_VARIANTS = (
-    Variant("dtccl w/o L_stab", "dtccl", (("w3", 0.0), ("stab_l2", 0.0)), ablation=True),
-    Variant("dtccl w/o negatives", "dtccl", (("w2", 0.0),), ablation=True),
-    *(Variant(f"dtccl, {op} only", "dtccl", (), (op,), ablation=True) for op in NEGATIVE_OPERATORS),
+    *PRIMARY_ABLATIONS,
+    Variant("dtccl-plus w/o L_stab", "dtccl-plus", (("w3", 0.0), ("stab_l2", 0.0)), ablation=True),
+    Variant(
+        "dtccl-plus w/o negatives",
+        "dtccl-plus",
+        (("w2", 0.0), ("negative_imitation", False)),
+        ablation=True,
+    ),
+    *(
+        Variant(f"dtccl-plus, {op} only", "dtccl-plus", (), (op,), ablation=True)
+        for op in NEGATIVE_OPERATORS
+    ),
 )
+SELECT_ON = ("validation",)  # the only split a choice may be made on
 
 
 def variants(ablations: bool = True) -> tuple[Variant, ...]:
@@ -115,8 +102,17 @@ def variants(ablations: bool = True) -> tuple[Variant, ...]:
 
 @dataclass(frozen=True)
 class PaperTableConfig:
+    """The experiment. ``seeds``: training seeds of the methods and the primary ablations;
+    ``ablation_seeds``: of the other ablations (None: ``seeds``); ``augment_draws``: the
+    augmentation is drawn this many times per seed (other operators, perturbations and
+    dropouts each time: a fresh draw per epoch of a run, on average); ``select_points``:
+    checkpoints of each run judged by the gate's rules on the validation split
+    (``select_on``: nothing else is accepted), the best eligible one is the candidate (0:
+    the last); ``distill_samples``: π_0's own closed-loop nominal states for ``L_stab`` (0:
+    the replayed samples); ``resamples``: of the paired bootstrap."""
+
     data: DataConfig = field(default_factory=DataConfig)
-    seeds: int = 3
+    seeds: int = 5
     finetune: FinetuneConfig = field(default_factory=lambda: FinetuneConfig(steps=200))
     ablations: bool = True
     case_studies: bool = True
@@ -129,6 +125,12 @@ class PaperTableConfig:
     # Train on a seeded sample of this many of the kept train clips (None: all of them): a
     # small round, like one a few buses bring in (docs/RESULTS.md, "A small round").
     train_clips: int | None = None
+    ablation_seeds: int | None = 3
+    augment_draws: int = 2
+    select_points: int = 2
+    select_on: str = "validation"
+    distill_samples: int = 1500
+    resamples: int = 10000
 
     def __post_init__(self) -> None:
         if self.seeds < 1:
@@ -137,6 +139,19 @@ class PaperTableConfig:
             raise ValueError(f"PaperTableConfig.jobs must be >= 1, got {self.jobs}")
         if self.train_clips is not None and self.train_clips < 1:
             raise ValueError(f"PaperTableConfig.train_clips must be >= 1, got {self.train_clips}")
+        if self.select_on not in SELECT_ON:
+            raise ValueError(
+                f"PaperTableConfig.select_on = {self.select_on!r}: checkpoints and settings are "
+                f"chosen on {SELECT_ON} only, never on the test split it reports"
+            )
+        for name in ("augment_draws", "resamples"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"PaperTableConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("select_points", "distill_samples"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"PaperTableConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.ablation_seeds is not None and self.ablation_seeds < 1:
+            raise ValueError("PaperTableConfig.ablation_seeds must be >= 1 or None")
         known = [v.name for v in variants(True)]
         unknown = [n for n in self.only if n not in known]
         if unknown:
@@ -148,203 +163,22 @@ class PaperTableConfig:
             return variants(self.ablations)
         return (PRETRAINED, *(v for v in variants(True) if v.name in self.only))
 
+    def seeds_for(self, variant: Variant) -> int:
+        """Training seeds of ``variant``: the full count for the methods and the primary
+        ablations, ``ablation_seeds`` for the others."""
+        if not variant.ablation or variant in PRIMARY_ABLATIONS or self.ablation_seeds is None:
+            return self.seeds
+        return min(self.seeds, self.ablation_seeds)
 
-def quick_data(seed: int = 0) -> DataConfig:
-    """The smoke-test data: a few passes, a handful of scenes (minutes, not figures)."""
-    return DataConfig(
-        seed=seed, train_passes=24, test_passes=24, nominal_scenarios=6, replay_samples=120
-    )
+    def select_every(self) -> int:
+        """``FinetuneConfig.select_every`` for ``select_points`` checkpoints of a full run."""
+        if self.select_points == 0:
+            return 0
+        return max(1, self.finetune.steps // self.select_points)
 
 
 def quick_finetune() -> FinetuneConfig:
     return FinetuneConfig(steps=3, batch_size=8, min_triplets=1)
-
-
-# ---------------------------------------------------------------------------------------------
-# Data
-
-
-@dataclass(frozen=True)
-class ExperimentData:
-    train_clips: tuple[ClipRecord, ...]  # kept by the replay filter
-    test_clips: tuple[ClipRecord, ...]  # kept, from other passes
-    sets: EvalSets
-    replay_dir: Path
-    summary: dict[str, Any]
-
-
-def build_replay_data(policy_dir: str | Path, out: Path, samples: int, seed: int, routes) -> Path:
-    """Expert samples built like the pretraining data, with the policy's features and modes
-    (resumes a partial build; an existing complete one is reused)."""
-    from dtccl.planners.learned.checkpoint import load_checkpoint
-    from dtccl.planners.learned.dataset import DatasetConfig, build_dataset
-
-    _, features, model, _ = load_checkpoint(policy_dir)
-    config = DatasetConfig(
-        samples=samples,
-        seed=seed,
-        frame_stride=4,
-        scenarios_per_shard=16,
-        routes=tuple(routes or ()),
-    )
-    build_dataset(out, config, features, model)
-    return out
-
-
-def policy_passes(
-    policy_dir: str | Path,
-    label: str,
-    count: int,
-    seed: int,
-    routes: Sequence[str] | None = None,
-    *,
-    progress: bool = False,
-) -> PassReport:
-    """``count`` hotspot passes of the policy at ``policy_dir`` under the safety driver."""
-    from dtccl.fleet.fleet import policy_version
-    from dtccl.planners.expert import ExpertPlanner
-    from dtccl.planners.learned.planner import LearnedPlanner
-
-    return drive_passes(
-        LearnedPlanner.from_checkpoint(policy_dir), ExpertPlanner(),
-        pass_specs(count, seed, routes), policy_version(policy_dir),
-        seed=seed, label=label, progress=progress,
-    )  # fmt: skip
-
-
-def collect_clips(
-    policy_dir: str | Path,
-    label: str,
-    count: int,
-    seed: int,
-    routes: Sequence[str] | None = None,
-    *,
-    progress: bool = False,
-) -> tuple[PassReport, FilterResult]:
-    """``policy_passes`` and the replay filter's verdicts on their clips."""
-    report = policy_passes(policy_dir, label, count, seed, routes, progress=progress)
-    return report, filter_clips(report.clips, policy_dir, seed=seed)
-
-
-def nominal_set(count: int, seed: int, routes: Sequence[str] | None = None) -> tuple:
-    """``count`` generated nominal scenes: the forgetting set."""
-    from dtccl.world.generator import generate_scenarios, split_specs
-
-    return tuple(generate_scenarios(split_specs("nominal", count, seed, routes)))
-
-
-def prepare_data(
-    policy_dir: str | Path,
-    config: DataConfig,
-    work: Path,
-    *,
-    reactive: bool = True,
-    progress: bool = False,
-    log: Log = _quiet,
-) -> ExperimentData:
-    from dtccl.fleet.fleet import policy_version
-
-    version = policy_version(policy_dir)
-    seeds = config.seeds()
-    routes = config.routes or None
-    t0 = time.perf_counter()
-    replay_dir = build_replay_data(
-        policy_dir, work / "replay-data", config.replay_samples, seeds["replay"], config.routes
-    )
-    log(f"replay buffer: {config.replay_samples} expert samples ({time.perf_counter() - t0:.0f} s)")
-    key = {"config": dataclasses.asdict(config), "policy_version": version, "reactive": reactive}
-    cached = _cached_data(work, key)
-    if cached is not None:
-        log(f"clips: reused the kept clips of {work} ({DATA_FILE} matches this configuration)")
-        kept_c, summary = cached
-        nominal_c = nominal_set(config.nominal_scenarios, seeds["nominal"], routes)
-        sets = EvalSets(
-            tuple(disengagement_scenarios(kept_c["test"])),
-            nominal_c,
-            tuple(r.metadata.clip_id for r in kept_c["test"]),
-        )
-        return ExperimentData(kept_c["train"], kept_c["test"], sets, replay_dir, summary)
-    reports: dict[str, PassReport] = {}
-    kept: dict[str, tuple[ClipRecord, ...]] = {}
-    filter_counts: dict[str, dict[str, int]] = {}
-    for name, count in (("train", config.train_passes), ("test", config.test_passes)):
-        t = time.perf_counter()
-        report, filtered = collect_clips(
-            policy_dir, name, count, seeds[name], routes, progress=progress
-        )
-        reports[name], kept[name] = report, filtered.kept
-        filter_counts[name] = filtered.counts()
-        _save_clips(filtered.kept, work / "clips" / name)
-        log(
-            f"{name} passes: {count} scenes, {len(report.clips)} clips, "
-            f"{len(filtered.kept)} kept ({time.perf_counter() - t:.0f} s)"
-        )
-    nominal = nominal_set(config.nominal_scenarios, seeds["nominal"], routes)
-    sets = EvalSets(
-        tuple(disengagement_scenarios(kept["test"])),
-        nominal,
-        tuple(r.metadata.clip_id for r in kept["test"]),
-    )
-    summary = {
-        "policy": str(policy_dir),
-        "policy_version": version,
-        "seeds": seeds,
-        "passes": {n: r.as_dict() for n, r in reports.items()},
-        "replay_filter": filter_counts,
-        "kept_kinds": {n: _kinds(k) for n, k in kept.items()},
-        "sets": sets.summary(),
-        "reactive": reactive,
-        "seconds": round(time.perf_counter() - t0, 1),
-    }
-    ids = {n: [r.metadata.clip_id for r in k] for n, k in kept.items()}
-    write_json_atomic(work / DATA_FILE, {**key, "clip_ids": ids, "summary": summary})
-    return ExperimentData(kept["train"], kept["test"], sets, replay_dir, summary)
-
-
-def _cached_data(work: Path, key: dict[str, Any]):
-    """The kept clips saved by an earlier run with the same data configuration, or None."""
-    from dtccl.clips import ClipError, read_clip
-
-    path = work / DATA_FILE
-    if not path.exists():
-        return None
-    try:
-        doc = json.loads(path.read_text())
-        if any(doc.get(k) != json.loads(json.dumps(v)) for k, v in key.items()):
-            return None
-        kept = {
-            n: tuple(read_clip(work / "clips" / n / f"{i}.mcap") for i in ids)
-            for n, ids in doc["clip_ids"].items()
-        }
-    except (OSError, ValueError, KeyError, ClipError):
-        return None  # anything off: drive the passes again
-    return kept, doc["summary"]
-
-
-def _save_clips(records: Sequence[ClipRecord], folder: Path) -> None:
-    """The kept clips as MCAP files, so that a set can be inspected and re-evaluated later."""
-    from dtccl.clips.writer import write_clip
-
-    for r in records:
-        write_clip(r, folder / f"{r.metadata.clip_id}.mcap")
-
-
-def _kinds(records: Sequence[ClipRecord]) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for r in records:
-        out[r.scenario.kind] = out.get(r.scenario.kind, 0) + 1
-    return dict(sorted(out.items()))
-
-
-def with_train_clips(data: ExperimentData, count: int | None, seed: int) -> ExperimentData:
-    """``data`` training on a seeded sample of ``count`` of its kept train clips (in their
-    sampled order; ``None`` or more than there are: all of them)."""
-    import random
-
-    if count is None or count >= len(data.train_clips):
-        return data
-    sample = random.Random(seed).sample(list(data.train_clips), count)
-    return dataclasses.replace(data, train_clips=tuple(sample))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -353,7 +187,8 @@ def with_train_clips(data: ExperimentData, count: int | None, seed: int) -> Expe
 
 @dataclass(frozen=True)
 class RunRecord:
-    """One (variant, seed): its evaluation, or why it has none."""
+    """One (variant, seed): its test evaluation (and the selected checkpoint's validation
+    evaluation), or why it has none."""
 
     variant: str
     seed: int
@@ -362,6 +197,24 @@ class RunRecord:
     triplets: int = 0
     finetune: dict[str, Any] | None = None
     candidate: str | None = None
+    validation: PolicyEvaluation | None = None
+
+
+def build_distill_data(policy_dir: str | Path, work: Path, samples: int, seed: int) -> Path:
+    """π_0's own closed-loop states on nominal scenes (the policy drives, DAgger's recorder
+    keeps the features): what ``L_stab`` distils on, so that the update keeps π_0's answers
+    where π_0 itself goes, not only where the expert went."""
+    from dtccl.planners.learned.checkpoint import load_checkpoint
+    from dtccl.planners.learned.dagger import build_dagger_dataset
+    from dtccl.planners.learned.dataset import DatasetConfig
+
+    _, features, model, _ = load_checkpoint(policy_dir)
+    out = work / "distill-data"
+    config = DatasetConfig(
+        samples=samples, seed=seed, hotspot_fraction=0.0, frame_stride=4, scenarios_per_shard=8
+    )
+    build_dagger_dataset(out, policy_dir, config, features, model)
+    return out
 
 
 def paper_table(
@@ -370,46 +223,58 @@ def paper_table(
     out_dir: str | Path,
     *,
     progress: bool = False,
-    log: Log = _quiet,
+    log: Log = quiet,
     command: str = "",
     work_dir: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run the experiment (``work_dir``, default ``OUT/work``: the data, reused when its
     configuration matches); writes ``OUT/paper-table.json``, ``paper-table.md``,
-    ``paper-table.png``, the loss curves and the case studies; returns the JSON document."""
+    ``paper-table.png``, the paired comparisons, the loss curves and the case studies;
+    returns the JSON document."""
     from dtccl.planners.learned.planner import LearnedPlanner
+    from services.trainer.stats import paired_comparisons, standard_endpoints
 
     out = Path(out_dir)
     work = Path(work_dir) if work_dir is not None else out / "work"
     work.mkdir(parents=True, exist_ok=True)
     runs_dir = out / "runs"
     t0 = time.perf_counter()
-    data = prepare_data(
-        policy_dir, config.data, work, reactive=config.reactive, progress=progress, log=log
+    data = prepare_experiment_data(
+        policy_dir, config.data, work, progress=progress, log=log, jobs=config.jobs
     )
     data = with_train_clips(data, config.train_clips, config.data.seed)
-    if not data.test_clips:
+    if not data.test.disengagement:
         raise FinetuneError(
-            "paper-table: the test passes produced no kept disengagement clip: "
-            "no disengagement set to evaluate on (more --test-passes?)"
+            "paper-table: the test split has no disengagement scene (no kept clip and no "
+            "generated hotspot scene: more test passes or test_generated_per_kind?)"
         )
+    distill_dir = None
+    if config.distill_samples:
+        t = time.perf_counter()
+        # Its own seed, apart from every data split's (scenes of the training side).
+        seed = int(np.random.SeedSequence([config.data.seed, 17]).generate_state(1)[0] % 2**31)
+        distill_dir = build_distill_data(policy_dir, work, config.distill_samples, seed)
+        took = time.perf_counter() - t
+        log(f"distillation states of pi_0: {config.distill_samples} ({took:.0f} s)")
     t = time.perf_counter()
-    base_eval = evaluate_policy(
-        LearnedPlanner.from_checkpoint(policy_dir), data.sets, reactive=config.reactive
-    )
+    planner = LearnedPlanner.from_checkpoint(policy_dir)
+    base_eval = evaluate_policy(planner, data.test, reactive=config.reactive)
+    base_val = evaluate_policy(planner, data.validation, reactive=config.reactive)
     log(f"pre-trained evaluated ({time.perf_counter() - t:.0f} s)")
     # π_0 is evaluated once: it has no training seed (its row has no interval).
-    runs: list[RunRecord] = [RunRecord(PRETRAINED.name, 0, base_eval)]
+    runs: list[RunRecord] = [RunRecord(PRETRAINED.name, 0, base_eval, validation=base_val)]
     loss_curves: dict[str, list[dict[str, Any]]] = {}
     rows = [v for v in config.selected() if v.method is not None]
-    groups = groups_of(rows, config.seeds)
+    groups = groups_of(rows, config.seeds, config.seeds_for)
     if config.jobs > 1:
         log(f"fine-tuning runs: {len(groups)} groups in {config.jobs} worker processes")
+    base = dataclasses.replace(config.finetune, select_every=config.select_every())
     outcomes = run_groups(
         groups, jobs=config.jobs, policy_dir=policy_dir, data=data, data_config=config.data,
         train_clips=config.train_clips,
-        work=work, finetune_base=config.finetune, runs_dir=runs_dir, reactive=config.reactive,
-        command=command, log=log,
+        work=work, finetune_base=base, runs_dir=runs_dir, reactive=config.reactive,
+        command=command, log=log, draws=config.augment_draws, distill_dir=distill_dir,
+        base_validation=base_val,
     )  # fmt: skip
     row_index = {v.name: i for i, v in enumerate(rows)}  # the table's order: seed, then row
     done = (r for o in outcomes for r in o.runs)
@@ -418,20 +283,107 @@ def paper_table(
         if g.seed == 0:
             loss_curves.update(o.losses)
     doc = _table_doc(config, data, runs, base_eval, policy_dir, command)
+    t = time.perf_counter()
+    doc["paired"] = paired_comparisons(
+        doc, endpoints=standard_endpoints(doc["per_scene"]["runs"]),
+        resamples=config.resamples, seed=config.data.seed,
+    )  # fmt: skip
+    log(f"paired comparisons ({time.perf_counter() - t:.0f} s)")
+    doc["headline"].update(_paired_headline(doc["paired"]))
     doc["seconds"] = round(time.perf_counter() - t0, 1)
     from services.trainer import report
 
     doc["figures"] = report.write_all(doc, runs, loss_curves, data, out, config, policy_dir)
-    (out / "paper-table.json").write_text(json.dumps(doc, indent=2) + "\n")
+    write_json_atomic(out / "paper-table.json", doc)
     (out / "paper-table.md").write_text(report.markdown(doc) + "\n")
     return doc
 
 
-def _slug(name: str) -> str:
-    """A variant name as one path component: ``dtccl w/o L_stab`` -> ``dtccl-w-o-L_stab``."""
-    import re
+def _evaluation_cells(ev: PolicyEvaluation) -> dict[str, dict[str, list[Any]]]:
+    """Per scene of each split, in set order: score (None where invalid), at-fault, takeovers."""
+    import math
 
-    return re.sub(r"[^A-Za-z0-9_]+", "-", name).strip("-")
+    cells = {}
+    for split in SPLITS:
+        scores = ev.scores[split]
+        cells[split] = {
+            "score": [None if not math.isfinite(x) else float(x) for x in scores],
+            "at_fault": [bool(x) for x in ev.at_fault.get(split, ())],
+            "takeovers": [int(x) for x in ev.takeovers.get(split, ())],
+        }
+    return cells
+
+
+def _per_scene(data: ExperimentData, runs: Sequence[RunRecord]) -> dict[str, Any]:
+    """``per_scene``: the scenes of both evaluation splits and every run's outcomes on them
+    (docs/STATISTICS.md's contract)."""
+    scenes = {}
+    for name, sets in (("test", data.test), ("validation", data.validation)):
+        infos = scene_infos(sets)
+        scenes[name] = {
+            split: [
+                {"id": i.id, "kind": i.kind, "source": i.source} for i in infos if i.part == split
+            ]
+            for split in SPLITS
+        }
+    out: dict[str, dict[str, Any]] = {}
+    for r in runs:
+        if r.evaluation is None:
+            continue
+        entry = {"test": _evaluation_cells(r.evaluation)}
+        if r.validation is not None:
+            entry["validation"] = _evaluation_cells(r.validation)
+        out.setdefault(r.variant, {})[str(r.seed)] = entry
+    return {"scenes": scenes, "runs": out}
+
+
+def _paired_headline(paired: dict[str, Any]) -> dict[str, Any]:
+    """The issue's goals read off the paired comparisons (None where not run)."""
+    by_name = {e["name"]: e for e in paired.get("endpoints", [])}
+
+    def pick(a: str, b: str, split: str = DISENGAGEMENT) -> dict[str, Any] | None:
+        for e in by_name.values():
+            if e["a"] == a and e["b"] == b and e["split"] == split:
+                return {
+                    "difference_x100": _x100(e["difference"]),
+                    "relative_pct": _pct(e["relative"]),
+                    "p_holm": e.get("p_holm"),
+                    "significant": e.get("significant"),
+                }
+        return None
+
+    forgetting = {
+        v: {
+            k: f.get(k)
+            for k in (
+                "pass_to_fail",
+                "new_at_fault",
+                "seeds_with_new_at_fault",
+                "seeds_mcnemar_significant",
+            )
+        }
+        for v, f in paired.get("forgetting", {}).items()
+    }
+    return {
+        "plus_vs_direct_il": pick("dtccl-plus", "direct-il"),
+        "dtccl_vs_direct_il": pick("dtccl", "direct-il"),
+        "plus_contrastive_term": pick("dtccl-plus", "dtccl-plus w/o L_CL"),
+        "dtccl_contrastive_term": pick("dtccl", "dtccl w2=0"),
+        "forgetting": forgetting,
+    }
+
+
+def _x100(res: dict[str, Any]) -> dict[str, Any]:
+    ci = res.get("ci")
+    est = res.get("estimate")
+    return {
+        "estimate": None if est is None else 100 * est,
+        "ci": None if not ci else [100 * ci[0], 100 * ci[1]],
+    }
+
+
+def _pct(res: dict[str, Any]) -> dict[str, Any]:
+    return {"estimate": res.get("estimate"), "ci": res.get("ci")}
 
 
 def _table_doc(
@@ -454,23 +406,26 @@ def _table_doc(
             "seeds": len(mine),
             "failed": [{"seed": r.seed, "error": r.error} for r in mine if r.evaluation is None],
             "triplets": [r.triplets for r in mine],
+            "selected_step": [
+                (r.finetune or {}).get("selected_step") for r in done if r.finetune is not None
+            ],
         }
         for split in SPLITS:
+            evals = [r.evaluation for r in done if r.evaluation is not None]
             row[split] = {
-                metric: mean_ci(
-                    [r.evaluation.means()[split].get(metric) for r in done]  # type: ignore[union-attr]
-                )
+                metric: mean_ci([e.means()[split].get(metric) for e in evals])
                 for _, metric in COLUMNS
             }
-            row[split]["collision_scenes"] = mean_ci(
-                [r.evaluation.collisions[split] for r in done]  # type: ignore[union-attr]
+            row[split]["collision_scenes"] = mean_ci([e.collisions[split] for e in evals])
+            row[split]["takeovers_per_scene"] = mean_ci(
+                [e.takeovers_per_scene(split) for e in evals]
             )
-            kinds = sorted({k for r in done for k in r.evaluation.tables[split]["groups"]})  # type: ignore[union-attr]
+            kinds = sorted({k for e in evals for k in e.tables[split]["groups"]})
             row[split]["kinds"] = {
                 k: mean_ci(
                     [
-                        r.evaluation.tables[split]["groups"].get(k, {}).get("mean", {}).get("score")  # type: ignore[union-attr]
-                        for r in done
+                        e.tables[split]["groups"].get(k, {}).get("mean", {}).get("score")
+                        for e in evals
                     ]
                 )["mean"]
                 for k in kinds
@@ -480,6 +435,10 @@ def _table_doc(
     def score(name: str, split: str) -> float | None:
         return table.get(name, {}).get(split, {}).get("score", {}).get("mean")
 
+    def drop(name: str) -> float | None:
+        new, old = score(name, NOMINAL), score("pretrained-il", NOMINAL)
+        return None if new is None or old is None else 100 * (old - new)
+
     headline = {
         "dtccl_vs_pretrained_pct": relative_gain(
             score("dtccl", DISENGAGEMENT), score("pretrained-il", DISENGAGEMENT)
@@ -487,34 +446,38 @@ def _table_doc(
         "dtccl_vs_direct_il_pct": relative_gain(
             score("dtccl", DISENGAGEMENT), score("direct-il", DISENGAGEMENT)
         ),
-        "dtccl_nominal_drop_points": (
-            None
-            if score("dtccl", NOMINAL) is None
-            else 100 * (score("pretrained-il", NOMINAL) - score("dtccl", NOMINAL))  # type: ignore[operator]
+        "plus_vs_direct_il_pct": relative_gain(
+            score("dtccl-plus", DISENGAGEMENT), score("direct-il", DISENGAGEMENT)
         ),
+        "dtccl_nominal_drop_points": drop("dtccl"),
+        "plus_nominal_drop_points": drop("dtccl-plus"),
         "paper": {"dtccl_vs_pretrained_pct": 56.0, "dtccl_vs_direct_il_pct": 35.0},
     }
     return {
         "experiment": "paper-table",
+        "layout": 2,
         "command": command,
         "machine": f"{platform.machine()} {platform.system()}, {_cpus()} CPU(s)",
         "config": {
             "data": dataclasses.asdict(config.data),
             "seeds": config.seeds,
+            "ablation_seeds": config.ablation_seeds,
             "finetune": config.finetune.to_dict(),
             "ablations": config.ablations,
             "only": list(config.only),
             "train_clips": config.train_clips,
             "reactive": config.reactive,
+            "augment_draws": config.augment_draws,
+            "select_points": config.select_points,
+            "select_on": config.select_on,
+            "distill_samples": config.distill_samples,
+            "resamples": config.resamples,
         },
         "data": data.summary,
         "columns": [{"column": c, "metric": m} for c, m in COLUMNS],
         "table": table,
         "headline": headline,
-        "per_scene": {
-            "disengagement_ids": list(data.sets.disengagement_ids),
-            "pretrained-il": {s: list(base_eval.scores[s]) for s in SPLITS},
-        },
+        "per_scene": _per_scene(data, runs),
     }
 
 
@@ -528,19 +491,12 @@ __all__ = [
     "ABLATION_VARIANTS",
     "METHOD_VARIANTS",
     "PRETRAINED",
-    "DataConfig",
-    "ExperimentData",
+    "PRIMARY_ABLATIONS",
     "PaperTableConfig",
     "RunRecord",
     "Variant",
-    "build_replay_data",
-    "collect_clips",
-    "nominal_set",
+    "build_distill_data",
     "paper_table",
-    "policy_passes",
-    "prepare_data",
-    "quick_data",
     "quick_finetune",
     "variants",
-    "with_train_clips",
 ]
