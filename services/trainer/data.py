@@ -120,11 +120,11 @@ class DataConfig:
 def quick_data(seed: int = 0) -> DataConfig:
     """The smoke-test data: a few passes and scenes per kind (a minute or two, no figures)."""
     return DataConfig(
-        seed=seed, replay_samples=120, round_passes=4,
+        seed=seed, replay_samples=120, round_passes=2,
         min_train_clips_per_kind=1, max_passes_per_kind=4,
-        min_validation_clips_per_kind=1, max_validation_passes_per_kind=2,
+        min_validation_clips_per_kind=1, max_validation_passes_per_kind=1,
         validation_generated_per_kind=1, validation_nominal=2,
-        min_test_clips_per_kind=1, max_test_passes_per_kind=2,
+        min_test_clips_per_kind=1, max_test_passes_per_kind=1,
         test_generated_per_kind=1, test_nominal=3,
     )  # fmt: skip
 

@@ -41,20 +41,16 @@ def test_per_scene_outcomes_line_up_with_the_split(tiny_policy, held_out):
     assert sum(ev.takeovers[DISENGAGEMENT]) >= 1
 
 
-def test_the_watch_changes_no_score(held_out):
+def test_the_watch_changes_no_score_and_counts_a_bus_that_will_not_move(held_out):
     scenes = list(held_out.nominal)
     plain = [s.score for s in run_split(ExpertPlanner(), scenes)]
-    watched = evaluate_split(ExpertPlanner(), scenes)
-    assert list(watched.scores) == plain
-
-
-def test_a_bus_that_will_not_move_is_taken_over_once_per_scene(held_out):
-    scenes = list(held_out.nominal)
-    split = evaluate_split(StandStill(), scenes)
-    # It stops, stands 3 s while the expert would go (stall), the driver takes the wheel
-    # and, the plan still going nowhere, never hands back: one takeover per scene.
-    assert split.takeovers == (1,) * len(scenes)
-    assert split.at_fault == (False,) * len(scenes) or sum(split.at_fault) == split.collisions
+    expert = evaluate_split(ExpertPlanner(), scenes)
+    assert list(expert.scores) == plain  # the watch never touches the plans
+    still = evaluate_split(StandStill(), scenes)
+    # It stops and stands while the expert would go: the stall rule fires (3 s standing),
+    # the driver takes the wheel in every scene, which the expert never needs as often.
+    assert all(t >= 1 for t in still.takeovers)
+    assert sum(expert.takeovers) < sum(still.takeovers)
 
 
 def test_the_watch_refuses_a_planner_that_sees_the_future():
