@@ -622,6 +622,8 @@ def cmd_fleet_drive(args: argparse.Namespace) -> int:
         raise UserError(f"--buses must be >= 1, got {args.buses}")
     if not args.km > 0:
         raise UserError(f"--km must be > 0, got {args.km}")
+    if args.scene_workers < 0:
+        raise UserError(f"--scene-workers must be >= 0, got {args.scene_workers}")
     routes = tuple(get_route(r).name for r in args.route or ())
     if args.threads:
         import torch
@@ -631,14 +633,21 @@ def cmd_fleet_drive(args: argparse.Namespace) -> int:
     version = policy_version(policy)
     out = Path(args.out)
     t0 = time.perf_counter()
-    report = drive_fleet(
-        planner,
-        ExpertPlanner(),
-        version,
-        FleetConfig(buses=args.buses, km=args.km, seed=args.seed, routes=routes),
-        clip_sink(out),
-        progress=True,
-    )
+    from dtccl.fleet.scene_source import InlineScenes, SceneSource, WorkerScenes
+
+    source: SceneSource = WorkerScenes(args.scene_workers) if args.scene_workers else InlineScenes()
+    try:
+        report = drive_fleet(
+            planner,
+            ExpertPlanner(),
+            version,
+            FleetConfig(buses=args.buses, km=args.km, seed=args.seed, routes=routes),
+            clip_sink(out),
+            progress=True,
+            scenes=source,
+        )
+    finally:
+        source.close()
     doc = {
         "policy": str(policy),
         "policy_version": version,
@@ -689,6 +698,9 @@ def _add_fleet_parser(sub) -> None:
     d.add_argument("--route", action="append", help="only these routes (repeatable)")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    d.add_argument(
+        "--scene-workers", type=int, default=0, help="processes building scenes ahead (0: here)"
+    )
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=cmd_fleet_drive)
 

@@ -146,6 +146,8 @@ def test_cli_fleet_drive_reports_per_bus(tmp_path) -> None:
         (["--buses", "0"], "--buses must be >= 1"),
         (["--km", "0"], "--km must be > 0"),
         (["--route", "no-such-route"], "no-such-route"),
+        (["--scene-workers", "-1"], "--scene-workers must be >= 0"),
+        (["--km", "-2"], "--km must be > 0"),
     ],
 )
 def test_cli_fleet_drive_bad_input(tmp_path, args, message) -> None:
