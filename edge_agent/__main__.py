@@ -40,19 +40,27 @@ def build(settings):
         raise
 
 
+def configure_logging(verbose: bool) -> None:
+    """INFO for everything; with ``verbose`` the agent's own loggers (``edge_agent.*``) at
+    DEBUG, never the libraries' (numba's DEBUG alone printed ~156k lines in 70 s)."""
+    logging.basicConfig(
+        level=logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    logging.getLogger("edge_agent").setLevel(logging.DEBUG if verbose else logging.INFO)
+    logging.getLogger("numba").setLevel(logging.WARNING)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="dtccl-edge",
         description="The bus daemon; configured by DTCCL_* environment variables "
         "(docs/EDGE_AGENT.md).",
     )
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("-v", "--verbose", action="store_true", help="the agent's debug lines")
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
+    configure_logging(args.verbose)
     from pydantic import ValidationError
 
     from dtccl.protocol.manifest import KeyFileError
