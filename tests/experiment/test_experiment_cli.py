@@ -46,7 +46,7 @@ def test_paper_table_quick(tmp_path, capsys):
     done = {n: r["seeds"] - len(r["failed"]) for n, r in doc["table"].items()}
     assert {n: len(seeds) for n, seeds in runs.items()} == {n: k for n, k in done.items() if k}
     n_test = {split: len(v) for split, v in scenes.items()}
-    assert n_test["disengagement"] == doc["data"]["test"]["disengagement"]["scenarios"]
+    assert n_test["disengagement"] == doc["data"]["sets"]["disengagement"]["scenarios"]
     for seeds in runs.values():
         for cells in seeds.values():
             for split, n in n_test.items():
