@@ -15,7 +15,9 @@ x-cloud-env: &cloud-env
   DTCCL_VISIBILITY_TIMEOUT_S: "14400"
   DTCCL_MIGRATE_ON_START: "false" # the `migrate` service does it once
   DTCCL_TRAIN_MIN_CLIPS: ${DTCCL_TRAIN_MIN_CLIPS:-8}
-  DTCCL_ZENOH_CONNECT: tcp/zenoh:7447
+  # Mutual TLS to the router; each service mounts its own identity (dtccl fleet enroll) here.
+  DTCCL_ZENOH_CONNECT: tls/zenoh:7447
+  DTCCL_ZENOH_TLS_DIR: /etc/dtccl/tls
 
 x-cloud: &cloud
   image: dtccl-cloud:latest
@@ -63,10 +65,13 @@ services:
     restart: unless-stopped
 
   zenoh:
-    image: eclipse/zenoh:1.0.3
+    # The same zenoh as the Python side's eclipse-zenoh (tests/test_compose.py checks it).
+    image: eclipse/zenoh:1.10.2
     command: ["-c", "/etc/zenoh/router.json5"]
     volumes:
+      # Generated: dtccl fleet router-config (mutual TLS, access control of the roster).
       - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
+      - ./deploy/pki/router:/etc/zenoh/certs:ro
     ports: ["7447:7447"]
     restart: unless-stopped
 
@@ -91,6 +96,9 @@ services:
     command: ["python", "-m", "services.pipeline", "ingest", "--zenoh", "--host", "0.0.0.0",
               "--port", "8000"]
     ports: ["8000:8000"]
+    volumes:
+      - dtccl-data:/var/lib/dtccl
+      - ./deploy/pki/ingest:/etc/dtccl/tls:ro
     depends_on:
       <<: *after-bootstrap
       zenoh: { condition: service_started }
@@ -130,7 +138,9 @@ services:
       DTCCL_RELEASE_DIR: /var/lib/dtccl/releases
       # ... and announced to the buses over Zenoh, which fetch the artifact from this worker.
       DTCCL_RELEASE_ANNOUNCE: "true"
-      DTCCL_ZENOH_CONNECT: tcp/zenoh:7447
+    volumes:
+      - dtccl-data:/var/lib/dtccl
+      - ./deploy/pki/gate:/etc/dtccl/tls:ro
     secrets: [release_key]
     depends_on: *after-bootstrap
 
@@ -138,9 +148,9 @@ services:
     <<: *cloud
     # The gate's app: the dashboard page, model routes and the fleet's liveliness.
     command: ["python", "-m", "services.gate", "--host", "0.0.0.0", "--port", "8100"]
-    environment:
-      <<: *cloud-env
-      DTCCL_ZENOH_CONNECT: tcp/zenoh:7447
+    volumes:
+      - dtccl-data:/var/lib/dtccl
+      - ./deploy/pki/gate:/etc/dtccl/tls:ro
     ports: ["8100:8100"]
     depends_on: *after-bootstrap
 
@@ -152,10 +162,12 @@ services:
       DTCCL_MODEL_NAME: planner # the gate signs releases of this model (DTCCL_MODEL_NAME)
       DTCCL_VEHICLE_CLASS: ebus-12m
       DTCCL_SEED: "1"
-      DTCCL_ZENOH_CONNECT: tcp/zenoh:7447
+      DTCCL_ZENOH_CONNECT: tls/zenoh:7447
+      DTCCL_ZENOH_TLS_DIR: /etc/dtccl/tls
       DTCCL_SPOOL_DIR: /home/dtccl/spool
       DTCCL_MODELS_DIR: /home/dtccl/models
       DTCCL_TRUSTED_KEYS: /run/secrets/release_pub
+    volumes: ["./deploy/pki/bus-01:/etc/dtccl/tls:ro"]
     secrets: [release_pub]
 
   bus-02:
@@ -164,6 +176,7 @@ services:
       <<: *bus-env
       DTCCL_BUS_ID: bus-02
       DTCCL_SEED: "2"
+    volumes: ["./deploy/pki/bus-02:/etc/dtccl/tls:ro"]
     secrets: [release_pub]
 
   bus-03:
@@ -172,6 +185,7 @@ services:
       <<: *bus-env
       DTCCL_BUS_ID: bus-03
       DTCCL_SEED: "3"
+    volumes: ["./deploy/pki/bus-03:/etc/dtccl/tls:ro"]
     secrets: [release_pub]
 
 secrets:

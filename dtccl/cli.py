@@ -634,6 +634,9 @@ def cmd_fleet_drive(args: argparse.Namespace) -> int:
 def _add_fleet_parser(sub) -> None:
     p = sub.add_parser("fleet", help="fake buses driving their routes (docs/FLEET.md)")
     fsub = p.add_subparsers(dest="fleet_command", required=True)
+    from dtccl.cli_identity import add_identity_parsers  # ca, enroll, router-config
+
+    add_identity_parsers(fsub)
     d = fsub.add_parser("drive", help="drive N fake buses, mine disengagements, write clips")
     d.add_argument("--buses", type=int, default=2)
     d.add_argument("--km", type=float, default=1.0, help="km each bus drives")

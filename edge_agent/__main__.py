@@ -17,6 +17,7 @@ from typing import NoReturn
 
 def build(settings):
     """The agent for ``settings`` on a real Zenoh client session."""
+    from dtccl.protocol.identity import link_identity
     from dtccl.protocol.link import ZenohLink
     from edge_agent.agent import EdgeAgent, next_boot
     from edge_agent.policy import load_checked_policy
@@ -32,7 +33,8 @@ def build(settings):
             boot=next_boot(Path(settings.spool_dir)),
             hotspots_only=settings.scenes == "hotspots",
         )
-    link = ZenohLink.connect(settings.zenoh_connect)
+    tls = link_identity(settings.zenoh_connect, settings.zenoh_tls_dir, settings.bus_id)
+    link = ZenohLink.connect(settings.zenoh_connect, tls=tls)
     try:
         return EdgeAgent(settings, link, source, lambda p: load_checked_policy(p, settings.route))
     except BaseException:

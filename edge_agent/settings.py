@@ -27,6 +27,9 @@ class EdgeSettings(BaseSettings):
     vehicle_class: str = "ebus-12m"
     model_name: str = "planner"  # the pipeline's model name (services/pipeline/config.py)
     zenoh_connect: CommaList = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    # The folder of this party's TLS identity (dtccl fleet enroll): <name>.pem, <name>.key,
+    # ca.pem; required with tls/ endpoints (docs/SECURITY.md)
+    zenoh_tls_dir: Path | None = None
     spool_dir: Path = Path("var/edge/spool")
     spool_max_bytes: int = Field(default=512 << 20, ge=1)
     spool_policy: Literal["drop_oldest", "reject_new"] = "drop_oldest"

@@ -247,3 +247,23 @@ def router():
 
     with InProcessRouter() as r:
         yield r
+
+
+@pytest.fixture(scope="session")
+def pki(tmp_path_factory):
+    """A fleet CA with router / ingest / gate identities and buses bus-07, bus-08 (class
+    ebus-12m) and bus-09 (ebus-18m), made once (tests/protocol/link_testing.py)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent / "protocol"))
+    from link_testing import FleetPKI
+
+    return FleetPKI(tmp_path_factory.mktemp("pki"))
+
+
+@pytest.fixture
+def secure_router(pki):
+    """A started in-process router with mutual TLS and the roster's access control."""
+    with pki.router() as r:
+        yield r

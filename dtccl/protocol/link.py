@@ -26,10 +26,13 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, NoReturn, Self
+from typing import TYPE_CHECKING, Any, NoReturn, Self
 
 from dtccl.protocol.keys import key_matches
 from dtccl.protocol.messages import JSON_ENCODING
+
+if TYPE_CHECKING:
+    from dtccl.protocol.identity import Identity
 
 log = logging.getLogger(__name__)
 
@@ -212,16 +215,24 @@ class MemoryLink(Link):
 
 
 def client_config(
-    endpoints: Sequence[str], *, timeout_ms: int = -1, multicast: bool = False
+    endpoints: Sequence[str],
+    *,
+    timeout_ms: int = -1,
+    multicast: bool = False,
+    tls: Identity | None = None,
 ) -> dict[str, Any]:
     """A client of the routers at ``endpoints`` that does not give up
     (``exit_on_failure = false``). With ``timeout_ms = -1`` ``zenoh.open`` waits for a router
     as long as it takes (it blocks); ``ZenohLink.connect`` passes a finite one per attempt and
     retries in a background thread instead, so a bus starts and spools with its router down.
-    Once open, the session reconnects by itself after a router restart."""
+    Once open, the session reconnects by itself after a router restart.
+
+    With ``tls`` (an ``identity.Identity``) the client shows that certificate to ``tls/``
+    endpoints and checks the router's against the fleet CA (mutual TLS, docs/SECURITY.md);
+    every endpoint must then be ``tls/``: a plain TCP fallback would skip both checks."""
     if not endpoints:
-        raise ValueError("a Zenoh client needs at least one endpoint, e.g. tcp/127.0.0.1:7447")
-    return {
+        raise ValueError("a Zenoh client needs at least one endpoint, e.g. tls/127.0.0.1:7447")
+    config: dict[str, Any] = {
         "mode": "client",
         "connect": {
             "endpoints": list(endpoints),
@@ -230,6 +241,14 @@ def client_config(
         },
         "scouting": {"multicast": {"enabled": multicast}},
     }
+    if tls is not None:
+        from dtccl.protocol.acl import tls_connect
+
+        plain = [e for e in endpoints if not e.startswith("tls/")]
+        if plain:
+            raise ValueError(f"a client with a TLS identity connects to tls/ only, not {plain}")
+        config["transport"] = {"link": {"protocols": ["tls"], "tls": tls_connect(tls)}}
+    return config
 
 
 def router_config(listen: Sequence[str], *, multicast: bool = False) -> dict[str, Any]:
@@ -298,10 +317,15 @@ class ZenohLink(Link):
 
     @classmethod
     def connect(
-        cls, endpoints: Sequence[str], *, attempt_ms: int = 1000, retry_s: float = 0.2
+        cls,
+        endpoints: Sequence[str],
+        *,
+        attempt_ms: int = 1000,
+        retry_s: float = 0.2,
+        tls: Identity | None = None,
     ) -> ZenohLink:
         link = cls(None)
-        config = client_config(endpoints, timeout_ms=attempt_ms)
+        config = client_config(endpoints, timeout_ms=attempt_ms, tls=tls)
         link._opener = threading.Thread(
             target=link._open_loop, args=(config, retry_s), name="zenoh-open", daemon=True
         )

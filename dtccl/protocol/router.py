@@ -1,15 +1,20 @@
 """An in-process Zenoh router: a Python session in ``router`` mode (no zenohd needed).
 
 The embedded default and the tests run it; the compose stack uses the ``eclipse/zenoh``
-image instead. ``restart()`` closes the session and opens a new one on the same port, which
-is how the tests cut the network under a running bus.
+image instead, with a config from the same generator (``acl.py``). With ``tls`` (the
+router's identity) and ``roster`` it listens on ``tls/`` only, requires client certificates
+of the fleet CA and enforces the access control. ``restart()`` closes the session and opens
+a new one on the same port, which is how the tests cut the network under a running bus.
 """
 
 from __future__ import annotations
 
 import socket
+from collections.abc import Mapping
 from typing import Any
 
+from dtccl.protocol.acl import secure_router_config
+from dtccl.protocol.identity import Identity
 from dtccl.protocol.link import ZenohLink, open_session, router_config
 
 
@@ -24,18 +29,33 @@ class InProcessRouter:
     """``with InProcessRouter() as r: ... r.endpoint``; ``link()`` gives a ``Link`` on the
     router's own session (closed with the router)."""
 
-    def __init__(self, port: int | None = None, host: str = "127.0.0.1") -> None:
+    def __init__(
+        self,
+        port: int | None = None,
+        host: str = "127.0.0.1",
+        *,
+        tls: Identity | None = None,
+        roster: Mapping[str, str] | None = None,
+    ) -> None:
         self.host, self.port = host, port or free_port(host)
+        self.tls, self.roster = tls, dict(roster or {})
         self.session: Any = None
         self._links: list[ZenohLink] = []
 
     @property
     def endpoint(self) -> str:
-        return f"tcp/{self.host}:{self.port}"
+        return f"{'tls' if self.tls is not None else 'tcp'}/{self.host}:{self.port}"
+
+    def config(self) -> dict[str, Any]:
+        """Plain TCP without ``tls``; with it mutual TLS and the roster's access control
+        (``acl.secure_router_config``, the generator the compose router uses too)."""
+        if self.tls is None:
+            return router_config([self.endpoint])
+        return secure_router_config([self.endpoint], self.tls, self.roster)
 
     def start(self) -> InProcessRouter:
         if self.session is None:
-            self.session = open_session(router_config([self.endpoint]))
+            self.session = open_session(self.config())
         return self
 
     def link(self) -> ZenohLink:

@@ -15,11 +15,15 @@ def main(argv: list[str] | None = None) -> int:
 
     import uvicorn
 
+    from dtccl.protocol.identity import link_identity
     from dtccl.protocol.link import ZenohLink
     from services.gate.app import GateAppSettings, create_app
 
     settings = GateAppSettings()
-    link = ZenohLink.connect(settings.zenoh_connect) if settings.zenoh_connect else None
+    link = None
+    if settings.zenoh_connect:
+        tls = link_identity(settings.zenoh_connect, settings.zenoh_tls_dir, "gate")
+        link = ZenohLink.connect(settings.zenoh_connect, tls=tls)
     try:
         uvicorn.run(create_app(settings, link=link), host=args.host, port=args.port)
     finally:

@@ -14,6 +14,7 @@ the link: closing it undeclares the monitor's subscription too.
 from __future__ import annotations
 
 from datetime import datetime
+from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, FastAPI, Request
@@ -41,6 +42,9 @@ class GateAppSettings(RegistrySettings):
     ``DTCCL_FLEET_ALIVE_TIMEOUT_S`` (how long ``/fleet`` waits for liveliness replies)."""
 
     zenoh_connect: CommaList = Field(default_factory=list)
+    # The folder of this party's TLS identity (dtccl fleet enroll): <name>.pem, <name>.key,
+    # ca.pem; required with tls/ endpoints (docs/SECURITY.md)
+    zenoh_tls_dir: Path | None = None
     fleet_alive_timeout_s: float = Field(default=0.5, gt=0, le=10)
 
     @field_validator("zenoh_connect", mode="before")

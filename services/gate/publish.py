@@ -73,6 +73,9 @@ class ReleaseSettings(BaseSettings):
     release_lifetime_days: PositiveInt = 90
     release_model: str = ""
     zenoh_connect: CommaList = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    # The folder of this party's TLS identity (dtccl fleet enroll): <name>.pem, <name>.key,
+    # ca.pem; required with tls/ endpoints (docs/SECURITY.md)
+    zenoh_tls_dir: Path | None = None
     zenoh_connect_timeout_s: float = Field(default=10.0, gt=0)
 
     @field_validator("zenoh_connect", mode="before")
@@ -241,11 +244,14 @@ class ZenohReleasePublisher:
         self._lock = threading.Lock()
 
     def _publisher(self) -> ReleasePublisher:
+        from dtccl.protocol.identity import link_identity
         from dtccl.protocol.link import ZenohLink
 
         with self._lock:
             if self._inner is None:
-                link = ZenohLink.connect(self.settings.zenoh_connect)
+                s = self.settings
+                tls = link_identity(s.zenoh_connect, s.zenoh_tls_dir, "gate")
+                link = ZenohLink.connect(s.zenoh_connect, tls=tls)
                 if not link.wait_connected(self.settings.zenoh_connect_timeout_s):
                     link.close()
                     raise PublishError(

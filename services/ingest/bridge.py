@@ -28,17 +28,19 @@ an unknown bus, a key that is not a clip key    no ack (counted, logged); the bu
 a server fault (database, disk)                 no ack: the bus resends after its backoff
 ==============================================  ===============================================
 
-Authentication: Zenoh's transport carries no per-bus credential here (docs/EDGE_AGENT.md,
-Limits), so the bridge can only check that the key's bus is registered and enabled and that
-the clip file itself names that bus (``wrong_bus``). Binding a key prefix to a bus identity
-belongs to the router (Zenoh ``usrpwd`` / mTLS plus access control); the REST route checks
-the bus's bearer token.
+Authentication: the router binds a key prefix to a bus. With the generated config
+(dtccl/protocol/acl.py, docs/SECURITY.md) every link is mutual TLS and bus ``B`` may put only
+under ``dtccl/fleet/B/**``; zenoh-python exposes no sample's authenticated source, so this
+bridge cannot check the sender itself and relies on that ACL. It checks what it can: the
+key's bus is registered and enabled and the clip file names that bus (``wrong_bus``). The
+REST route checks the bus's bearer token.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+from pathlib import Path
 from typing import Annotated
 
 from pydantic import Field, field_validator
@@ -66,6 +68,9 @@ class BridgeSettings(IngestSettings):
     Zenoh callback)."""
 
     zenoh_connect: CommaList = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    # The folder of this party's TLS identity (dtccl fleet enroll): <name>.pem, <name>.key,
+    # ca.pem; required with tls/ endpoints (docs/SECURITY.md)
+    zenoh_tls_dir: Path | None = None
     bridge_workers: int = Field(default=2, ge=0, le=64)
 
     @field_validator("zenoh_connect", mode="before")
@@ -186,6 +191,7 @@ def serve(
     """Run a bridge and a fleet monitor until ``stop`` is set, then close them and the
     session (in that order: nothing may stay declared on an open session at exit).
     ``enqueue`` defaults to an ``EnqueueRecorder`` (the pipeline passes its Celery hook)."""
+    from dtccl.protocol.identity import link_identity
     from dtccl.protocol.link import ZenohLink
     from services.ingest.fleet import FleetMonitor
     from services.ingest.intake import EnqueueRecorder
@@ -197,7 +203,8 @@ def serve(
     if settings.migrate_on_start:
         upgrade_database(url)
     registry = Registry(url)
-    link = ZenohLink.connect(settings.zenoh_connect)  # retries until a router answers
+    tls = link_identity(settings.zenoh_connect, settings.zenoh_tls_dir, "ingest")
+    link = ZenohLink.connect(settings.zenoh_connect, tls=tls)  # retries until a router answers
     bridge = monitor = None
     try:
         bridge = open_bridge(

@@ -43,12 +43,15 @@ def _ingest(app, settings, args) -> int:
     api = create_app(settings, enqueue=enqueue)
     if not args.zenoh:
         return _serve(api, args.host, args.port)
+    from dtccl.protocol.identity import link_identity
     from dtccl.protocol.link import ZenohLink
     from services.ingest.bridge import BridgeSettings, open_bridge
     from services.registry import Registry
 
     bridge_settings = BridgeSettings()
-    link = ZenohLink.connect(bridge_settings.zenoh_connect)  # opened here: no fork follows
+    endpoints = bridge_settings.zenoh_connect
+    tls = link_identity(endpoints, bridge_settings.zenoh_tls_dir, "ingest")  # docs/SECURITY.md
+    link = ZenohLink.connect(endpoints, tls=tls)  # opened here: no fork follows
     try:
         registry = Registry(settings.resolved_database_url())
         bridge = open_bridge(bridge_settings, link, registry=registry, enqueue=enqueue)

@@ -10,6 +10,7 @@ from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from functools import lru_cache
 from pathlib import Path
+from typing import ClassVar
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
@@ -115,3 +116,51 @@ def wait_for(predicate, timeout_s: float = 20.0, step_s: float = 0.02) -> bool:
             return True
         time.sleep(step_s)
     return bool(predicate())
+
+
+class FleetPKI:
+    """A fleet CA in ``folder`` with the router, ingest and gate identities and enrolled
+    buses (``BUSES``: bus id -> vehicle class); ``stranger`` is a bus-shaped identity from
+    another CA. ``identity(name)`` gives one; ``router(**kw)`` an unstarted TLS + ACL
+    ``InProcessRouter`` on the roster (the generator the compose router uses too)."""
+
+    BUSES: ClassVar[dict[str, str]] = {
+        "bus-07": VEHICLE_CLASS,
+        "bus-08": VEHICLE_CLASS,
+        "bus-09": "ebus-18m",
+    }
+
+    def __init__(self, folder: Path) -> None:
+        from dtccl.protocol import identity as ident
+
+        self.ca = folder / "ca"
+        ident.create_ca(self.ca)
+        self.ids = {
+            role: ident.enroll_cloud(self.ca, folder / role, role)
+            for role in ("router", "ingest", "gate")
+        }
+        for bus, vehicle_class in self.BUSES.items():
+            self.ids[bus] = ident.enroll_bus(
+                self.ca, folder / bus, bus, vehicle_class=vehicle_class
+            )
+        ident.create_ca(folder / "other-ca")
+        self.ids["stranger"] = ident.enroll_bus(
+            folder / "other-ca", folder / "stranger", "bus-07", vehicle_class=VEHICLE_CLASS
+        )
+        self.roster = ident.read_roster(self.ca)
+
+    def identity(self, name: str):
+        return self.ids[name]
+
+    def router(self, **kw):
+        from dtccl.protocol.router import InProcessRouter
+
+        return InProcessRouter(tls=self.ids["router"], roster=self.roster, **kw)
+
+    def link(self, router, name: str, *, timeout_s: float = 20.0):
+        """A connected client link of ``name`` (AssertionError if it does not connect)."""
+        from dtccl.protocol.link import ZenohLink
+
+        link = ZenohLink.connect([router.endpoint], tls=self.ids[name])
+        assert link.wait_connected(timeout_s), f"{name} did not connect"
+        return link
