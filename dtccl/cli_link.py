@@ -5,7 +5,8 @@ and the fleet link's benchmark (docs/PROTOCOL.md). Registered by ``dtccl.cli.bui
 - ``dtccl release sign MODEL_DIR --version V --key KEY [...]``: pack the checkpoint into
   ``OUT/<model>-<version>.tar`` and write the signed manifest
   ``OUT/<model>-<version>.manifest.json``
-- ``dtccl release verify MANIFEST --artifact FILE --trusted PUB [...]``: what a bus checks;
+- ``dtccl release verify MANIFEST --vehicle-class C --artifact FILE --trusted PUB [...]``: what
+  a bus of class C checks (the artifact's length before a byte of it is read);
   exit 0 if accepted, 1 with the reason if refused, 2 on a user error
 
 A release counter must grow with every release of a vehicle class; by default it is the
@@ -117,7 +118,13 @@ def cmd_release_verify(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from dtccl.protocol.manifest import KeyFileError, SignedManifest, load_trusted_keys, utc_now
-    from dtccl.protocol.release import Installed, ReleaseRejected, check_artifact, check_manifest
+    from dtccl.protocol.release import (
+        Installed,
+        Reason,
+        ReleaseRejected,
+        check_artifact,
+        check_manifest,
+    )
 
     try:
         signed = SignedManifest.model_validate_json(Path(args.manifest).read_bytes())
@@ -138,11 +145,17 @@ def cmd_release_verify(args: argparse.Namespace) -> int:
             signed,
             trusted_keys=trusted,
             installed=installed,
-            vehicle_class=args.vehicle_class or m.vehicle_class,
+            vehicle_class=args.vehicle_class,  # the bus's, never the manifest's own
             now=utc_now(),
             max_bytes=args.max_bytes,
         )
         if args.artifact:
+            size = Path(args.artifact).stat().st_size
+            if size != m.length:  # before a byte is read: a huge file costs nothing
+                raise ReleaseRejected(
+                    Reason.WRONG_LENGTH,
+                    f"artifact file has {size} bytes, manifest says {m.length} (not read)",
+                )
             check_artifact(Path(args.artifact).read_bytes(), m)
     except ReleaseRejected as exc:
         doc.update(accepted=False, reason=exc.reason.value, detail=exc.detail)
@@ -200,7 +213,7 @@ def add_link_parsers(sub: argparse._SubParsersAction) -> None:
     v.add_argument("manifest", help="MODEL-VERSION.manifest.json")
     v.add_argument("--artifact", default=None, help="the .tar: also check length and sha256")
     v.add_argument("--trusted", nargs="+", required=True, help="public key files or folders")
-    v.add_argument("--vehicle-class", default=None, help="the bus's (default: the manifest's)")
+    v.add_argument("--vehicle-class", required=True, help="the bus's vehicle class (required)")
     v.add_argument("--installed-version", default="0")
     v.add_argument("--installed-counter", type=int, default=0)
     v.add_argument("--max-bytes", type=int, default=256 << 20)

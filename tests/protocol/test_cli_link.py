@@ -33,18 +33,25 @@ def test_generate_sign_and_verify(tmp_path, capsys) -> None:
     assert (doc["model"], doc["version"], doc["release_counter"]) == ("base-policy", "1.1", 5)
     manifest = str(rel / "base-policy-1.1.manifest.json")
     verify = ("release", "verify", manifest, "--trusted", str(keys), "--json")
-    code, doc, _ = _run(capsys, *verify, "--artifact", str(tar))
+    verify_as = (*verify, "--vehicle-class", "ebus-12m")
+    code, doc, _ = _run(capsys, *verify_as, "--artifact", str(tar))
     assert code == 0 and doc["accepted"] and doc["artifact_checked"]
-    code, doc, _ = _run(capsys, *verify, "--installed-version", "1.1")
+    code, doc, _ = _run(capsys, *verify_as, "--installed-version", "1.1")
     assert (code, doc["accepted"], doc["reason"]) == (1, False, "version_not_newer")
     code, doc, _ = _run(capsys, *verify, "--vehicle-class", "tram")
     assert doc["reason"] == "wrong_vehicle_class"
     tar.write_bytes(tar.read_bytes()[:-1])
-    code, doc, _ = _run(capsys, *verify, "--artifact", str(tar))
-    assert doc["reason"] == "wrong_length"
+    code, doc, _ = _run(capsys, *verify_as, "--artifact", str(tar))
+    assert doc["reason"] == "wrong_length" and "(not read)" in doc["detail"]
+    with pytest.raises(SystemExit) as exit_info:  # the bus's class is required
+        main(["release", "verify", manifest, "--trusted", str(keys)])
+    assert exit_info.value.code == 2 and "--vehicle-class" in capsys.readouterr().err
     _run(capsys, "keys", "generate", "--out", str(tmp_path / "other"), "--json")
     other = str(tmp_path / "other")
-    code, doc, _ = _run(capsys, "release", "verify", manifest, "--trusted", other, "--json")
+    code, doc, _ = _run(
+        capsys, "release", "verify", manifest, "--trusted", other, "--vehicle-class", "ebus-12m",
+        "--json",
+    )  # fmt: skip
     assert doc["reason"] == "unknown_key"
 
 
@@ -53,7 +60,10 @@ def test_generate_sign_and_verify(tmp_path, capsys) -> None:
     [
         (("release", "sign", "/nonexistent", "--version", "1", "--key", "K"), "cannot read"),
         (("release", "sign", str(BASE_POLICY), "--version", "v1", "--key", "KEY"), "version"),
-        (("release", "verify", "/nonexistent.json", "--trusted", "x"), "no such file"),
+        (
+            ("release", "verify", "/nonexistent.json", "--trusted", "x", "--vehicle-class", "c"),
+            "no such file",
+        ),
         (("bench", "link", "--buses", "0"), "--buses"),
         (("bench", "link", "--spool-dir", "/nonexistent"), "--spool-dir"),
     ],
