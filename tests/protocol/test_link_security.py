@@ -89,6 +89,7 @@ def test_a_bus_acts_only_as_itself_and_only_ingest_receives_clips(
     store = MemoryClipStore()
     receiver = ClipReceiver(ingest, store)
     monitor = FleetMonitor(ingest)
+    dashboard = FleetMonitor(gate)  # the gate's dashboard watches the fleet too
     spied: dict[str, list[str]] = {"bus-08": [], "gate": []}
     for name, spy in (("bus-08", bus8), ("gate", gate)):  # both try to read bus-07's traffic
         for key in (ALL_CLIPS, acks_of("bus-07")):
@@ -118,7 +119,10 @@ def test_a_bus_acts_only_as_itself_and_only_ingest_receives_clips(
         assert wait_for(lambda: ("bus-08", "bus-08-own") in store.clips)
         assert wait_for(lambda: "bus-08" in monitor.latest)
         assert wait_for(lambda: monitor.online() == {"bus-08"})  # no ghost bus-07
+        assert wait_for(lambda: "bus-08" in dashboard.latest)
+        assert dashboard.online() == {"bus-08"}
     finally:
+        dashboard.close()
         monitor.close()
         receiver.close()
         forwarder.close()
@@ -128,7 +132,7 @@ def test_a_bus_acts_only_as_itself_and_only_ingest_receives_clips(
     assert store.clips[("bus-07", "bus-07-c0")][1] == clips["bus-07-c0"]
     assert forwarder.counters["acked"] == 3 and spool.get("bus-07-held") is not None
     assert forwarder.counters["unverified_ack"] == 0  # the forged ack never reached it
-    assert set(monitor.latest) == {"bus-08"}  # no forged figure for bus-07
+    assert set(monitor.latest) == set(dashboard.latest) == {"bus-08"}  # none forged for bus-07
     # the spies saw nothing of bus-07's: the gate nothing at all, bus-08 only its own puts
     # (a session delivers its puts to its own subscribers locally, before any router)
     assert spied["gate"] == []
