@@ -77,6 +77,43 @@ def test_the_daemon_forwards_survives_garbage_and_stops_on_sigterm(tmp_path, rec
         cloud.close()
 
 
+@pytest.mark.timeout(150)
+def test_the_daemon_sends_over_mutual_tls_with_its_enrolled_identity(
+    tmp_path, pki, secure_router
+) -> None:
+    """DTCCL_ZENOH_TLS_DIR: the bus shows its certificate (bus-07.pem) to a tls/ router with
+    the generated ACL; its clips reach ingest (dtccl:ingest) and are acked."""
+    from link_testing import write_clips
+
+    from dtccl.protocol.receiver import MemoryClipStore
+
+    log_dir = tmp_path / "log"
+    write_clips(log_dir, "bus-07", 3)
+    cloud = pki.link(secure_router, "ingest")
+    receiver = ClipReceiver(cloud, MemoryClipStore())
+    env = _env(
+        tmp_path, bus_id="bus-07", zenoh_connect=secure_router.endpoint, source="log",
+        log_dir=str(log_dir), spool_dir=str(tmp_path / "spool"),
+        models_dir=str(tmp_path / "models"), resend_initial_s="0.3", resend_max_s="1",
+        zenoh_tls_dir=str(pki.identity("bus-07").cert.parent),
+    )  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "edge_agent"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert wait_for(lambda: receiver.counters["stored"] == 3, 120), receiver.counters
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    receiver.close()
+    cloud.close()
+
+
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize(
     ("settings", "message"),
@@ -85,6 +122,8 @@ def test_the_daemon_forwards_survives_garbage_and_stops_on_sigterm(tmp_path, rec
         ({"bus_id": "bus/1"}, "DTCCL_BUS_ID"),
         ({"spool_policy": "keep_all"}, "DTCCL_SPOOL_POLICY"),
         ({"trusted_keys": "/nonexistent.pub"}, "/nonexistent.pub: cannot read public key"),
+        ({"zenoh_connect": "tls/127.0.0.1:9"}, "needs DTCCL_ZENOH_TLS_DIR"),
+        ({"zenoh_connect": "tls/127.0.0.1:9", "zenoh_tls_dir": "/nonexistent"}, "is missing"),
     ],
 )
 def test_bad_settings_are_one_error_line(tmp_path, settings, message: str) -> None:
@@ -92,8 +131,7 @@ def test_bad_settings_are_one_error_line(tmp_path, settings, message: str) -> No
         tmp_path,
         spool_dir=str(tmp_path / "s"),
         models_dir=str(tmp_path / "m"),
-        zenoh_connect="tcp/127.0.0.1:9",
-        **settings,
+        **{"zenoh_connect": "tcp/127.0.0.1:9", **settings},
     )
     out = subprocess.run(
         [sys.executable, "-m", "edge_agent"], cwd=ROOT, env=env, capture_output=True, text=True,
