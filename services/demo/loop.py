@@ -166,6 +166,24 @@ def _env(values: dict[str, Any]) -> dict[str, str]:
     return env
 
 
+def _demo_pki(folder: Path, buses: list[str]) -> dict[str, Any]:
+    """A demo-only fleet CA under ``folder`` and the identities of the router, ingest, the
+    gate and each bus (made fresh each run: the CA's key lives only in the demo's folder)."""
+    import shutil
+
+    from dtccl.protocol.identity import create_ca, enroll_bus, enroll_cloud
+
+    shutil.rmtree(folder, ignore_errors=True)
+    create_ca(folder / "ca", name="dtccl DEMO ONLY fleet CA")
+    ids: dict[str, Any] = {
+        role: enroll_cloud(folder / "ca", folder / role, role)
+        for role in ("router", "ingest", "gate")
+    }
+    for bus in buses:
+        ids[bus] = enroll_bus(folder / "ca", folder / bus, bus, vehicle_class="ebus-12m")
+    return ids
+
+
 def _clean(out: Path) -> None:
     """Remove what an earlier demo run left in ``out`` (only the demo's own entries)."""
     for name in OWNED:
@@ -283,6 +301,7 @@ class _State:
     # -- setup ----------------------------------------------------------------------------------
     def setup(self, tree: Tree) -> None:
         from dtccl.planners.learned.planner import default_policy_path
+        from dtccl.protocol.identity import read_roster
         from dtccl.protocol.keys import ALL_UPDATES
         from dtccl.protocol.manifest import generate_keypair
         from dtccl.protocol.router import InProcessRouter, free_port
@@ -315,7 +334,11 @@ class _State:
             f"the champion; demo-only key {pub.name} pinned by {c.buses} buses"
         )
 
-        self.router = InProcessRouter().start()
+        # The link runs authenticated, as a fleet's would (docs/SECURITY.md): a demo CA, an
+        # identity per party, the in-process router on mutual TLS with the generated ACL.
+        pki = _demo_pki(out / "pki", c.bus_ids())
+        self.router = InProcessRouter(tls=pki["router"], roster=read_roster(out / "pki" / "ca"))
+        self.router.start()
         self.link = self.router.link()
         self.monitor = FleetMonitor(self.link, self.ctx.registry)
         self.handles.append(self.link.subscribe(ALL_UPDATES, self._on_update))
@@ -350,7 +373,7 @@ class _State:
                 }
         spec = out / "logs" / "prep-spec.json"
         spec.write_text(json.dumps(prep, indent=1))
-        cloud = _env({**values, "zenoh_connect": zenoh})
+        cloud = _env({**values, "zenoh_connect": zenoh, "zenoh_tls_dir": out / "pki" / "gate"})
         self.prep = tree.start("prep", ["-m", "services.demo.prep", str(spec)], cloud)
         tree.start("worker-replay", ["-m", "services.demo.worker", "replay,augment"], cloud)
         tree.start("worker-gate", ["-m", "services.demo.worker", "train,gate"], cloud)
@@ -358,7 +381,7 @@ class _State:
         tree.start(
             "ingest",
             ["-m", "services.pipeline", "ingest", "--zenoh", "--port", str(ingest_port)],
-            cloud,
+            {**cloud, "DTCCL_ZENOH_TLS_DIR": str(out / "pki" / "ingest")},
         )
         tree.start("dashboard", ["-m", "services.gate", "--port", str(dash_port)], cloud)
         self.urls = {
@@ -379,6 +402,7 @@ class _State:
                     "vehicle_class": "ebus-12m",
                     "model_name": MODEL,
                     "zenoh_connect": zenoh,
+                    "zenoh_tls_dir": out / "pki" / bus,
                     "spool_dir": out / "buses" / bus / "spool",
                     "models_dir": out / "buses" / bus / "models",
                     "trusted_keys": pub,

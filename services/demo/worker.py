@@ -19,6 +19,7 @@ import sys
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     queues = args[0] if args else "replay,augment,train,gate"
+    from dtccl.protocol.identity import link_identity
     from dtccl.protocol.link import ZenohLink
     from services.pipeline.celery_app import create_celery
     from services.pipeline.config import PipelineSettings
@@ -29,7 +30,8 @@ def main(argv: list[str] | None = None) -> int:
         from services.gate.publish import ReleasePublisher, ReleaseSettings
 
         endpoints = [e for e in os.environ.get("DTCCL_ZENOH_CONNECT", "").split(",") if e]
-        link = ZenohLink.connect(endpoints)
+        tls_dir = os.environ.get("DTCCL_ZENOH_TLS_DIR") or None
+        link = ZenohLink.connect(endpoints, tls=link_identity(endpoints, tls_dir, "gate"))
         publisher = ReleasePublisher.from_settings(ReleaseSettings(), link)
     try:
         app = create_celery(settings, publisher=publisher)
