@@ -13,12 +13,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--port", type=int, default=8080)
     args = parser.parse_args(argv)
 
+    from dtccl.protocol.identity import link_identity
     from dtccl.protocol.link import ZenohLink
     from services.gate.app import GateAppSettings, create_app
     from services.http_server import serve
 
     settings = GateAppSettings()
-    link = ZenohLink.connect(settings.zenoh_connect) if settings.zenoh_connect else None
+    link = None
+    if settings.zenoh_connect:
+        tls = link_identity(settings.zenoh_connect, settings.zenoh_tls_dir, "gate")
+        link = ZenohLink.connect(settings.zenoh_connect, tls=tls)
     try:
         serve(
             create_app(settings, link=link), host=args.host, port=args.port
