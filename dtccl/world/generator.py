@@ -88,9 +88,16 @@ class GeneratorConfig:
         return self.history_steps + 1 + self.horizon_steps
 
 
-@lru_cache(maxsize=16)
 def route_world(route_name: str) -> tuple[RoadMap, BusRoute, RouteReference]:
-    """(map, route, full reference) of a named route, loaded once per process."""
+    """(map, route, full reference) of a named route: the catalogue's, else the active user
+    world's (``dtccl.world.user_world``), loaded once per process and world."""
+    from dtccl.world.user_world import world_token
+
+    return _route_world(route_name, world_token())
+
+
+@lru_cache(maxsize=16)
+def _route_world(route_name: str, world: str) -> tuple[RoadMap, BusRoute, RouteReference]:
     from dtccl.world.networks import load_network
     from dtccl.world.routes import get_route, route_reference
 
@@ -135,10 +142,16 @@ class SkippedPlace:
     reason: str
 
 
-@lru_cache(maxsize=64)
 def skipped_places(route_name: str) -> tuple[SkippedPlace, ...]:
     """The places of ``route_name`` whose template cannot place its decisive cue
-    (``templates.cue_problem``), computed once per process."""
+    (``templates.cue_problem``), computed once per process and world."""
+    from dtccl.world.user_world import world_token
+
+    return _skipped_places(route_name, world_token())
+
+
+@lru_cache(maxsize=64)
+def _skipped_places(route_name: str, token: str) -> tuple[SkippedPlace, ...]:
     world = route_world(route_name)
     route = world[1]
     out = []
@@ -185,9 +198,9 @@ def split_plan(
     config: GeneratorConfig = GeneratorConfig(),
 ) -> SplitPlan:
     """``split_specs`` with the hotspot places it skipped and why."""
-    from dtccl.world.routes import list_routes
+    from dtccl.world.user_world import default_route_names
 
-    names = list(routes) if routes else [r.name for r in list_routes()]
+    names = list(routes) if routes else default_route_names()
     rng = np.random.default_rng(seed)
     specs: list[ScenarioSpec] = []
     if split == NOMINAL:

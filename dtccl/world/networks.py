@@ -82,12 +82,23 @@ def list_networks() -> list[str]:
 
 
 def network_spec(name: str) -> NetworkSpec:
-    try:
-        return NETWORKS[name]
-    except KeyError:
-        raise UnknownNetworkError(
-            f"unknown network {name!r}; valid names: {', '.join(NETWORKS)}"
-        ) from None
+    """The shipped network ``name``, else the active user world's (``user_world``)."""
+    spec = NETWORKS.get(name)
+    if spec is not None:
+        return spec
+    from dtccl.world.user_world import active_world
+
+    world = active_world()
+    if world is not None and name in world.networks:
+        # Absolute paths: ``sumo_game_dir() / source`` is then the world's file itself.
+        return NetworkSpec(
+            name,
+            f"imported from {world.networks[name].source}",
+            str(world.network_path(name)),
+            tuple(str(p) for p in world.stop_paths(name)),
+        )
+    names = [*NETWORKS, *(world.networks if world is not None else ())]
+    raise UnknownNetworkError(f"unknown network {name!r}; valid names: {', '.join(names)}")
 
 
 def sumo_game_dir() -> Path:
@@ -147,7 +158,8 @@ def load_network(name: str) -> RoadMap:
 
     Raises ``UnknownNetworkError`` (a ``ValueError``) naming the valid names.
     """
-    hit = _LOADED.get(name)
+    key = f"{name}:{network_spec(name).source}"  # a world's network of the same name differs
+    hit = _LOADED.get(key)
     if hit is not None:
         return hit
     base = load_base_network(name)
@@ -159,7 +171,7 @@ def load_network(name: str) -> RoadMap:
         road_map = replace(
             base, road_edges=(*base.road_edges, *edges), bus_stops=(*base.bus_stops, *stops)
         )
-    _LOADED[name] = road_map
+    _LOADED[key] = road_map
     return road_map
 
 

@@ -110,6 +110,22 @@ class _Catalogue:
     sha256: str
 
 
+def route_from_doc(doc: dict) -> BusRoute:
+    """A route from its JSON form (an entry of ``data/routes.json`` or of a user world)."""
+    places = tuple(
+        RoutePlace(p["kind"], p["name"], float(p["s"]), tuple(p.get("lane_ids", ())))
+        for p in doc.get("places", ())
+    )
+    return BusRoute(
+        name=doc["name"],
+        network=doc["network"],
+        lane_ids=tuple(doc["lane_ids"]),
+        stop_ids=tuple(doc.get("stop_ids", ())),
+        places=places,
+        description=doc.get("description", ""),
+    )
+
+
 @cache
 def _catalogue() -> _Catalogue:
     import hashlib
@@ -119,18 +135,7 @@ def _catalogue() -> _Catalogue:
     routes: dict[str, BusRoute] = {}
     guardrails: list[GuardrailOverlay] = []
     for r in data["routes"]:
-        places = tuple(
-            RoutePlace(p["kind"], p["name"], float(p["s"]), tuple(p.get("lane_ids", ())))
-            for p in r.get("places", ())
-        )
-        routes[r["name"]] = BusRoute(
-            name=r["name"],
-            network=r["network"],
-            lane_ids=tuple(r["lane_ids"]),
-            stop_ids=tuple(r.get("stop_ids", ())),
-            places=places,
-            description=r.get("description", ""),
-        )
+        routes[r["name"]] = route_from_doc(r)
         for g in r.get("guardrails", ()):
             guardrails.append(
                 GuardrailOverlay(
@@ -162,12 +167,15 @@ def list_routes() -> list[BusRoute]:
 def get_route(name: str) -> BusRoute:
     """The catalogue route ``name``; raises ``UnknownRouteError`` listing the valid names."""
     routes = _catalogue().routes
-    try:
+    if name in routes:
         return routes[name]
-    except KeyError:
-        raise UnknownRouteError(
-            f"unknown route {name!r}; valid names: {', '.join(routes)}"
-        ) from None
+    from dtccl.world.user_world import active_world
+
+    world = active_world()
+    if world is not None and name in world.routes:
+        return world.routes[name]
+    names = [*routes, *(world.routes if world is not None else ())]
+    raise UnknownRouteError(f"unknown route {name!r}; valid names: {', '.join(names)}")
 
 
 def guardrail_overlays(network: str) -> tuple[GuardrailOverlay, ...]:
@@ -455,7 +463,7 @@ def build_route_reference(
     )
 
 
-_REFERENCES: dict[tuple[str, float], RouteReference] = {}
+_REFERENCES: dict[tuple, RouteReference] = {}
 
 
 def route_reference(name: str, step: float = 0.5) -> RouteReference:
@@ -467,11 +475,16 @@ def route_reference(name: str, step: float = 0.5) -> RouteReference:
     from dtccl.world.map_cache import cache_key, cached
     from dtccl.world.networks import load_network, network_key
 
-    hit = _REFERENCES.get((name, step))
+    route = get_route(name)
+    memo = (name, step, route.network, route.lane_ids)  # a world's route of the same name
+    hit = _REFERENCES.get(memo)
     if hit is not None:
         return hit
-    route = get_route(name)
-    key = cache_key(REFERENCE_VERSION, network_key(route.network), _catalogue().sha256, step)
+    # A world's route is keyed by its lanes too (the catalogue's by the catalogue's digest).
+    extra = () if name in _catalogue().routes else (list(route.lane_ids),)
+    key = cache_key(
+        REFERENCE_VERSION, network_key(route.network), _catalogue().sha256, step, *extra
+    )
     ref = cached(
         "refs",
         f"{route.network}-{name}",
@@ -479,7 +492,7 @@ def route_reference(name: str, step: float = 0.5) -> RouteReference:
         lambda: build_route_reference(load_network(route.network), route, step),
         RouteReference,
     )
-    _REFERENCES[(name, step)] = ref
+    _REFERENCES[memo] = ref
     return ref
 
 

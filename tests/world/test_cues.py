@@ -71,9 +71,9 @@ def coarse_routes(coarse, monkeypatch):
         return coarse if name == COARSE else real(name)
 
     monkeypatch.setattr(generator, "route_world", world)
-    generator.skipped_places.cache_clear()
+    generator._skipped_places.cache_clear()
     yield coarse
-    generator.skipped_places.cache_clear()
+    generator._skipped_places.cache_clear()
 
 
 def _ctx(world, place: RoutePlace) -> SceneContext:
@@ -149,7 +149,7 @@ def coarse_scenes(coarse):
         return generate_scenarios(specs)
     finally:
         generator.route_world = saved
-        generator.skipped_places.cache_clear()
+        generator._skipped_places.cache_clear()
 
 
 def test_cut_in_and_overtaker_are_in_every_coarse_scene(coarse, coarse_scenes):
