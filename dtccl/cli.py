@@ -360,13 +360,38 @@ def _report_doc(report, args: argparse.Namespace, extra: dict | None = None) -> 
                 "route": sc.route,
                 "score": s.score,
                 "metrics": {name: r.value for name, r in s.results.items()},
+                "bus_rules": {n: r.value if r.valid else None for n, r in rules.items()},
             }
-            for sc, s in zip(report.scenarios, report.scores, strict=True)
+            for sc, s, rules in zip(report.scenarios, report.scores, _rules_of(report), strict=True)
         ],
+        # Beside nuPlan's composite, never in it (dtccl.metrics.bus_rules).
+        "bus_rules": report.rules_summary() if report.rules else None,
     }
     if extra:
         doc.update(extra)
     return doc
+
+
+def _rules_of(report) -> tuple:
+    return report.rules or tuple({} for _ in report.scenarios)
+
+
+def bus_rules_table_text(summary: dict | None) -> str:
+    """The bus rules (×100, over the runs each applies to; n = how many) per scenario kind."""
+    from dtccl.metrics.bus_rules import BUS_RULE_NAMES
+
+    if not summary:
+        return ""
+    groups = summary.get("groups", {})
+
+    def cell(table: dict, name: str) -> str:
+        v, n = table["mean"].get(name), table["count"].get(name, 0)
+        return "-" if v is None else f"{100 * v:.1f} ({n})"
+
+    rows = [["bus rule (n)", "all", *groups]]
+    for name in BUS_RULE_NAMES:
+        rows.append([name, cell(summary, name), *(cell(groups[g], name) for g in groups)])
+    return _fmt_table(rows)
 
 
 def metric_table_text(summary: dict) -> str:
@@ -383,6 +408,42 @@ def metric_table_text(summary: dict) -> str:
     counts += [str(groups[g]["num_scenarios"]) for g in groups]
     rows.append(counts)
     return _fmt_table(rows)
+
+
+def _render_violations(report, out_dir: Path) -> dict[str, str]:
+    """A picture of the first violation of each bus rule in ``report`` (at its frame where the
+    rule names one, else the run's last), ``{rule: png}``."""
+    from dtccl.evaluation import rollout_index
+    from dtccl.metrics.bus_rules import BUS_RULE_NAMES
+    from dtccl.render import render_scenario
+    from dtccl.world.networks import load_network
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written: dict[str, str] = {}
+    for name in BUS_RULE_NAMES:
+        for i, (sc, rules) in enumerate(zip(report.scenarios, _rules_of(report), strict=True)):
+            r = rules.get(name)
+            if r is None or not r.valid or r.value >= 1.0:
+                continue
+            result, b = rollout_index(report, i)
+            a = sc.agents.num_agents
+            agents = (result.agent_xy[b, :a], result.agent_yaw[b, :a], result.agent_valid[b, :a])
+            hits = r.details.get("violations") or [{}]
+            frame = sc.history_steps + int(hits[0].get("frame", sc.horizon_steps))
+            png = out_dir / f"{name}.png"
+            render_scenario(
+                load_network(sc.network),
+                sc,
+                png,
+                ego_states=result.ego[b],
+                agent_states=agents,
+                frame=min(frame, sc.num_frames - 1),
+                title=f"{name} violated: {sc.place or sc.kind} on {sc.route}",
+                metrics={n: x.value for n, x in rules.items() if x.valid},
+            )
+            written[name] = str(png)
+            break
+    return written
 
 
 def _render(report, out_dir: Path, gifs: int = 3) -> list[str]:
@@ -429,14 +490,16 @@ def cmd_sim(args: argparse.Namespace) -> int:
         planner,
         scenarios,
         reactive=args.reactive,
-        keep_rollouts=bool(args.render),
+        keep_rollouts=bool(args.render or args.render_violations),
         progress=True,
     )
     extra: dict[str, Any] = {"seconds": round(time.perf_counter() - t0, 2)}
     if args.render:
         extra["renders"] = _render(report, Path(args.render))
+    if args.render_violations:
+        extra["violation_renders"] = _render_violations(report, Path(args.render_violations))
     doc = _report_doc(report, args, extra)
-    _emit(args, doc, metric_table_text(doc))
+    _emit(args, doc, metric_table_text(doc) + "\n\n" + bus_rules_table_text(doc["bus_rules"]))
     return 0
 
 
@@ -456,7 +519,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     scenarios = _scenarios(args)
     t0 = time.perf_counter()
     report = evaluate_planner(
-        planner, scenarios, reactive=args.reactive, keep_rollouts=bool(args.render), progress=True
+        planner,
+        scenarios,
+        reactive=args.reactive,
+        keep_rollouts=bool(args.render or args.render_violations),
+        progress=True,
     )
     extra: dict[str, Any] = {"seconds": round(time.perf_counter() - t0, 2)}
     extra.update(_policy_info(args.policy))
@@ -466,9 +533,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             _make_planner("expert"), scenarios, reactive=args.reactive, progress=True
         )
         extra["expert"] = expert.summary()
-        text_parts.append("expert on the same scenarios:\n" + metric_table_text(extra["expert"]))
+        extra["expert_bus_rules"] = expert.rules_summary()
+        text_parts.append(
+            "expert on the same scenarios:\n"
+            + metric_table_text(extra["expert"])
+            + "\n\n"
+            + bus_rules_table_text(extra["expert_bus_rules"])
+        )
     if args.render:
         extra["renders"] = _render(report, Path(args.render))
+    if args.render_violations:
+        extra["violation_renders"] = _render_violations(report, Path(args.render_violations))
     if args.plot:
         from dtccl.planners.learned.plots import plot_score_by_kind
 
@@ -479,7 +554,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         extra["plot"] = str(plot_score_by_kind(tables, Path(args.plot), title))
     doc = _report_doc(report, args, extra)
     text = "\n\n".join(
-        [f"learned policy {extra['policy']}:\n" + metric_table_text(doc)] + text_parts
+        [
+            f"learned policy {extra['policy']}:\n"
+            + metric_table_text(doc)
+            + "\n\n"
+            + bus_rules_table_text(doc["bus_rules"])
+        ]
+        + text_parts
     )
     _emit(args, doc, text)
     return 0
@@ -655,8 +736,16 @@ def cmd_metrics(args: argparse.Namespace) -> int:
     inp = MetricInput.from_scenario(scenario, load_network(scenario.network), states)
     score = evaluate_run(inp)
     doc = {"scenario_id": scenario.id, **score.as_dict()}
+    from dtccl.metrics.bus_rules import scenario_bus_rules
+
+    # Beside nuPlan's composite, never in it.
+    rules = scenario_bus_rules(scenario, inp)
+    doc["bus_rules"] = {
+        n: {"value": r.value, "valid": r.valid, "details": r.details} for n, r in rules.items()
+    }
     rows = [["metric", "value"]] + [[n, f"{r.value:.4f}"] for n, r in score.results.items()]
     rows.append(["score", f"{score.score:.4f}"])
+    rows += [[f"{n} (bus rule)", f"{r.value:.4f}" if r.valid else "n/a"] for n, r in rules.items()]
     _emit(args, doc, _fmt_table(rows))
     return 0
 
@@ -1095,6 +1184,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_args(p)
     p.add_argument("--reactive", action="store_true", help="IDM agents instead of log replay")
     p.add_argument("--render", default=None, metavar="DIR", help="PNG per scenario + GIFs")
+    p.add_argument(
+        "--render-violations", default=None, metavar="DIR", help="a PNG per bus rule violated"
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_sim)
 
@@ -1105,6 +1197,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compare-expert", action="store_true", help="also run the expert")
     p.add_argument("--plot", default=None, metavar="PNG", help="score per kind as bars")
     p.add_argument("--render", default=None, metavar="DIR", help="PNG per scenario + GIFs")
+    p.add_argument(
+        "--render-violations", default=None, metavar="DIR", help="a PNG per bus rule violated"
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 

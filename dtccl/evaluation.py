@@ -8,7 +8,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from dtccl.metrics.inputs import MetricInput
+from dtccl.metrics.inputs import MetricInput, MetricResult
 from dtccl.metrics.score import ScenarioScore, aggregate, evaluate_run
 from dtccl.planners.interface import Planner
 from dtccl.sim.simulator import RolloutResult, Simulator
@@ -25,10 +25,18 @@ class EvaluationReport:
     scenarios: tuple[Scenario, ...]
     reactive: bool
     rollouts: tuple[RolloutResult, ...] = ()
+    # The bus rules of each run (``dtccl.metrics.bus_rules``), beside the nuPlan score.
+    rules: tuple[dict[str, MetricResult], ...] = ()
 
     def summary(self) -> dict:
         groups = [s.kind for s in self.scenarios]
         return aggregate(list(self.scores), groups=groups)
+
+    def rules_summary(self) -> dict:
+        """``aggregate_rules`` of the bus rules, overall and per scenario kind."""
+        from dtccl.metrics.bus_rules import aggregate_rules
+
+        return aggregate_rules(list(self.rules), groups=[s.kind for s in self.scenarios])
 
 
 def metric_inputs(result: RolloutResult, road_maps: dict[str, RoadMap]) -> list[MetricInput]:
@@ -61,11 +69,13 @@ def evaluate_planner(
     progress: bool = False,
 ) -> EvaluationReport:
     """Closed-loop runs of ``planner`` on ``scenarios`` from "now" to the end, scored."""
+    from dtccl.metrics.bus_rules import scenario_bus_rules
     from dtccl.world.networks import load_network
 
     sim = simulator or Simulator()
     maps = {name: load_network(name) for name in sorted({s.network for s in scenarios})}
     scores: list[ScenarioScore] = []
+    rules: list[dict[str, MetricResult]] = []
     rollouts: list[RolloutResult] = []
     bar = None
     if progress:
@@ -75,14 +85,18 @@ def evaluate_planner(
     for i in range(0, len(scenarios), batch_size):
         chunk = list(scenarios[i : i + batch_size])
         result = sim.rollout(planner, chunk, reactive=reactive)
-        scores.extend(evaluate_run(inp) for inp in metric_inputs(result, maps))
+        inputs = metric_inputs(result, maps)
+        scores.extend(evaluate_run(inp) for inp in inputs)
+        rules.extend(scenario_bus_rules(sc, inp) for sc, inp in zip(chunk, inputs, strict=True))
         if keep_rollouts:
             rollouts.append(result)
         if bar is not None:
             bar.update(len(chunk))
     if bar is not None:
         bar.close()
-    return EvaluationReport(tuple(scores), tuple(scenarios), reactive, tuple(rollouts))
+    return EvaluationReport(
+        tuple(scores), tuple(scenarios), reactive, tuple(rollouts), tuple(rules)
+    )
 
 
 def rollout_index(report: EvaluationReport, i: int) -> tuple[RolloutResult, int]:

@@ -32,3 +32,27 @@ def test_scenarios_check_counts_the_cues_of_saved_scenes(tmp_path, capsys):
     assert doc["kinds"]["cut_in"]["without"] == [
         {"scenario_id": sc.id, "reason": "no cut_in agent"}
     ]
+
+
+def test_metrics_reports_the_bus_rules_beside_the_score(tmp_path, capsys):
+    out = tmp_path / "scen"
+    assert main(["scenarios", "generate", "--split", "red_light", "--scenarios", "1",
+                 "--route", "corridor-main", "--out", str(out), "--with-expert"]) == 0  # fmt: skip
+    capsys.readouterr()
+    scenario = next(out.glob("*.scenario.json"))
+    trajectory = next(out.glob("*.expert.trajectory.json"))
+    assert main(["metrics", str(scenario), str(trajectory), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    rules = doc["bus_rules"]
+    assert set(rules) == {
+        "red_light_compliance",
+        "crosswalk_yielding",
+        "bus_stop_service",
+        "passenger_comfort",
+    }
+    assert rules["red_light_compliance"] == {
+        "value": 1.0,
+        "valid": True,
+        "details": {"signals": 1, "violations": []},
+    }
+    assert "red_light_compliance" not in doc["metrics"]  # not part of nuPlan's composite

@@ -1,0 +1,188 @@
+"""The rules a bus must keep, scored beside nuPlan's composite (never inside it).
+
+nuPlan's score has no traffic-light term: a bus that runs a red light scores 100 where it
+hits nothing (shared/ANCHORS.md §6: the CARLA leaderboard penalises red lights and stop
+signs; nuPlan does not). These metrics are reported as their own columns:
+
+- ``red_light_compliance`` (``red_light_compliance.py``): no crossing of a signalled stop
+  line on red, nor on a yellow the bus could have stopped for (the dilemma-zone rule);
+- ``crosswalk_yielding`` (``crosswalk_yielding.py``): never on a crosswalk while a
+  pedestrian is on it in the bus's way;
+- ``bus_stop_service`` (``bus_stop_service.py``): the bus stands at each stop the trip
+  serves, within a set distance of the platform;
+- ``passenger_comfort`` (``passenger_comfort.py``): longitudinal acceleration and jerk
+  within the bounds for standing passengers (tighter than nuPlan's, each with its source).
+
+``bus_rules(inp, rules)`` is the one pure function: ``MetricInput`` (the run) and a
+``RuleInput`` (what the scenario says of signals, crosswalks and stops along the route, from
+"now" on; ``RuleInput.from_scenario``) -> ``{name: MetricResult}``. A rule that does not
+apply to the run (no signal on the way, no stop served) is invalid and left out of means.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Hashable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from dtccl.geometry import FloatArray, project_to_polyline
+from dtccl.metrics.inputs import MetricInput, MetricResult
+from dtccl.world.scenario import EGO_V, Scenario
+
+RED_LIGHT_COMPLIANCE = "red_light_compliance"
+CROSSWALK_YIELDING = "crosswalk_yielding"
+BUS_STOP_SERVICE = "bus_stop_service"
+PASSENGER_COMFORT = "passenger_comfort"
+BUS_RULE_NAMES = (RED_LIGHT_COMPLIANCE, CROSSWALK_YIELDING, BUS_STOP_SERVICE, PASSENGER_COMFORT)
+
+
+@dataclass(frozen=True)
+class BusRuleThresholds:
+    """Every bound of the bus rules, with where it comes from."""
+
+    # Red light: crossing on yellow is allowed when, at the yellow's onset, stopping before the
+    # line took more than this (m/s^2): the dilemma zone. 3.0 is the expert's own limit for
+    # stopping on yellow (ExpertConfig) and the red_light template's upper stopping decel.
+    dilemma_decel: float = 3.0
+    approach_margin: float = 30.0  # m: a signal counts if the bus's front gets this close
+    line_tolerance: float = 1.5  # m past the line the front may stand without having crossed
+    # Crosswalk: a pedestrian within this lateral distance (m) of the route's centre line is
+    # in the bus's way (half the bus, 1.275 m, plus a lane's margin and a step).
+    crosswalk_lateral: float = 3.0
+    crosswalk_margin: float = 1.0  # m added to the crosswalk's extent along the route
+    # Bus stop: "stands" below this speed (m/s), its front within this distance (m) of the
+    # platform's extent along the route.
+    stop_speed: float = 0.2
+    platform_distance: float = 3.0
+    # Standing passengers, longitudinal only (the two bounds with a cited source):
+    # 0.15 g = 1.47 m/s^2, the upper end of the 0.11-0.15 g normal acceleration / braking
+    # range in Hoberock (1977), "A survey of longitudinal acceleration comfort studies in
+    # ground transportation vehicles", J. Dyn. Sys. Meas. Control 99(2):76-84, also the
+    # order Powell & Palacin (2015), Urban Rail Transit 1(2):95-103, review for standing
+    # passengers; jerk 0.30 g/s = 2.94 m/s^3, Hoberock (1977)'s normal jerk bound.
+    # (nuPlan's car bounds: -4.05 / +2.40 m/s^2 and 4.13 m/s^3 longitudinal jerk.)
+    max_abs_lon_accel: float = 1.47
+    max_abs_lon_jerk: float = 2.94
+
+
+DEFAULT_RULES = BusRuleThresholds()
+
+
+@dataclass(frozen=True)
+class RuleInput:
+    """What a scenario says of the route around one run, frames from "now" (like
+    ``MetricInput``): arc lengths are the route's (``route_s``).
+
+    - ``route_xy (N, 2)``, ``route_s (N,)``: the route's reference line
+    - ``stop_s (K,)``: stop lines; ``stop_light_row (K,)``: row of ``light_states`` that
+      governs each (-1: unsignalled); ``light_states (L, T)``: ``LIGHT_*`` per frame
+    - ``crosswalk_s (C, 2)``, ``bus_stop_s (S, 2)``: extents along the route
+    """
+
+    route_xy: FloatArray
+    route_s: FloatArray
+    stop_s: FloatArray
+    stop_light_row: np.ndarray
+    light_states: np.ndarray
+    crosswalk_s: FloatArray
+    bus_stop_s: FloatArray
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, num_frames: int) -> RuleInput:
+        """The rules' view of ``scenario`` over the ``num_frames`` frames from "now"."""
+        ref = scenario.reference
+        t0 = scenario.history_steps
+        rows = [
+            scenario.light_lane_ids.index(lane) if lane in scenario.light_lane_ids else -1
+            for lane in ref.stop_light_lane
+        ]
+        return cls(
+            route_xy=ref.xy,
+            route_s=ref.s,
+            stop_s=np.asarray(ref.stop_s, dtype=np.float64),
+            stop_light_row=np.asarray(rows, dtype=np.int64).reshape(-1),
+            light_states=scenario.light_states[:, t0 : t0 + num_frames],
+            crosswalk_s=np.asarray(ref.crosswalk_s, dtype=np.float64).reshape(-1, 2),
+            bus_stop_s=np.asarray(ref.bus_stop_s, dtype=np.float64).reshape(-1, 2),
+        )
+
+    def along(self, xy: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Route arc length and signed lateral offset of points ``(M, 2)``."""
+        s, d = project_to_polyline(xy, self.route_xy)
+        return s + self.route_s[0], d
+
+
+def front_s(inp: MetricInput, rules: RuleInput, states: FloatArray | None = None) -> FloatArray:
+    """Route arc length of the bus's front bumper per frame ``(T,)``."""
+    states = inp.ego_states if states is None else states
+    s, _ = rules.along(states[:, :2])
+    return s + inp.vehicle.front_offset
+
+
+def bus_rules(
+    inp: MetricInput, rules: RuleInput, th: BusRuleThresholds = DEFAULT_RULES
+) -> dict[str, MetricResult]:
+    """Every bus rule of run ``inp`` (see the module docstring)."""
+    from dtccl.metrics.bus_stop_service import bus_stop_service
+    from dtccl.metrics.crosswalk_yielding import crosswalk_yielding
+    from dtccl.metrics.passenger_comfort import passenger_comfort
+    from dtccl.metrics.red_light_compliance import red_light_compliance
+
+    return {
+        RED_LIGHT_COMPLIANCE: red_light_compliance(inp, rules, th),
+        CROSSWALK_YIELDING: crosswalk_yielding(inp, rules, th),
+        BUS_STOP_SERVICE: bus_stop_service(inp, rules, th),
+        PASSENGER_COMFORT: passenger_comfort(inp, rules, th),
+    }
+
+
+def bus_rule_values(results: Mapping[str, MetricResult]) -> dict[str, float]:
+    """``{rule: value}`` of the valid results."""
+    return {n: r.value for n, r in results.items() if r.valid}
+
+
+def scenario_bus_rules(
+    scenario: Scenario, inp: MetricInput, th: BusRuleThresholds = DEFAULT_RULES
+) -> dict[str, MetricResult]:
+    """``bus_rules`` of a run of ``scenario`` (the ``RuleInput`` built from it)."""
+    return bus_rules(inp, RuleInput.from_scenario(scenario, inp.num_frames), th)
+
+
+def aggregate_rules(
+    results: Sequence[Mapping[str, MetricResult]], groups: Sequence[Hashable] | None = None
+) -> dict[str, object]:
+    """Means of each rule over the runs where it applies, overall and per group: the shape of
+    ``score.aggregate`` (``num_scenarios``, ``mean``, ``count``, ``groups``), without a score."""
+    from dtccl.metrics.score import ScenarioScore, aggregate
+
+    out = aggregate([ScenarioScore(dict(r), 0.0, False) for r in results], groups)
+
+    def strip(table: dict[str, Any]) -> dict[str, Any]:
+        return {
+            **table,
+            "mean": {k: v for k, v in table["mean"].items() if k in BUS_RULE_NAMES},
+            "count": {k: v for k, v in table["count"].items() if k in BUS_RULE_NAMES},
+        }
+
+    raw_groups: dict = out.pop("groups")  # type: ignore[assignment]
+    groups_out = {g: strip(t) for g, t in raw_groups.items()}
+    return {**strip(out), "groups": groups_out}
+
+
+def speed(inp: MetricInput) -> FloatArray:
+    return inp.ego_states[:, EGO_V]
+
+
+__all__ = [
+    "BUS_RULE_NAMES",
+    "DEFAULT_RULES",
+    "BusRuleThresholds",
+    "RuleInput",
+    "aggregate_rules",
+    "bus_rule_values",
+    "bus_rules",
+    "front_s",
+    "scenario_bus_rules",
+]
