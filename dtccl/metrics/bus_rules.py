@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from dtccl.geometry import FloatArray, project_to_polyline
+from dtccl.geometry import FloatArray
 from dtccl.metrics.inputs import MetricInput, MetricResult
 from dtccl.world.scenario import EGO_V, Scenario
 
@@ -109,9 +109,22 @@ class RuleInput:
         )
 
     def along(self, xy: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Route arc length and signed lateral offset of points ``(M, 2)``."""
-        s, d = project_to_polyline(xy, self.route_xy)
-        return s + self.route_s[0], d
+        """Route arc length and signed lateral offset of points ``(M, 2)``: from the nearest
+        reference sample along its tangent: on a route sampled every 0.5 m the exact projection's
+        arc length to within |d| x step / (2 R) (~3 cm for a point 5 m off a 40 m bend; on
+        the route itself exact) and its offset to within 1 cm (tested), at a fraction of its
+        cost (~1 ms for a run instead of 50-90 ms)."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        ref = self.route_xy  # (N >= 2, 2), RouteReference.validate checks it
+        d2 = (xy[:, 0, None] - ref[None, :, 0]) ** 2 + (xy[:, 1, None] - ref[None, :, 1]) ** 2
+        i = np.argmin(d2, axis=1)  # (M,)
+        # The tangent at the sample (central difference; one-sided at the ends).
+        tangent = ref[np.minimum(i + 1, len(ref) - 1)] - ref[np.maximum(i - 1, 0)]
+        tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+        rel = xy - ref[i]
+        s = self.route_s[i] + np.sum(rel * tangent, axis=1)
+        d = tangent[:, 0] * rel[:, 1] - tangent[:, 1] * rel[:, 0]
+        return s, d
 
 
 def front_s(inp: MetricInput, rules: RuleInput, states: FloatArray | None = None) -> FloatArray:

@@ -211,3 +211,20 @@ def test_a_generated_red_light_scene_the_expert_keeps_and_a_runner_breaks(corrid
     assert r.valid and r.value == 0.0
     (hit,) = r.details["violations"]
     assert hit["state"] == "red" or hit["stop_decel"] <= 3.0
+
+
+def test_along_matches_the_exact_projection_on_a_curved_route():
+    from dtccl.geometry import polyline_lengths, project_to_polyline
+
+    a = np.arange(0.0, np.pi, 0.5 / 40.0)  # a 40 m radius arc sampled every 0.5 m
+    xy = np.stack([40.0 * np.cos(a), 40.0 * np.sin(a)], 1)
+    s = polyline_lengths(xy) + 7.0
+    ri = RuleInput(xy, s, np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 2)),
+                   np.zeros((0, 2)))  # fmt: skip
+    rng = np.random.default_rng(1)
+    pts = xy[rng.integers(5, len(xy) - 5, 100)] + rng.normal(0.0, 2.0, (100, 2))
+    got_s, got_d = ri.along(pts)
+    want_s, want_d = project_to_polyline(pts, xy)
+    # Along the route within |d| x step / (2 R): ~3 cm for a point 5 m off a 40 m bend.
+    np.testing.assert_allclose(got_s, want_s + 7.0, atol=0.05)
+    np.testing.assert_allclose(got_d, want_d, atol=0.01)
