@@ -8,10 +8,11 @@ names) print one line ``error: ...`` on stderr and exit with status 2, without a
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -59,13 +60,17 @@ def _fmt_table(rows: list[list[str]]) -> str:
 def cmd_routes(args: argparse.Namespace) -> int:
     from dtccl.world.networks import load_network
     from dtccl.world.routes import list_routes, route_length
+    from dtccl.world.user_world import active_world
 
+    world = active_world()
+    mine = list(world.routes.values()) if world is not None else []
     docs: list[dict[str, Any]] = []
-    for route in list_routes():
+    for route in [*list_routes(), *mine]:
         road_map = load_network(route.network)
         docs.append(
             {
                 "name": route.name,
+                "world": str(world.root) if route in mine and world is not None else None,
                 "network": route.network,
                 "length_m": round(route_length(road_map, route), 1),
                 "lanes": len(route.lane_ids),
@@ -96,6 +101,196 @@ def cmd_render_route(args: argparse.Namespace) -> int:
     render_route(load_network(route.network), route, out)
     print(f"wrote {out}", file=sys.stderr)
     return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# a user's world: networks and routes added by command (dtccl.world.user_world, docs/WORLD.md)
+
+
+def _world_dir(args: argparse.Namespace):
+    from dtccl.world.user_world import WORLD_ENV, world_root
+
+    root = world_root(getattr(args, "world", None))
+    if root is None:
+        raise UserError(f"no world directory: pass --world DIR or set {WORLD_ENV}")
+    if root.exists() and not root.is_dir():
+        raise UserError(f"{root}: the world directory is not a directory")
+    return root
+
+
+def cmd_world_import(args: argparse.Namespace) -> int:
+    """Import a SUMO network (or an OSM extract, converted by the eclipse-sumo wheel's
+    netconvert) into the world directory; nothing is written unless it imports."""
+    import tempfile
+    from pathlib import Path
+
+    from dtccl.world.user_world import add_network
+
+    root = _world_dir(args)
+    src = Path(args.file)
+    if not src.is_file():
+        raise UserError(f"{src}: no such file")
+    name = args.name or src.name.split(".")[0].lower()
+    stops = tuple(Path(f) for f in args.stops or ())
+    for f in stops:
+        if not f.is_file():
+            raise UserError(f"{f}: no such file")
+    lines = None
+    with tempfile.TemporaryDirectory() as tmp:
+        if src.name.endswith((".osm", ".osm.xml", ".osm.gz", ".osm.xml.gz")):
+            from dtccl.world.osm_convert import convert_osm
+
+            converted = convert_osm(src, Path(tmp), name)
+            net, stops, lines = converted.net, (*stops, converted.stops), converted.lines
+        else:
+            net = src
+        entry = add_network(root, name, net, stops, lines=lines)
+    doc = {"world": str(root), "network": entry.name, "file": entry.file, "sha256": entry.sha256}
+    doc["lines_file"] = entry.lines_file
+    _emit(args, doc, f"network {entry.name!r} in {root} ({entry.file})")
+    return 0
+
+
+def _line_lanes(args: argparse.Namespace, road_map) -> tuple[list[str], str]:
+    """The lanes of the route the options describe (--line / --edges / --stops), and how."""
+    from dtccl.world.line_import import lanes_for_edges, lanes_for_stops, read_line
+    from dtccl.world.user_world import active_world
+
+    given = [x for x in ("line", "edges", "stops") if getattr(args, x)]
+    if len(given) != 1:
+        raise UserError("give exactly one of --line ID, --edges E1 E2 ..., --stops S1 S2 ...")
+    if args.edges:
+        return lanes_for_edges(road_map, args.edges), f"edges {' '.join(args.edges)}"
+    if args.stops:
+        return lanes_for_stops(road_map, args.stops), f"stops {' '.join(args.stops)}"
+    source = args.source
+    if source is None:
+        world = active_world()
+        net = world.networks.get(args.network) if world is not None else None
+        if net is None or not net.lines_file:
+            raise UserError(f"--line needs --from FILE (.rou.xml or ptlines) for {args.network!r}")
+        source = str(world.root / net.lines_file) if world is not None else None
+    spec = read_line(source, args.line)
+    if spec.edges:
+        return lanes_for_edges(road_map, spec.edges), f"line {args.line} of {source}"
+    return lanes_for_stops(road_map, spec.stops), f"line {args.line} of {source} (stops)"
+
+
+def _segments_doc(segments) -> list[dict]:
+    return [
+        {
+            "lane": g.lane_id,
+            "connector": g.is_connector,
+            "s0": round(g.s0, 1),
+            "s1": round(g.s1, 1),
+            "ok": g.ok,
+            "reasons": list(g.reasons),
+        }
+        for g in segments
+    ]
+
+
+def cmd_routes_add(args: argparse.Namespace) -> int:
+    """Add a bus route to the world: from a line, edges or stops; refused (nothing written)
+    unless the 12 m bus can drive every segment."""
+    from dtccl.world.line_import import make_route, route_segments
+    from dtccl.world.networks import load_network
+    from dtccl.world.user_world import add_route, check_name
+
+    root = _world_dir(args)
+    check_name("route", args.name)
+    road_map = load_network(args.network)
+    lanes, how = _line_lanes(args, road_map)
+    bad = [g for g in route_segments(road_map, lanes) if not g.ok]
+    if bad:
+        g = bad[0]
+        more = (
+            f" (and {len(bad) - 1} more segments; see `dtccl routes check`)" if len(bad) > 1 else ""
+        )
+        raise UserError(f"route {args.name!r}: lane {g.lane_id!r}: {'; '.join(g.reasons)}{more}")
+    route = make_route(road_map, args.name, args.network, lanes, description=how)
+    add_route(root, route)
+    doc = {
+        "world": str(root),
+        "route": route.name,
+        "network": route.network,
+        "lanes": len(route.lane_ids),
+        "stops": list(route.stop_ids),
+        "places": [{"kind": p.kind, "name": p.name, "s": round(p.s, 1)} for p in route.places],
+    }
+    _emit(args, doc, f"route {route.name!r}: {len(lanes)} lanes, {len(route.places)} places")
+    return 0
+
+
+def cmd_routes_check(args: argparse.Namespace) -> int:
+    """Per segment of a route (a stored one by name, or the one the options describe):
+    can the 12 m bus drive it, and if not, why and where. Exit 1 if one cannot."""
+    from dtccl.world.line_import import route_segments
+    from dtccl.world.networks import load_network
+    from dtccl.world.routes import get_route
+
+    if args.name:
+        route = get_route(args.name)
+        road_map = load_network(route.network)
+        lanes, how = list(route.lane_ids), f"route {route.name}"
+    else:
+        if not args.network:
+            raise UserError("give a route NAME, or --network NET with --line / --edges / --stops")
+        road_map = load_network(args.network)
+        lanes, how = _line_lanes(args, road_map)
+    segments = route_segments(road_map, lanes)
+    bad = [g for g in segments if not g.ok]
+    doc = {"route": how, "segments": _segments_doc(segments), "feasible": not bad}
+    lines = [f"{how}: {len(segments)} segments, {len(bad)} the bus cannot drive"]
+    lines += [f"  {g.lane_id} (s={g.s0:.0f}-{g.s1:.0f} m): {'; '.join(g.reasons)}" for g in bad]
+    _emit(args, doc, "\n".join(lines))
+    return 1 if bad else 0
+
+
+def _add_world_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--world",
+        default=None,
+        metavar="DIR",
+        help="a user world directory (networks and routes added by command; or $DTCCL_WORLD)",
+    )
+
+
+def _add_line_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--network", default=None, help="the network the route runs on")
+    p.add_argument("--line", default=None, help="a bus line id of --from (or the imported lines)")
+    p.add_argument("--from", dest="source", default=None, help=".rou.xml or ptlines file")
+    p.add_argument("--edges", nargs="+", default=None, help="SUMO edge ids, in driving order")
+    p.add_argument("--stops", nargs="+", default=None, help="bus stop ids, in driving order")
+
+
+def _add_world_parsers(sub) -> None:
+    p = sub.add_parser("world", help="a user world: import networks (docs/WORLD.md)")
+    wsub = p.add_subparsers(dest="world_command", required=True)
+    w = wsub.add_parser("import", help="import a SUMO .net.xml[.gz] or an OSM extract (.osm)")
+    w.add_argument("file")
+    w.add_argument("--name", default=None, help="network name (default: from the file name)")
+    w.add_argument("--stops", nargs="+", default=None, help="SUMO files with <busStop>s")
+    _add_world_arg(w)
+    w.add_argument("--json", action="store_true")
+    w.set_defaults(func=cmd_world_import)
+
+
+def _add_routes_parsers(p: argparse.ArgumentParser) -> None:
+    """``dtccl routes`` lists; ``routes add`` / ``routes check`` work on a user's world."""
+    rsub = p.add_subparsers(dest="routes_command", required=False)
+    a = rsub.add_parser("add", help="add a bus route to the world (line, edges or stops)")
+    a.add_argument("name")
+    _add_line_args(a)
+    _add_world_arg(a)
+    a.add_argument("--json", action="store_true")
+    a.set_defaults(func=cmd_routes_add)
+    c = rsub.add_parser("check", help="can the 12 m bus drive each segment? (exit 1 if not)")
+    c.add_argument("name", nargs="?", default=None, help="a route (or describe one below)")
+    _add_line_args(c)
+    _add_world_arg(c)
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_routes_check)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -165,13 +360,38 @@ def _report_doc(report, args: argparse.Namespace, extra: dict | None = None) -> 
                 "route": sc.route,
                 "score": s.score,
                 "metrics": {name: r.value for name, r in s.results.items()},
+                "bus_rules": {n: r.value if r.valid else None for n, r in rules.items()},
             }
-            for sc, s in zip(report.scenarios, report.scores, strict=True)
+            for sc, s, rules in zip(report.scenarios, report.scores, _rules_of(report), strict=True)
         ],
+        # Beside nuPlan's composite, never in it (dtccl.metrics.bus_rules).
+        "bus_rules": report.rules_summary() if report.rules else None,
     }
     if extra:
         doc.update(extra)
     return doc
+
+
+def _rules_of(report) -> tuple:
+    return report.rules or tuple({} for _ in report.scenarios)
+
+
+def bus_rules_table_text(summary: dict | None) -> str:
+    """The bus rules (×100, over the runs each applies to; n = how many) per scenario kind."""
+    from dtccl.metrics.bus_rules import BUS_RULE_NAMES
+
+    if not summary:
+        return ""
+    groups = summary.get("groups", {})
+
+    def cell(table: dict, name: str) -> str:
+        v, n = table["mean"].get(name), table["count"].get(name, 0)
+        return "-" if v is None else f"{100 * v:.1f} ({n})"
+
+    rows = [["bus rule (n)", "all", *groups]]
+    for name in BUS_RULE_NAMES:
+        rows.append([name, cell(summary, name), *(cell(groups[g], name) for g in groups)])
+    return _fmt_table(rows)
 
 
 def metric_table_text(summary: dict) -> str:
@@ -188,6 +408,42 @@ def metric_table_text(summary: dict) -> str:
     counts += [str(groups[g]["num_scenarios"]) for g in groups]
     rows.append(counts)
     return _fmt_table(rows)
+
+
+def _render_violations(report, out_dir: Path) -> dict[str, str]:
+    """A picture of the first violation of each bus rule in ``report`` (at its frame where the
+    rule names one, else the run's last), ``{rule: png}``."""
+    from dtccl.evaluation import rollout_index
+    from dtccl.metrics.bus_rules import BUS_RULE_NAMES
+    from dtccl.render import render_scenario
+    from dtccl.world.networks import load_network
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written: dict[str, str] = {}
+    for name in BUS_RULE_NAMES:
+        for i, (sc, rules) in enumerate(zip(report.scenarios, _rules_of(report), strict=True)):
+            r = rules.get(name)
+            if r is None or not r.valid or r.value >= 1.0:
+                continue
+            result, b = rollout_index(report, i)
+            a = sc.agents.num_agents
+            agents = (result.agent_xy[b, :a], result.agent_yaw[b, :a], result.agent_valid[b, :a])
+            hits = r.details.get("violations") or [{}]
+            frame = sc.history_steps + int(hits[0].get("frame", sc.horizon_steps))
+            png = out_dir / f"{name}.png"
+            render_scenario(
+                load_network(sc.network),
+                sc,
+                png,
+                ego_states=result.ego[b],
+                agent_states=agents,
+                frame=min(frame, sc.num_frames - 1),
+                title=f"{name} violated: {sc.place or sc.kind} on {sc.route}",
+                metrics={n: x.value for n, x in rules.items() if x.valid},
+            )
+            written[name] = str(png)
+            break
+    return written
 
 
 def _render(report, out_dir: Path, gifs: int = 3) -> list[str]:
@@ -234,14 +490,16 @@ def cmd_sim(args: argparse.Namespace) -> int:
         planner,
         scenarios,
         reactive=args.reactive,
-        keep_rollouts=bool(args.render),
+        keep_rollouts=bool(args.render or args.render_violations),
         progress=True,
     )
     extra: dict[str, Any] = {"seconds": round(time.perf_counter() - t0, 2)}
     if args.render:
         extra["renders"] = _render(report, Path(args.render))
+    if args.render_violations:
+        extra["violation_renders"] = _render_violations(report, Path(args.render_violations))
     doc = _report_doc(report, args, extra)
-    _emit(args, doc, metric_table_text(doc))
+    _emit(args, doc, metric_table_text(doc) + "\n\n" + bus_rules_table_text(doc["bus_rules"]))
     return 0
 
 
@@ -261,7 +519,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     scenarios = _scenarios(args)
     t0 = time.perf_counter()
     report = evaluate_planner(
-        planner, scenarios, reactive=args.reactive, keep_rollouts=bool(args.render), progress=True
+        planner,
+        scenarios,
+        reactive=args.reactive,
+        keep_rollouts=bool(args.render or args.render_violations),
+        progress=True,
     )
     extra: dict[str, Any] = {"seconds": round(time.perf_counter() - t0, 2)}
     extra.update(_policy_info(args.policy))
@@ -271,9 +533,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             _make_planner("expert"), scenarios, reactive=args.reactive, progress=True
         )
         extra["expert"] = expert.summary()
-        text_parts.append("expert on the same scenarios:\n" + metric_table_text(extra["expert"]))
+        extra["expert_bus_rules"] = expert.rules_summary()
+        text_parts.append(
+            "expert on the same scenarios:\n"
+            + metric_table_text(extra["expert"])
+            + "\n\n"
+            + bus_rules_table_text(extra["expert_bus_rules"])
+        )
     if args.render:
         extra["renders"] = _render(report, Path(args.render))
+    if args.render_violations:
+        extra["violation_renders"] = _render_violations(report, Path(args.render_violations))
     if args.plot:
         from dtccl.planners.learned.plots import plot_score_by_kind
 
@@ -284,7 +554,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         extra["plot"] = str(plot_score_by_kind(tables, Path(args.plot), title))
     doc = _report_doc(report, args, extra)
     text = "\n\n".join(
-        [f"learned policy {extra['policy']}:\n" + metric_table_text(doc)] + text_parts
+        [
+            f"learned policy {extra['policy']}:\n"
+            + metric_table_text(doc)
+            + "\n\n"
+            + bus_rules_table_text(doc["bus_rules"])
+        ]
+        + text_parts
     )
     _emit(args, doc, text)
     return 0
@@ -460,8 +736,16 @@ def cmd_metrics(args: argparse.Namespace) -> int:
     inp = MetricInput.from_scenario(scenario, load_network(scenario.network), states)
     score = evaluate_run(inp)
     doc = {"scenario_id": scenario.id, **score.as_dict()}
+    from dtccl.metrics.bus_rules import scenario_bus_rules
+
+    # Beside nuPlan's composite, never in it.
+    rules = scenario_bus_rules(scenario, inp)
+    doc["bus_rules"] = {
+        n: {"value": r.value, "valid": r.valid, "details": r.details} for n, r in rules.items()
+    }
     rows = [["metric", "value"]] + [[n, f"{r.value:.4f}"] for n, r in score.results.items()]
     rows.append(["score", f"{score.score:.4f}"])
+    rows += [[f"{n} (bus rule)", f"{r.value:.4f}" if r.valid else "n/a"] for n, r in rules.items()]
     _emit(args, doc, _fmt_table(rows))
     return 0
 
@@ -771,6 +1055,7 @@ def _add_fleet_parser(sub) -> None:
         "--scene-workers", type=int, default=0, help="processes building scenes ahead (0: here)"
     )
     d.add_argument("--json", action="store_true")
+    _add_world_arg(d)
     d.set_defaults(func=cmd_fleet_drive)
 
 
@@ -949,6 +1234,7 @@ def _add_scenario_args(p: argparse.ArgumentParser, default_n: int = 16) -> None:
     p.add_argument("--scenarios", type=int, default=default_n, help="how many scenarios")
     p.add_argument("--route", default=None, help="only this route (default: all routes)")
     p.add_argument("--seed", type=int, default=0, help="seed of the scenario split")
+    _add_world_arg(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -959,11 +1245,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("routes", help="list the bus routes")
     p.add_argument("--json", action="store_true")
+    _add_world_arg(p)
     p.set_defaults(func=cmd_routes)
+    _add_routes_parsers(p)
+    _add_world_parsers(sub)
 
     p = sub.add_parser("render-route", help="draw a route to a PNG")
     p.add_argument("name")
     p.add_argument("out")
+    _add_world_arg(p)
     p.set_defaults(func=cmd_render_route)
 
     p = sub.add_parser("sim", help="closed-loop simulation with the nuPlan-style metric table")
@@ -972,6 +1262,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_args(p)
     p.add_argument("--reactive", action="store_true", help="IDM agents instead of log replay")
     p.add_argument("--render", default=None, metavar="DIR", help="PNG per scenario + GIFs")
+    p.add_argument(
+        "--render-violations", default=None, metavar="DIR", help="a PNG per bus rule violated"
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_sim)
 
@@ -982,6 +1275,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compare-expert", action="store_true", help="also run the expert")
     p.add_argument("--plot", default=None, metavar="PNG", help="score per kind as bars")
     p.add_argument("--render", default=None, metavar="DIR", help="PNG per scenario + GIFs")
+    p.add_argument(
+        "--render-violations", default=None, metavar="DIR", help="a PNG per bus rule violated"
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 
@@ -1098,6 +1394,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
+def _world_selected(world: str | None) -> Iterator[None]:
+    """``--world DIR`` as ``$DTCCL_WORLD`` while the command runs: one switch for every
+    lookup of a network or route (``dtccl.world.user_world``) and for worker processes."""
+    import os
+
+    from dtccl.world.user_world import WORLD_ENV
+
+    if not world:
+        yield
+        return
+    old = os.environ.get(WORLD_ENV)
+    os.environ[WORLD_ENV] = str(Path(world).expanduser().resolve())
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(WORLD_ENV, None)
+        else:
+            os.environ[WORLD_ENV] = old
+
+
 def _user_error_types() -> tuple[type[BaseException], ...]:
     types: list[type[BaseException]] = [
         UserError,
@@ -1111,6 +1429,11 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
         ("dtccl.world.routes", "UnknownRouteError"),
         ("dtccl.world.networks", "UnknownNetworkError"),
         ("dtccl.world.sumo_import", "NetworkImportError"),
+        ("dtccl.world.user_world", "WorldError"),
+        ("dtccl.world.line_import", "LineError"),
+        ("dtccl.world.routes", "RouteError"),
+        ("dtccl.world.templates", "CueUnavailable"),
+        ("dtccl.world.osm_convert", "OsmConvertError"),
         ("dtccl.planners.learned.config", "ConfigError"),
         ("dtccl.planners.learned.dataset", "DatasetError"),
         ("dtccl.planners.learned.checkpoint", "CheckpointError"),
@@ -1135,7 +1458,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     keep_freed_memory()
     func: Callable[[argparse.Namespace], int] = args.func
     try:
-        return func(args)
+        with _world_selected(getattr(args, "world", None)):
+            return func(args)
     except BrokenPipeError:
         # The reader went away (`dtccl ... | head`): not an error. Point stdout at /dev/null
         # so that the interpreter's final flush does not raise again.
