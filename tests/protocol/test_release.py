@@ -88,6 +88,7 @@ def test_a_good_release_is_accepted() -> None:
     ],
 )
 def test_each_attack_on_the_manifest_is_refused(change: dict, reason: Reason) -> None:
+    change = dict(change)  # the parameter is shared by every run of this case: not popped
     version, counter = change.pop("version", "1.1"), change.pop("counter", 11)
     signed, _ = make_release(version, counter, **change)
     assert _reason(signed) == reason
