@@ -79,3 +79,13 @@ def test_runs_and_bad_values() -> None:
         status_runs(np.array([0, 1, 7]))
     with pytest.raises(ValueError, match="one-dimensional"):
         status_runs(np.zeros((2, 2)))
+
+
+def test_the_smallest_rule_is_one_frame_each() -> None:
+    # 1 cruise frame then 1 off frame is a valid (if silly) rule; 0 of either is refused
+    # (found by mutation testing: the bound itself was never built).
+    rule = MiningRule(min_cruise=1, min_off=1)
+    assert [e.takeover for e in find_disengagements(seq(("c", 1), ("o", 1)), rule)] == [1]
+    for bad in ({"min_cruise": 0, "min_off": 1}, {"min_cruise": 1, "min_off": 0}):
+        with pytest.raises(ValueError, match="min_cruise and min_off must be >= 1"):
+            MiningRule(**bad)

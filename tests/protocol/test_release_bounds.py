@@ -107,3 +107,39 @@ def test_the_documented_order_decides_which_refusal_is_reported() -> None:
     old, _ = make_release("0.9", 9, created=CREATED)
     assert _refusal(_check, old, now=EXPIRES) == Reason.EXPIRED
     assert _refusal(_check, old, max_bytes=1) == Reason.VERSION_NOT_NEWER
+
+
+def _rejection(fn, *args, **kw) -> ReleaseRejected:
+    with pytest.raises(ReleaseRejected) as info:
+        fn(*args, **kw)
+    e = info.value
+    assert str(e) == f"{e.reason.value}: {e.detail}"  # the code, then the sentence
+    return e
+
+
+def test_each_refusal_names_the_values_it_refused() -> None:
+    # A bus's log line must say what was wrong, not just the code (found by mutation testing).
+    mk = {"created": CREATED}
+    cases = [
+        (make_release("1.1", 11, vehicle_class="tram-30m", **mk)[0], {}, ["tram-30m", "ebus-12m"]),
+        (make_release("1.1", 11, model="other-policy", **mk)[0], {}, ["other-policy", MODEL]),
+        (make_release("1.1", 11, **mk)[0], {"now": EXPIRES}, [EXPIRES.isoformat()]),
+        (make_release("0.9", 11, **mk)[0], {}, ["0.9", "1.0"]),
+        (make_release("1.1", 10, **mk)[0], {}, ["counter 10", "10"]),
+        (make_release("1.1", 11, **mk)[0], {"max_bytes": 100}, ["limit of 100"]),
+    ]
+    for signed, kw, words in cases:
+        e = _rejection(_check, signed, **kw)
+        assert all(w in e.detail for w in words), (e.reason, e.detail, words)
+    signed, data = make_release("1.1", 11, **mk)
+    m = _check(signed)
+    e = _rejection(check_artifact, data[:-1], m)
+    assert f"{len(data) - 1} bytes" in e.detail and str(len(data)) in e.detail
+    e = _rejection(check_artifact, data[:-1] + bytes([data[-1] ^ 1]), m)
+    assert m.sha256 in e.detail
+
+
+def test_a_signature_refusal_says_why() -> None:
+    signed, _ = make_release("1.1", 11, created=CREATED, key=1)  # a key the bus does not pin
+    e = _rejection(_check, signed)
+    assert e.reason == Reason.UNKNOWN_KEY and signed.key_id in e.detail
