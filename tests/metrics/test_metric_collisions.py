@@ -281,3 +281,99 @@ def test_running_into_a_slower_car_ahead_is_active_front_at_fault(road):
     _, events, res = _collisions(inp)
     assert [(e.frame, e.collision_type, e.at_fault) for e in events] == [(20, ACTIVE_FRONT, True)]
     assert res.value == 0.0
+
+
+# --- found by mutation testing (docs/TESTING.md) -----------------------------------------
+
+
+def test_ttc_result_names_itself_and_reports_every_detail(road):
+    # Moving with no track at all: TTC inf everywhere, valid, the three details exact.
+    inp = make_input(constant_speed(5, 10.0), road)
+    res = time_to_collision_within_bound(inp, build_context(inp))
+    assert (res.name, res.value, res.valid) == ("time_to_collision_within_bound", 1.0, True)
+    assert res.details == {"min_ttc": None, "first_violation_frame": None, "frames_below_bound": 0}
+    below = _ttc_scene(road, 14)  # frames 12 (0.9 s) and 13 (0.8 s) are below 0.95
+    res = time_to_collision_within_bound(below, build_context(below))
+    assert res.details["frames_below_bound"] == 2 and res.valid is True
+
+
+def test_ttc_horizon_is_exactly_three_seconds(road):
+    # Ego at 10 m/s (1 m per 0.1 s step), bumper at x + 8.6; a stopped car centred at 40.35
+    # (rear 38.1). Rear axle at x = 0: gap 29.5 m -> first overlap at k = 30 -> TTC 3.0 s
+    # (the last step); at x = -1: gap 30.5 m -> k = 31 > 30 -> inf. At 3.0 s the two centres
+    # are 40.35 - 32.6 = 7.75 m apart: the pre-filter must reach the horizon's last step.
+    ego = ego_states([-1.0, 0.0], 0.0, 0.0, 10.0)
+    inp = make_input(ego, road, agents=[agent(2, 40.35, 0.0)])
+    ttc = time_to_collision(inp, build_context(inp))
+    assert np.isinf(ttc[0]) and ttc[1] == pytest.approx(3.0)
+
+
+def test_ttc_projects_the_ego_along_its_heading(road):
+    # The 12-frame TTC scene rotated by 0.5 rad about the origin: the same TTCs,
+    # 0.1 (21 - t) s (the ego's velocity is v (cos yaw, sin yaw)).
+    t = 12
+    c, s = np.cos(0.5), np.sin(0.5)
+    d = np.arange(t) * 1.0
+    ego = ego_states(d * c, d * s, 0.5, 10.0)
+    car = agent(t, 31.35 * c, 31.35 * s, yaw=0.5)
+    inp = make_input(ego, road, agents=[car])
+    ttc = time_to_collision(inp, build_context(inp))
+    np.testing.assert_allclose(ttc, 0.1 * (21 - np.arange(t)), atol=1e-9)
+
+
+def test_a_static_object_is_projected_standing_whatever_speed_it_records(road):
+    # The TTC scene with a static object (a 4.5 x 1.8 m skip) in place of the car, its track
+    # carrying a bogus 3 m/s: projected as standing, so the TTCs are those of a stopped car.
+    t = 12
+    skip = agent(t, 31.35, 0.0, speed=3.0, kind=AGENT_STATIC)
+    inp = make_input(constant_speed(t, 10.0), road, agents=[skip])
+    ttc = time_to_collision(inp, build_context(inp))
+    np.testing.assert_allclose(ttc, 0.1 * (21 - np.arange(t)), atol=1e-12)
+
+
+def test_ttc_thresholds_are_the_ones_passed(road):
+    # The 12-frame scene's least TTC is exactly 1.0 s (frame 11): above the default 0.95,
+    # not above a bound of 1.0 ("exceeds", strictly).
+    from dataclasses import replace
+
+    from dtccl.metrics.config import DEFAULT_THRESHOLDS
+
+    inp = _ttc_scene(road, 12)
+    ctx = build_context(inp)
+    assert time_to_collision_within_bound(inp, ctx).value == 1.0
+    strict = replace(DEFAULT_THRESHOLDS, ttc_least_min=1.0)
+    res = time_to_collision_within_bound(inp, ctx, strict)
+    assert res.value == 0.0 and res.details["first_violation_frame"] == 11
+    # Collision thresholds reach the TTC's at-fault frames too: with stopped_speed 6 m/s the
+    # 5 m/s rear-end of a stopped car is a stopped-ego contact (not at fault): no TTC of 0.
+    t = 12
+    rear_end = make_input(constant_speed(t, 5.0), road, agents=[agent(t, 14.1, 0.0)])
+    ctx = build_context(rear_end)
+    assert time_to_collision(rear_end, ctx)[7] == 0.0
+    assert time_to_collision(rear_end, ctx, replace(DEFAULT_THRESHOLDS, stopped_speed=6.0))[7] > 0
+
+
+def test_ttc_at_exactly_the_stopped_speed_is_infinite(road):
+    # |v| <= 5e-3 m/s counts as stopped: TTC inf even with a car right ahead.
+    inp = make_input(ego_states(np.zeros(3), 0.0, 0.0, 5e-3), road, agents=[agent(3, 11.0, 0.0)])
+    assert np.isinf(time_to_collision(inp, build_context(inp))).all()
+
+
+def test_a_track_is_not_projected_at_the_frame_it_first_touches(road):
+    # A car ahead in L1 (centre x_t + 5, drifting right: y = 3.5 - 0.1 t, heading 0, 5 m/s
+    # like the bus) touches the bus's left side at frame 14 (3.5 - 0.1 t - 0.9 < 1.275 <=>
+    # t > 13.25): lateral, the bus within its lane, not at fault. Projected along its heading
+    # it never closes: TTC inf before; from frame 14 on it is a collided track, not
+    # considered (as nuPlan) -> inf at 14 too, and the metric keeps 1.
+    # Relative angle at 14: atan2(2.1, 5) = 22.8 deg < 30: "ahead".
+    t = 16
+    tt = np.arange(t)
+    car = agent(t, 5.0 + 0.5 * tt, 3.5 - 0.1 * tt, speed=5.0)
+    inp = make_input(constant_speed(t, 5.0), road, agents=[car])
+    ctx = build_context(inp)
+    _, events, _ = _collisions(inp)
+    assert [(e.frame, e.collision_type, e.at_fault) for e in events] == [
+        (14, ACTIVE_LATERAL, False)
+    ]
+    assert np.isinf(time_to_collision(inp, ctx)).all()
+    assert time_to_collision_within_bound(inp, ctx).value == 1.0
