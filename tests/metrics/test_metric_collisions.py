@@ -377,3 +377,15 @@ def test_a_track_is_not_projected_at_the_frame_it_first_touches(road):
     ]
     assert np.isinf(time_to_collision(inp, ctx)).all()
     assert time_to_collision_within_bound(inp, ctx).value == 1.0
+
+
+def test_ttc_catches_a_fast_crossing_car_that_is_gone_within_a_second(road):
+    # A car (yaw pi/2: 1.8 m wide in x, 4.5 m long in y) crossing at 15 m/s just in front of
+    # the bus: centre (10, -4 + 15 tau); the bus (10 m/s) front at 8.6 + 10 tau. At tau = 0.1
+    # the bumper (9.6) is past the car's near side (9.1) and the car spans y in [-4.75,
+    # -0.25], inside the bus's [-1.275, 1.275]: TTC 0.1 s. By 1 s the car is 11 m away: the
+    # pre-filter must look at the closest approach (0.41 s), not only later.
+    ego = ego_states([0.0, 1.0], 0.0, 0.0, 10.0)
+    car = agent(2, 10.0, [-4.0, -2.5], yaw=np.pi / 2, speed=15.0)
+    inp = make_input(ego, road, agents=[car])
+    assert time_to_collision(inp, build_context(inp))[0] == pytest.approx(0.1)
