@@ -354,9 +354,24 @@ def test_ttc_thresholds_are_the_ones_passed(road):
 
 
 def test_ttc_at_exactly_the_stopped_speed_is_infinite(road):
-    # |v| <= 5e-3 m/s counts as stopped: TTC inf even with a car right ahead.
-    inp = make_input(ego_states(np.zeros(3), 0.0, 0.0, 5e-3), road, agents=[agent(3, 11.0, 0.0)])
-    assert np.isinf(time_to_collision(inp, build_context(inp))).all()
+    # With ttc_stopped_speed = 1 m/s a bus at exactly 1 m/s counts as stopped: TTC inf. A bit
+    # faster it is projected: a stopped car centred at 11.0 (rear 8.75) is 0.15 m from the
+    # bumper, closed at k = 2 steps of 0.1 m -> 0.2 s.
+    from dataclasses import replace
+
+    from dtccl.metrics.config import DEFAULT_THRESHOLDS
+
+    th = replace(DEFAULT_THRESHOLDS, ttc_stopped_speed=1.0)
+    for v, want in ((1.0, np.inf), (1.0 + 1e-9, 0.2)):
+        inp = make_input(ego_states(np.zeros(1), 0.0, 0.0, v), road, agents=[agent(1, 11.0, 0.0)])
+        assert time_to_collision(inp, build_context(inp), th)[0] == pytest.approx(want)
+    # The bound passes its thresholds on: a bus below 20 m/s is "stopped", so the 13-frame
+    # scene that fails by default (0.9 s at frame 12) has no finite TTC and passes.
+    inp = _ttc_scene(road, 13)
+    ctx = build_context(inp)
+    assert time_to_collision_within_bound(inp, ctx).value == 0.0
+    slow = replace(DEFAULT_THRESHOLDS, ttc_stopped_speed=20.0)
+    assert time_to_collision_within_bound(inp, ctx, slow).value == 1.0
 
 
 def test_a_track_is_not_projected_at_the_frame_it_first_touches(road):
