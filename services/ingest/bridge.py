@@ -9,7 +9,7 @@ the header says) with the registry and the object store behind it instead of fil
   ``store`` calls ``intake_clip`` (validate, dedupe, store, row, enqueue) and turns an
   ``IntakeError`` into ``ClipRejected`` with the intake's kind and detail
 - ``ClipBridge`` adds what a cloud must check first: the bus is registered and not
-  disabled, the clip is under the size cap, and the header parses at all
+  disabled, and the clip is under the size cap
 
 Acks (docs/INGEST.md, "The Zenoh bridge"):
 
@@ -17,8 +17,11 @@ Acks (docs/INGEST.md, "The Zenoh bridge"):
 a new clip                                      ``stored`` (sha256)
 the same bytes again (a resend)                 ``duplicate``, nothing stored twice
 truncated / damaged on the way                  ``rejected`` + ``retry`` (the bus resends now)
-invalid clip, over the cap, a malformed header  ``rejected`` with the reason (the bus drops it)
+invalid clip, over the cap                      ``rejected`` with the reason (the bus drops it)
 a disabled bus                                  ``rejected``: ``bus ... is disabled``
+a malformed header                              ``rejected`` with the reason and no sha256:
+                                                the bus logs it and keeps the clip (an ack
+                                                that echoes no sha256 deletes nothing)
 an unknown bus, a key that is not a clip key    no ack (counted, logged); the bus keeps it
                                                 spooled and resends after its backoff, so
                                                 registering it later loses nothing
@@ -41,13 +44,14 @@ from typing import Annotated
 from pydantic import Field, field_validator
 from pydantic_settings import NoDecode
 
-from dtccl.protocol.keys import ALL_CLIPS, KeyExprError, ack_key, parse_fleet_key
-from dtccl.protocol.link import Link, Sample
-from dtccl.protocol.messages import ClipAck, ClipHeader, MessageError, decode, encode
+from dtccl.protocol.keys import ALL_CLIPS
+from dtccl.protocol.link import Link
+from dtccl.protocol.messages import ClipAck, ClipHeader
 from dtccl.protocol.receiver import ClipReceiver, ClipRejected
 from dtccl.protocol.settings_util import split_csv
 from services.ingest.config import IngestSettings
 from services.ingest.intake import Enqueue, IntakeError, intake_clip
+from services.ingest.limits import IntakeLimiter, shared_limiter
 from services.registry.errors import NotFoundError
 from services.registry.repository import Registry
 from services.store.objects import FilesystemObjectStore
@@ -81,10 +85,16 @@ class IntakeStore:
         *,
         max_bytes: int,
         enqueue: Enqueue,
+        limiter: IntakeLimiter | None = None,
+        max_inflate_bytes: int | None = None,
+        slot_wait_s: float = 60.0,
     ) -> None:
         # ``objects``, not ``store``: ``store`` is the ClipStore method
         self.registry, self.objects = registry, store
         self.max_bytes, self.enqueue = max_bytes, enqueue
+        # shared with a REST app of this process: one cap on clips in validation at once
+        self.limiter = limiter or shared_limiter()
+        self.max_inflate_bytes, self.slot_wait_s = max_inflate_bytes, slot_wait_s
 
     def stored_sha256(self, bus_id: str, clip_id: str) -> str | None:
         """The sha256 stored for this bus's clip id. A row of another bus is not this
@@ -96,16 +106,20 @@ class IntakeStore:
         return clip.sha256 if clip.bus_id == bus_id else None
 
     def store(self, bus_id: str, clip_id: str, data: bytes, sha256: str) -> None:
+        """``IntakeBusy`` (no ack: the bus resends after its backoff) when no intake slot
+        came free in ``slot_wait_s``."""
         try:
-            intake_clip(
-                [data],
-                bus_id=bus_id,
-                registry=self.registry,
-                store=self.objects,
-                max_bytes=self.max_bytes,
-                enqueue=self.enqueue,
-                expect_clip_id=clip_id,
-            )
+            with self.limiter.slot(wait=self.slot_wait_s):
+                intake_clip(
+                    [data],
+                    bus_id=bus_id,
+                    registry=self.registry,
+                    store=self.objects,
+                    max_bytes=self.max_bytes,
+                    enqueue=self.enqueue,
+                    expect_clip_id=clip_id,
+                    max_inflate_bytes=self.max_inflate_bytes,
+                )
         except IntakeError as e:
             raise ClipRejected(f"{e.kind}: {e.detail}") from None
 
@@ -125,36 +139,19 @@ class ClipBridge(ClipReceiver):
         enqueue: Enqueue,
         workers: int = 2,
         key: str = ALL_CLIPS,
+        limiter: IntakeLimiter | None = None,
+        max_inflate_bytes: int | None = None,
     ) -> None:
         self.registry, self.max_bytes = registry, max_bytes
-        intake = IntakeStore(registry, store, max_bytes=max_bytes, enqueue=enqueue)
+        intake = IntakeStore(
+            registry,
+            store,
+            max_bytes=max_bytes,
+            enqueue=enqueue,
+            limiter=limiter,
+            max_inflate_bytes=max_inflate_bytes,
+        )
         super().__init__(link, intake, key=key, workers=workers)
-
-    def on_sample(self, sample: Sample) -> None:
-        self._count("received")
-        try:
-            bus_id, clip_id = parse_fleet_key(sample.key, "clips")
-        except KeyExprError as exc:
-            self._count("malformed")
-            log.warning("dropped a clip sample on a bad key %s: %s", sample.key, exc)
-            return
-        try:
-            header = decode(ClipHeader, sample.attachment)
-        except MessageError as exc:
-            # Unlike the reference receiver, answer: the key names the bus and the clip, and
-            # a bus whose headers do not parse here will not do better by resending.
-            ack: ClipAck | None = ClipAck(
-                bus_id=bus_id,
-                clip_id=clip_id,
-                status="rejected",
-                reason=f"malformed clip header: {exc}",
-            )
-        else:
-            ack = self._admit(bus_id, clip_id, header, sample.payload)
-        if ack is None:
-            return
-        self._count(ack.status)
-        self.link.put(ack_key(bus_id, clip_id), encode(ack), block=True)
 
     def _admit(self, bus_id: str, clip_id: str, header: ClipHeader, data: bytes) -> ClipAck | None:
         """The bridge's own checks, then the receiver's (transport, dedupe, intake)."""
@@ -166,7 +163,13 @@ class ClipBridge(ClipReceiver):
             return None
 
         def rejected(reason: str) -> ClipAck:
-            return ClipAck(bus_id=bus_id, clip_id=clip_id, status="rejected", reason=reason)
+            return ClipAck(
+                bus_id=bus_id,
+                clip_id=clip_id,
+                status="rejected",
+                sha256=header.sha256,  # the echo the bus checks before it drops the clip
+                reason=reason,
+            )
 
         if bus.disabled:
             return rejected(f"bus {bus_id!r} is disabled")
@@ -194,6 +197,8 @@ def open_bridge(
         max_bytes=settings.max_clip_bytes,
         enqueue=enqueue,
         workers=settings.bridge_workers,
+        limiter=shared_limiter(settings.intake_slots),
+        max_inflate_bytes=settings.max_inflate_bytes,
     )
 
 

@@ -4,13 +4,14 @@ A **group** is one training seed and one set of negative operators: its triplet 
 built once, then each variant that trains on it is fine-tuned and evaluated in turn. Groups
 are independent, so with ``jobs > 1`` they run in a pool of worker processes (``spawn``: a
 fresh interpreter, no forked torch / OpenMP state). Each worker loads the experiment's data
-once from the work dir's cache (``prepare_data`` wrote it before the pool starts) and uses
-the same torch thread count as the parent, so every run gives the same figures as in one
+once from the work dir's cache (``prepare_experiment_data`` wrote it before the pool starts)
+and uses the same torch thread count as the parent, so every run gives the same figures as in one
 process; results come back in the groups' order whatever order they finish in.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import sys
 import time
@@ -37,17 +38,25 @@ class Group:
         return "all" if key is None else "-".join(key)
 
 
-def groups_of(rows: Sequence[Any], seeds: int) -> list[Group]:
-    """Seed-major, then the operator sets in the order the rows first use them."""
+def groups_of(
+    rows: Sequence[Any], seeds: int, seeds_for: Callable[[Any], int] | None = None
+) -> list[Group]:
+    """Seed-major, then the operator sets in the order the rows first use them; a row runs
+    on seeds ``0 .. seeds_for(row) - 1`` (default: all ``seeds``); empty groups are left out."""
     keys: list[tuple[str, ...] | None] = []
     for v in rows:
         if v.negative_operators not in keys:
             keys.append(v.negative_operators)
-    return [
-        Group(seed, key, tuple(v for v in rows if v.negative_operators == key))
+
+    def n(v: Any) -> int:
+        return seeds if seeds_for is None else seeds_for(v)
+
+    groups = [
+        Group(seed, key, tuple(v for v in rows if v.negative_operators == key and seed < n(v)))
         for seed in range(seeds)
         for key in keys
     ]
+    return [g for g in groups if g.variants]
 
 
 @dataclass(frozen=True)
@@ -57,6 +66,37 @@ class GroupOutcome:
 
     runs: tuple[Any, ...]
     losses: dict[str, list[dict[str, Any]]]
+
+
+def draw_seed(seed: int, draw: int) -> int:
+    """The augmentation seed of ``draw`` of training seed ``seed`` (draw 0: the seed)."""
+    return seed + 1000 * draw
+
+
+def validation_selector(
+    sets: Any, incumbent: Any, reactive: bool, judged: dict[int, Any]
+) -> Callable[[int, Path], Any]:
+    """A ``finetune`` selector: the checkpoint closed loop on the validation ``sets``, judged
+    by the gate's rules against π_0's validation figures (``incumbent``): eligible when the
+    gate would promote it, valued by its validation disengagement score; each step's
+    evaluation lands in ``judged``. The test split is never seen here."""
+    from dtccl.planners.learned.planner import LearnedPlanner
+    from services.gate.harness import DISENGAGEMENT, NOMINAL, evaluate_policy
+    from services.gate.rules import decide
+    from services.trainer.finetune import Selection
+
+    def select(step: int, path: Path) -> Selection:
+        ev = evaluate_policy(LearnedPlanner.from_checkpoint(path), sets, reactive=reactive)
+        judged[step] = ev
+        decision = decide(ev.means(), incumbent.means())
+        means = ev.means()
+        return Selection(
+            decision.promote,
+            float(means[DISENGAGEMENT]["score"]),
+            {"nominal": float(means[NOMINAL]["score"]), "reason": decision.reason},
+        )
+
+    return select
 
 
 def run_group(
@@ -69,32 +109,53 @@ def run_group(
     reactive: bool,
     command: str,
     log: Callable[[str], None],
+    draws: int = 1,
+    distill_dir: str | Path | None = None,
+    base_validation: Any = None,
 ) -> GroupOutcome:
-    """Build the group's triplets, then fine-tune and evaluate each of its variants."""
+    """Build the group's triplets (``draws`` augmentations of the train clips), then
+    fine-tune each of its variants (checkpoints selected on the validation split when the
+    config asks for it) and evaluate the candidate on the test split."""
     from dtccl.planners.learned.planner import LearnedPlanner
     from services.augment.triplets import write_shard
     from services.gate.harness import DISENGAGEMENT, NOMINAL, evaluate_policy
     from services.trainer.continual import build_triplets
-    from services.trainer.experiment import RunRecord, _slug
+    from services.trainer.experiment import RunRecord
     from services.trainer.finetune import FinetuneError, finetune
+    from services.trainer.naming import slug
 
     seed = group.seed
     t = time.perf_counter()
-    batch = build_triplets(
-        data.train_clips, policy_dir, seed=seed, negative_operators=group.negative_operators
-    )
-    path = runs_dir / f"seed-{seed}" / f"triplets-{group.shard_name}.safetensors"
-    shard, n_trip = write_shard(batch, path), len(batch)
+    shards, n_trip = [], 0
+    for k in range(draws):
+        batch = build_triplets(
+            data.train_clips, policy_dir, seed=draw_seed(seed, k),
+            negative_operators=group.negative_operators,
+        )  # fmt: skip
+        if len(batch) == 0:
+            continue
+        name = f"triplets-{group.shard_name}-draw{k}.safetensors"
+        shards.append(write_shard(batch, runs_dir / f"seed-{seed}" / name))
+        n_trip = max(n_trip, len(batch))  # anchors per draw (draws share the frames)
     runs: list[Any] = []
     losses: dict[str, list[dict[str, Any]]] = {}
     for v in group.variants:
-        run_dir = runs_dir / f"seed-{seed}" / _slug(v.name)
+        run_dir = runs_dir / f"seed-{seed}" / slug(v.name)
+        config = v.finetune_config(finetune_base, seed)
+        judged: dict[int, Any] = {}
+        selector = None
+        if config.select_every and base_validation is not None:
+            selector = validation_selector(data.validation, base_validation, reactive, judged)
+        elif config.select_every:
+            config = dataclasses.replace(config, select_every=0)
         try:
             if run_dir.exists():
                 shutil.rmtree(run_dir)  # a rerun starts this variant afresh
+            if not shards:
+                raise FinetuneError("finetune: the augmentation gave no triplet")
             result = finetune(
-                policy_dir, [shard], [data.replay_dir], run_dir,
-                v.finetune_config(finetune_base, seed), command=command,
+                policy_dir, shards, [data.replay_dir], run_dir, config, command=command,
+                distill_data_dirs=[distill_dir] if distill_dir else (), selector=selector,
             )  # fmt: skip
         except (FinetuneError, FloatingPointError) as exc:
             runs.append(RunRecord(v.name, seed, None, str(exc), n_trip))
@@ -102,16 +163,21 @@ def run_group(
             t = time.perf_counter()
             continue
         evaluation = evaluate_policy(
-            LearnedPlanner.from_checkpoint(result.candidate), data.sets, reactive=reactive
+            LearnedPlanner.from_checkpoint(result.candidate), data.test, reactive=reactive
         )
-        ft = {k: result.metrics[k] for k in ("final", "seconds", "samples_per_second")}
-        runs.append(RunRecord(v.name, seed, evaluation, None, n_trip, ft, str(result.candidate)))
+        keys = ("final", "seconds", "samples_per_second", "selected_step", "selections",
+                "w2_effective", "negatives_labeled", "negatives_distinct")  # fmt: skip
+        ft = {k: result.metrics.get(k) for k in keys}
+        validation = judged.get(result.metrics["selected_step"])
+        runs.append(
+            RunRecord(v.name, seed, evaluation, None, n_trip, ft, str(result.candidate), validation)
+        )
         losses[v.name] = result.metrics["steps"]
         dis = evaluation.means()[DISENGAGEMENT]["score"]
         nom = evaluation.means()[NOMINAL]["score"]
         log(
-            f"seed {seed} {v.name}: disengagement {100 * dis:.1f}, nominal {100 * nom:.1f} "
-            f"({time.perf_counter() - t:.0f} s)"
+            f"seed {seed} {v.name}: test disengagement {100 * dis:.1f}, nominal {100 * nom:.1f}, "
+            f"step {result.metrics['selected_step']} ({time.perf_counter() - t:.0f} s)"
         )
         t = time.perf_counter()
     return GroupOutcome(tuple(runs), losses)
@@ -131,10 +197,14 @@ def run_groups(
     reactive: bool,
     command: str,
     log: Callable[[str], None],
+    draws: int = 1,
+    distill_dir: str | Path | None = None,
+    base_validation: Any = None,
 ) -> list[GroupOutcome]:
     """Every group's outcome, in ``groups``' order; ``jobs`` worker processes (1: here)."""
     common = dict(finetune_base=finetune_base, runs_dir=runs_dir, reactive=reactive,
-                  command=command)  # fmt: skip
+                  command=command, draws=draws, distill_dir=distill_dir,
+                  base_validation=base_validation)  # fmt: skip
     if jobs <= 1 or len(groups) <= 1:
         return [run_group(g, policy_dir=policy_dir, data=data, log=log, **common) for g in groups]
     import multiprocessing
@@ -168,10 +238,10 @@ def _init_worker(
 ) -> None:
     import torch
 
-    from services.trainer.experiment import prepare_data, with_train_clips
+    from services.trainer.data import prepare_experiment_data, with_train_clips
 
     torch.set_num_threads(threads)
-    data = prepare_data(policy_dir, data_config, Path(work), reactive=reactive)
+    data = prepare_experiment_data(policy_dir, data_config, Path(work))  # the parent's, reused
     _WORKER["policy_dir"] = policy_dir
     _WORKER["data"] = with_train_clips(data, train_clips, data_config.seed)
 
