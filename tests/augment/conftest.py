@@ -18,7 +18,9 @@ def fleet_clips(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("augment-fleet")
     quiet = replace(SafetyDriverConfig(), discretionary_per_km=0.0)
-    report = drive(out, safety=quiet)
+    # 0.5 km: three triggered takeovers (the fleet draws per-bus seeds since the batch
+    # refills; 0.25 km gave one).
+    report = drive(out, safety=quiet, km=0.5)
     assert len(report.clips) >= 2, "the keep-heading planner should be taken over twice"
     paths = list(report.clips)
     return paths, [read_clip(p) for p in paths]
