@@ -11,7 +11,9 @@ import json
 
 import pytest
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+# Generous bounds: a safety net against a hung child, not a speed check (the demo shares
+# the cores with the other test worker; a loaded machine took over 300 s).
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 
 def test_one_round_of_the_whole_loop(tmp_path):
@@ -52,7 +54,7 @@ def test_one_round_of_the_whole_loop(tmp_path):
     assert all(codes[n] == 0 for n in codes if n.startswith(("bus-", "worker-"))), codes
 
 
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(900)
 def test_sigterm_stops_the_demo_and_every_child(tmp_path):
     import os
     import signal
