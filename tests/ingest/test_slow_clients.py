@@ -94,7 +94,13 @@ def test_a_stalled_body_gets_408_and_leaves_nothing(server):
     )
     sock.sendall(head.encode() + b"\x89MCAP0\r\n")
     sock.settimeout(10 * HEAD_S)
-    reply = sock.recv(4096)
+    # Read until the server closes: the head and the body can come in separate segments.
+    reply = b""
+    try:
+        while chunk := sock.recv(4096):
+            reply += chunk
+    except (ConnectionResetError, TimeoutError):
+        pass
     sock.close()
     assert reply.startswith(b"HTTP/1.1 408"), reply[:200]
     assert b"did not arrive within" in reply
