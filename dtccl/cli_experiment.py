@@ -167,29 +167,15 @@ def add_experiment_parsers(sub) -> None:
     _common(e, "out/experiment/paper-table")
     e.add_argument("--seeds", type=int, default=5, help="training seeds per method")
     e.add_argument(
-        "--ablation-seeds", dest="ablation_seeds", type=int, default=None,
-        help="training seeds of the secondary ablations (default 3)",
-    )  # fmt: skip
-    e.add_argument(
-        "--augment-draws", dest="augment_draws", type=int, default=None,
-        help="augmentations of the train clips per seed (default 2)",
-    )  # fmt: skip
-    e.add_argument(
-        "--select-points", dest="select_points", type=int, default=None,
-        help="checkpoints per run judged on the validation split (default 2; 0: the last)",
-    )  # fmt: skip
-    e.add_argument(
         "--select-on", dest="select_on", default=None,
         help="the split checkpoints are chosen on (only 'validation' is accepted)",
     )  # fmt: skip
-    e.add_argument(
-        "--distill-samples", dest="distill_samples", type=int, default=None,
-        help="pi_0's own closed-loop nominal states for L_stab (default 1500; 0: replay)",
-    )  # fmt: skip
-    e.add_argument(
-        "--resamples", type=int, default=None, help="paired bootstrap resamples (default 10000)"
-    )
     for flag, what in (
+        ("ablation-seeds", "training seeds of the secondary ablations (default 3)"),
+        ("augment-draws", "augmentations of the train clips per seed (default 2)"),
+        ("select-points", "checkpoints per run judged on validation (default 2; 0: the last)"),
+        ("distill-samples", "pi_0's closed-loop nominal states for L_stab (default 1500)"),
+        ("resamples", "paired bootstrap resamples (default 10000)"),
         ("test-generated", "generated hotspot test scenes per kind (default 32)"),
         ("validation-clips", "kept validation clips wanted per kind (default 8)"),
         ("validation-passes", "cap of validation passes per kind (default 32)"),

@@ -416,7 +416,6 @@ def _state_keep(n: int, roles: int, rate: float, generator: torch.Generator) -> 
 def _joint(
     model: PlutoModel,
     parts: Mapping[str, Mapping[str, Tensor]],
-    plan: _Plan,
     keep: Tensor | None,
 ) -> tuple[dict[str, tuple[int, int]], dict[str, Tensor], Any, Any]:
     """One forward pass over the step's rows: their bounds, features, encoding and modes."""
@@ -547,7 +546,7 @@ def _step_loss(
     as a pair in the first slot instead (for the gradient-norm ratio)."""
     plan = plan or _plan(config)
     joint = {r: parts[r] for r in _ROLES if r in parts}
-    bounds, features, encoding, modes = _joint(model, joint, plan, keep)
+    bounds, features, encoding, modes = _joint(model, joint, keep)
     l_imit, terms = _imitation(model, joint, bounds, features, modes, plan)
     l_cl = None
     if plan.contrast:
@@ -601,7 +600,7 @@ def _warm_up_projection(
             parts = batches()
             joint = {r: parts[r] for r in ("anchor", "positive", "negative")}
             with torch.no_grad():
-                bounds, _, encoding, modes = _joint(model, joint, plan, None)
+                bounds, _, encoding, modes = _joint(model, joint, None)
             l_cl, terms = _contrastive(model, joint, bounds, encoding, modes, plan, config.tau)
             opt.zero_grad(set_to_none=True)
             l_cl.backward()

@@ -88,8 +88,8 @@ def validation_selector(
     def select(step: int, path: Path) -> Selection:
         ev = evaluate_policy(LearnedPlanner.from_checkpoint(path), sets, reactive=reactive)
         judged[step] = ev
-        decision = decide(ev.means(), incumbent.means())
         means = ev.means()
+        decision = decide(means, incumbent.means())
         return Selection(
             decision.promote,
             float(means[DISENGAGEMENT]["score"]),

@@ -61,7 +61,7 @@ def test_plan_contrast_reaches_the_decoder_the_ego_contrast_does_not(policy_dir,
         cfg = FinetuneConfig(method=method, contrast_on=contrast_on, **FAST)
         plan = _plan(cfg)
         model.zero_grad(set_to_none=True)
-        bounds, _, encoding, modes = _joint(model, parts, plan, None)
+        bounds, _, encoding, modes = _joint(model, parts, None)
         modes.queries.retain_grad()
         l_cl, _ = _contrastive(model, parts, bounds, encoding, modes, plan, cfg.tau)
         l_cl.backward()
