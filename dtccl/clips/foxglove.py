@@ -14,6 +14,10 @@ that dropping the file into Foxglove shows the scene in the 3D panel:
 Entities replace the previous ones of the same ``id`` on their topic and never expire
 (``lifetime`` 0): each frame's ``/objects`` message redraws the traffic. Coordinates are
 rounded to the millimetre (a picture; the domain channels keep the exact values).
+
+Every message has every field the official schemas require (``@foxglove/schemas`` 2.x lists
+all properties as required): each entity carries all eight primitive arrays, empty where it
+draws nothing of that kind, and each line an empty ``colors`` (one colour for the whole line).
 """
 
 from __future__ import annotations
@@ -81,19 +85,35 @@ def _line(points: FloatArray, color: str, thickness: float, *, loop: bool = Fals
         "scale_invariant": False,
         "points": [{"x": float(x), "y": float(y), "z": z} for x, y in pts.tolist()],
         "color": _color(color),
+        "colors": [],  # no per-point colours: ``color`` paints the whole line
         "indices": [],
     }
 
 
-def _entity(entity_id: str, t_ns: int, **primitives: list) -> dict[str, Any]:
+# A SceneEntity's primitive arrays, in the official schema's order; all are required.
+PRIMITIVES = ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")
+
+
+def _entity(
+    entity_id: str,
+    t_ns: int,
+    *,
+    metadata: list[dict[str, str]] | None = None,
+    **primitives: list[dict[str, Any]],
+) -> dict[str, Any]:
+    """A ``foxglove.SceneEntity`` in the map frame that never expires; ``primitives`` by kind
+    (``cubes=[...]``), every kind not given an empty array."""
+    unknown = sorted(set(primitives) - set(PRIMITIVES))
+    if unknown:
+        raise ValueError(f"unknown SceneEntity primitive kinds {unknown}; known: {PRIMITIVES}")
     return {
         "timestamp": stamp(t_ns),
         "frame_id": MAP_FRAME,
         "id": entity_id,
         "lifetime": {"sec": 0, "nsec": 0},
         "frame_locked": False,
-        "metadata": primitives.pop("metadata", []),
-        **primitives,
+        "metadata": metadata or [],
+        **{kind: primitives.get(kind, []) for kind in PRIMITIVES},
     }
 
 

@@ -72,7 +72,7 @@ from dtccl.clips.schemas import (
 DEFAULT_MAX_BYTES = 64 << 20  # 64 MiB: a typical clip is ~2 MB (docs/CLIPS.md)
 # The decompression budget of one file: its chunks may inflate to INFLATE_RATIO x its size
 # (at least INFLATE_FLOOR), never past MAX_INFLATE_BYTES. A fleet clip inflates ~4.4x
-# (946 kB -> 4.1 MB, the largest message 0.43 MB; its /map is cropped to the clip's area,
+# (958 kB -> 4.2 MB, the largest message 0.43 MB; its /map is cropped to the clip's area,
 # so no network makes it much larger); a zstd bomb of 13 kB claims 400 MiB. A file at the
 # budget costs ~2x it in memory (the inflated chunk and the messages copied out of it).
 INFLATE_RATIO = 20

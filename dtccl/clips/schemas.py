@@ -3,7 +3,9 @@
 Every channel uses message encoding ``json`` and a schema of encoding ``jsonschema``: the
 two domain channels carry the clip losslessly (``dtccl.clip.Scene``, ``dtccl.clip.Frame``);
 the Foxglove channels carry a picture of it under Foxglove's well-known schema names, which
-is what makes Foxglove draw them (the names must match exactly).
+is what makes Foxglove draw them (the names must match exactly). Their schema files are the
+official ``@foxglove/schemas`` 2.1.0 ones without the ``description`` / ``$comment`` texts
+(same rules, a smaller file; tests/data/foxglove-schemas/ holds the originals).
 """
 
 from __future__ import annotations

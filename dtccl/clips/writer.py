@@ -1,18 +1,25 @@
 """Write a ``ClipRecord`` as one MCAP file, atomically and deterministically.
 
 File layout (docs/CLIPS.md): the MCAP header; the metadata record ``dtccl.clip``; chunk 0
-with the schemas, the channels, the Scene message and the ``/map`` picture; then one chunk per
-``frames_per_chunk`` frames, each holding those frames' messages on every per-frame channel;
-then the summary (schemas, channels, statistics, chunk and metadata indexes) and the footer.
+with the schemas, the channels and the ``/map`` picture; chunk 1 with the Scene message alone;
+then one chunk per ``frames_per_chunk`` frames, each holding those frames' messages on every
+per-frame channel; then the summary (schemas, channels, statistics, chunk and metadata
+indexes) and the footer.
 
-Chunks are zstd-compressed and closed at frame boundaries by ``Writer.flush()``, not by size:
-a file cut short anywhere loses at most the frames of the chunk being written, and everything
-a salvaging reader needs (schemas, channels, the scene) is in the first chunk, with the
-metadata before it. One frame per chunk (default) keeps that loss to one frame (0.1 s); it
-costs file size, measured on the 131-frame test clip: 656 kB, against 514 kB with 5 frames
-per chunk and 476 kB with a single chunk (zstd no longer sees the next frame's similar bytes,
-and each chunk adds ~350 B of headers and indexes). Disengagements are rare events, so a
-fraction of a megabyte per clip buys a clip that survives a cut almost whole.
+Chunks are zstd-compressed and closed by ``Writer.flush()`` at those boundaries, not by size.
+A file cut short keeps every chunk that ends before the cut and loses the one being written:
+
+- chunk 0 is small (1-6 % of a fleet clip): past it, every later chunk can be read;
+- chunk 1, the scene, is the bulk of the head (6-25 % of a fleet clip: every agent's path);
+  a cut inside it loses the domain record, which needs the scene whole;
+- past chunk 1 a cut loses at most the frames of the chunk being written.
+
+The metadata record lies before every chunk. One frame per chunk (default) keeps a cut's loss
+to one frame (0.1 s); it costs file size, measured on the 131-frame test clip: 556 kB, against
+410 kB with 5 frames per chunk and 374 kB with all frames in one chunk (zstd no longer sees
+the next frame's similar bytes, and each chunk adds ~350 B of headers and indexes).
+Disengagements are rare events, so a fraction of a megabyte per clip buys a clip that
+survives a cut almost whole.
 
 No wall-clock time enters the file (log times come from ``metadata.start_time_ns``; the
 writer's library string names fixed versions), so the same record gives the same bytes.
@@ -162,9 +169,14 @@ def _write(
 
     t0 = record.metadata.start_time_ns
     dt_ns = round(record.scenario.dt * 1e9)
-    put(SCENE, t0, scene)
+    # Chunk 0 is small and holds what makes every later chunk readable: the schemas and
+    # channels, with the /map picture as the message that closes it (the mcap writer writes
+    # no chunk without a message). The scene, the bulk of the head (its agents' paths), gets
+    # a chunk of its own: a cut inside it costs the domain record, not the channels.
     put(MAP, t0, foxglove.map_update(record, road_map, t0))
-    writer.flush()  # chunk 0: schemas, channels, scene, map
+    writer.flush()  # chunk 0: schemas, channels, /map
+    put(SCENE, t0, scene)
+    writer.flush()  # chunk 1: the scene
     for i in range(record.num_frames):
         t = t0 + i * dt_ns
         put(FRAME, t, frame_message(record, i))

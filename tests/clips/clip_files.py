@@ -4,24 +4,68 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from dtccl.clips.container import scan_mcap
+from dtccl.clips.container import McapScan, MessageRecord, scan_mcap
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One chunk record of a clip: where it lies (``start`` to ``end``) and its messages."""
+
+    start: int
+    end: int
+    messages: tuple[MessageRecord, ...]
+    topics: tuple[str, ...]  # the topic of each message, in order
+
+
+def chunks_of(scan: McapScan) -> list[Chunk]:
+    """The chunks of a scanned file in file order, each with its messages (the scan keeps the
+    messages of each chunk together, in chunk order)."""
+    topic = {c.id: c.topic for c in scan.channels.values()}
+    out, first = [], 0
+    for c in scan.chunks:
+        msgs = scan.messages[first : first + c.messages]
+        first += c.messages
+        out.append(
+            Chunk(c.offset, c.offset + c.length, msgs, tuple(topic[m.channel_id] for m in msgs))
+        )
+    return out
+
+
+def chunk_layout(path: Path) -> list[Chunk]:
+    """``chunks_of`` a whole clip file."""
+    scan = scan_mcap(path.read_bytes(), source=str(path), max_uncompressed=1 << 30)
+    assert scan.complete, scan.problem
+    return chunks_of(scan)
 
 
 def chunk_spans(path: Path) -> list[tuple[int, int]]:
-    """``(offset, end)`` of every chunk record, in file order (chunk 0 = the scene)."""
-    scan = scan_mcap(path.read_bytes(), source=str(path), max_uncompressed=1 << 30)
-    return [(c.offset, c.offset + c.length) for c in scan.chunks]
+    """``(offset, end)`` of every chunk record, in file order (chunk 0: schemas, channels and
+    /map; chunk 1: the scene; then the frames)."""
+    return [(c.start, c.end) for c in chunk_layout(path)]
+
+
+def frame_spans(path: Path) -> list[tuple[int, int]]:
+    """``(offset, end)`` of the chunks holding frames, in order: with one frame per chunk,
+    ``frame_spans(path)[i]`` is frame ``i``'s chunk."""
+    return [(c.start, c.end) for c in chunk_layout(path) if "/dtccl/frame" in c.topics]
+
+
+def scene_span(path: Path) -> tuple[int, int]:
+    """``(offset, end)`` of the chunk holding the scene message."""
+    (span,) = [(c.start, c.end) for c in chunk_layout(path) if "/dtccl/scene" in c.topics]
+    return span
 
 
 def frames_before(path: Path, cut: int) -> int:
     """How many frame chunks (one frame each) end at or before byte ``cut``."""
-    return sum(end <= cut for _, end in chunk_spans(path)[1:])
+    return sum(end <= cut for _, end in frame_spans(path))
 
 
 def rewrite(

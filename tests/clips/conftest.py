@@ -7,9 +7,15 @@ simulator (log replay) runs a driver that does what the bus does: a stand-in "le
 (keep speed and heading) drives until the takeover, the expert ("human") after it, and both
 plan at every frame (the planner in shadow mode after the takeover). The clip's ``ego_log`` is
 that run, so replaying ``record.executed_plans()`` must give it back exactly.
+
+Also ``fleet_clip``, a clip as the fleet writes it (a fleet drive on a real network, whose map
+makes the head of the file larger than the test clip's), and ``tiny_record``, a hand-made clip
+on a network this install does not know (``/map`` falls back to the route's limits).
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -116,3 +122,59 @@ def clip_file(clip_record, tmp_path_factory):
     from dtccl.clips.writer import write_clip
 
     return write_clip(clip_record, tmp_path_factory.mktemp("clips") / "event.mcap")
+
+
+# A real network with a dense map near the route: its /map is ~6x the corridor's (61 kB
+# against 10 kB compressed), the densest of the routes the fleet drives.
+FLEET_ROUTE = "adlershof-rudower-chaussee"
+
+
+@pytest.fixture(scope="session")
+def fleet_clip(tmp_path_factory):
+    """The first clip of a one-bus fleet drive on ``FLEET_ROUTE`` (``drive fleet``'s writer,
+    quiet safety driver: triggered takeovers only): ~1 MB, 131 frames."""
+    from dataclasses import replace
+
+    from fleet_setup import KeepHeadingPlanner
+
+    from dtccl.fleet.fleet import FleetConfig, clip_sink, drive_fleet
+    from dtccl.fleet.safety_driver import SafetyDriverConfig
+    from dtccl.planners.expert import ExpertPlanner
+
+    out = tmp_path_factory.mktemp("fleet-clips")
+    quiet = replace(SafetyDriverConfig(), discretionary_per_km=0.0)
+    config = replace(FleetConfig(buses=1, km=0.1, seed=3, routes=(FLEET_ROUTE,)), safety=quiet)
+    report = drive_fleet(
+        KeepHeadingPlanner(), ExpertPlanner(), "keep-heading@test", config, clip_sink(out)
+    )
+    assert report.clips, (
+        f"the keep-heading planner was not taken over within 0.1 km of {FLEET_ROUTE}"
+    )
+    return Path(report.clips[0])
+
+
+@pytest.fixture
+def tiny_record(tiny_scenario) -> ClipRecord:
+    """A hand-made clip of the tiny test scene (network "tiny" is not registered; NaN agent
+    frames; a static cone), its takeover at frame 60."""
+    t = tiny_scenario.num_frames
+    rng = np.random.default_rng(5)
+    plans = rng.normal(size=(2, t, 80, 3))
+    plans[:, :20] = np.nan
+    status = (np.arange(t) >= 60).astype(np.uint8)
+    meta = ClipMetadata(
+        clip_id="tiny-1",
+        bus_id="",
+        route=tiny_scenario.route,
+        network=tiny_scenario.network,
+        place=tiny_scenario.place,
+        scenario_kind=tiny_scenario.kind,
+        scenario_id=tiny_scenario.id,
+        policy_version="",
+        takeover_frame=60,
+        takeover_time_ns=6_000_000_000,
+        start_time_ns=0,
+        trigger_reason="red_light+stall",
+        software_version="test",
+    )
+    return ClipRecord(meta, tiny_scenario, status, status * 10, plans[0], plans[1])

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from clip_files import chunk_spans, frames_before, rewrite, with_clip_id
+from clip_files import chunk_spans, frame_spans, frames_before, rewrite, scene_span, with_clip_id
 
 from dtccl.clips import ClipError, inspect_clip, read_clip, write_clip
 from dtccl.clips import writer as writer_module
@@ -89,17 +89,21 @@ def test_truncated_at_the_very_end_loses_no_frame(clip_file, tmp_path, drop):
 
 
 def test_salvage_refuses_a_clip_that_lost_its_takeover(clip_file, tmp_path):
-    spans = chunk_spans(clip_file)
-    cut = spans[41][1] + 10  # frames 0..40 complete, the takeover (frame 50) lost
+    cut = frame_spans(clip_file)[40][1] + 10  # frames 0..40 complete, the takeover (frame 50) lost
     path = _copy(clip_file, tmp_path, clip_file.read_bytes()[:cut])
     _refused(path, SALVAGE, "only 41 of 131 frames", "takeover frame 50", salvage=True)
 
 
 def test_salvage_refuses_a_clip_that_lost_its_scene(clip_file, tmp_path):
-    spans = chunk_spans(clip_file)
-    path = _copy(clip_file, tmp_path, clip_file.read_bytes()[: spans[0][0] + 100])
+    data = clip_file.read_bytes()
+    first, _ = chunk_spans(clip_file)[0]  # the channels' chunk: cut inside it, no channels
+    path = _copy(clip_file, tmp_path, data[: first + 100])
     _refused(path, SALVAGE, "nothing to salvage", "channel /dtccl/scene", salvage=True)
     _refused(path, TRUNCATED, "truncated")
+    start, end = scene_span(clip_file)  # the channels survive, the scene message does not
+    path = _copy(clip_file, tmp_path, data[: (start + end) // 2], "half-scene.mcap")
+    _refused(path, SALVAGE, "nothing to salvage", "the scene message", salvage=True)
+    _refused(path, TRUNCATED, "truncated before the scene message")
 
 
 # ---- corruption ------------------------------------------------------------------------------
@@ -107,7 +111,7 @@ def test_salvage_refuses_a_clip_that_lost_its_scene(clip_file, tmp_path):
 
 def test_corrupted_bytes_in_a_chunk(clip_record, clip_file, tmp_path):
     data = bytearray(clip_file.read_bytes())
-    start, _ = chunk_spans(clip_file)[71]  # the chunk of frame 70
+    start, _ = frame_spans(clip_file)[70]
     for i in range(start + 60, start + 70):
         data[i] ^= 0x5A
     path = _copy(clip_file, tmp_path, bytes(data))
@@ -120,7 +124,7 @@ def test_corrupted_bytes_in_a_chunk(clip_record, clip_file, tmp_path):
 
 def test_corrupted_record_length_is_caught(clip_file, tmp_path):
     data = bytearray(clip_file.read_bytes())
-    start, _ = chunk_spans(clip_file)[30]
+    start, _ = frame_spans(clip_file)[29]
     data[start + 1 : start + 9] = (2**40).to_bytes(8, "little")  # the chunk claims 1 TB
     path = _copy(clip_file, tmp_path, bytes(data))
     _refused(path, CORRUPTED, "after frame 28 of 131", "past the end of the file")

@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from clip_files import chunks_of
 
 from dtccl.clips import ClipRecord, read_clip, write_clip
 from dtccl.clips.arrays import B1, F8, I8, ArrayDecodeError, decode_array, encode_array
@@ -71,11 +72,16 @@ def test_file_layout_metadata_first_then_one_chunk_per_frame(clip_record, clip_f
     data = clip_file.read_bytes()
     scan = scan_mcap(data, source="x", max_uncompressed=1 << 30)
     assert scan.complete and scan.problem is None
-    assert len(scan.chunks) == 1 + clip_record.num_frames  # the scene chunk, then frames
-    assert scan.chunks[0].messages == 2  # scene + map
-    assert all(c.messages == 5 for c in scan.chunks[1:])
+    chunks = chunks_of(scan)
+    assert len(chunks) == 2 + clip_record.num_frames  # channels + map, the scene, the frames
+    assert chunks[0].topics == ("/map",)
+    assert chunks[1].topics == ("/dtccl/scene",)
+    frame_topics = ("/dtccl/frame", "/tf", "/objects", "/plan/planner", "/plan/human")
+    assert all(c.topics == frame_topics for c in chunks[2:])
+    # Chunk 0 is small: a cut after it keeps every schema and channel (test_clip_salvage).
+    assert chunks[0].end - chunks[0].start < 0.05 * len(data)  # 2.4 %; it was 17 % with the scene
     # The metadata record lies before the first chunk: it survives any truncation after it.
-    assert data.find(b"dtccl.clip") < scan.chunks[0].offset
+    assert data.find(b"dtccl.clip") < chunks[0].start
     meta = scan.metadata_named("dtccl.clip")
     assert meta["clip_id"] == clip_record.metadata.clip_id
     assert meta["takeover_frame"] == str(clip_record.metadata.takeover_frame)
@@ -99,7 +105,7 @@ def test_official_mcap_reader_reads_the_file(clip_record, clip_file):
 def test_frames_per_chunk_is_a_knob_that_keeps_the_content(clip_record, tmp_path):
     path = write_clip(clip_record, tmp_path / "k5.mcap", frames_per_chunk=5)
     scan = scan_mcap(path.read_bytes(), source="x", max_uncompressed=1 << 30)
-    assert len(scan.chunks) == 1 + -(-clip_record.num_frames // 5)
+    assert len(scan.chunks) == 2 + -(-clip_record.num_frames // 5)
     _assert_same(clip_record, read_clip(path))
 
 
@@ -140,36 +146,14 @@ def test_arrays_refuse_what_they_cannot_hold_or_read():
         decode_array(bad_bool, B1)
 
 
-def test_hand_made_scene_of_an_unknown_network(tiny_scenario, tmp_path):
+def test_hand_made_scene_of_an_unknown_network(tiny_record, tmp_path):
     """The tiny test scene (network "tiny" is not registered; NaN agent frames; a static
     cone): lossless all the same, and /map falls back to the route's drivable limits."""
     import json
 
     from mcap.reader import make_reader
 
-    from dtccl.clips.record import ClipMetadata, ClipRecord
-
-    t = tiny_scenario.num_frames
-    rng = np.random.default_rng(5)
-    plans = rng.normal(size=(2, t, 80, 3))
-    plans[:, :20] = np.nan
-    status = (np.arange(t) >= 60).astype(np.uint8)
-    meta = ClipMetadata(
-        clip_id="tiny-1",
-        bus_id="",
-        route=tiny_scenario.route,
-        network=tiny_scenario.network,
-        place=tiny_scenario.place,
-        scenario_kind=tiny_scenario.kind,
-        scenario_id=tiny_scenario.id,
-        policy_version="",
-        takeover_frame=60,
-        takeover_time_ns=6_000_000_000,
-        start_time_ns=0,
-        trigger_reason="red_light+stall",
-        software_version="test",
-    )
-    record = ClipRecord(meta, tiny_scenario, status, status * 10, plans[0], plans[1])
+    record = tiny_record
     path = write_clip(record, tmp_path / "tiny.mcap")
     _assert_same(record, read_clip(path))
     with open(path, "rb") as f:
