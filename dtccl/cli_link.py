@@ -17,7 +17,6 @@ within one second).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import sys
 from datetime import timedelta
@@ -61,6 +60,7 @@ def cmd_release_sign(args: argparse.Namespace) -> int:
     from dtccl.protocol.manifest import (
         KeyFileError,
         Manifest,
+        digest_artifact,
         load_private_key,
         sign_manifest,
         utc_now,
@@ -81,8 +81,7 @@ def cmd_release_sign(args: argparse.Namespace) -> int:
         manifest = Manifest(
             model=name,
             version=args.version,
-            sha256=hashlib.sha256(artifact).hexdigest(),
-            length=len(artifact),
+            **digest_artifact([artifact]).fields(),
             created=created,
             expires=created + timedelta(days=args.expires_days),
             release_counter=args.counter or int(created.timestamp()),

@@ -18,7 +18,7 @@ from typing import NoReturn
 def build(settings):
     """The agent for ``settings`` on a real Zenoh client session."""
     from dtccl.protocol.identity import link_identity
-    from dtccl.protocol.link import ZenohLink
+    from dtccl.protocol.link import BUS_MAX_MESSAGE_BYTES, ZenohLink
     from edge_agent.agent import EdgeAgent, next_boot
     from edge_agent.policy import load_checked_policy
     from edge_agent.source import LogSource, SimSource
@@ -34,7 +34,10 @@ def build(settings):
             hotspots_only=settings.scenes == "hotspots",
         )
     tls = link_identity(settings.zenoh_connect, settings.zenoh_tls_dir, settings.bus_id)
-    link = ZenohLink.connect(settings.zenoh_connect, tls=tls)
+    # A bus takes no message larger than an artifact piece: a huge reply costs it nothing.
+    link = ZenohLink.connect(
+        settings.zenoh_connect, tls=tls, max_message_bytes=BUS_MAX_MESSAGE_BYTES
+    )
     try:
         return EdgeAgent(settings, link, source, lambda p: load_checked_policy(p, settings.route))
     except BaseException:

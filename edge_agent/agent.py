@@ -168,6 +168,7 @@ class EdgeAgent:
             malformed=self.forwarder.counters["malformed"]
             + self.forwarder.counters["unverified_ack"]
             + self.updater.counters["malformed"],
+            updates=self.updater.update_channel(),
         )
 
     def publish_status(self) -> None:

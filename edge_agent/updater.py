@@ -3,13 +3,27 @@
 ``on_announcement`` (a Zenoh callback) only queues; ``process()`` (the agent's link thread)
 checks the manifest (``dtccl.protocol.release.check_manifest``: signature against the pinned
 keys, vehicle class, model, expiry, version and release counter strictly increasing, length
-under the download limit) before asking for a byte, fetches the artifact from its queryable,
-checks its length and sha256 and unpacks it. The driving thread calls ``swap()`` between
-scenes: the staged release becomes current (the old one stays as previous), the new policy is
-loaded and smoke-checked; if that fails the store rolls back and the old policy drives on.
+under the download limit) before asking for a byte, then fetches the artifact piece by piece
+from the keys the signed manifest names (``keys.artifact_key``), judging each reply as it
+arrives (its exact length and the manifest's sha256 for that piece): a bad reply is dropped
+and the next one tried, so memory stays within the manifest's length plus one piece, and a
+replier with junk cannot block the release; if no good reply came for a piece, the release
+is asked for again later (every ``FETCH_RETRY_S``, doubling up to ``LATEST_PERIOD_S``). The
+whole artifact's sha256 is checked before it is unpacked.
+
+The driving thread calls ``swap()`` between scenes: the staged release becomes current (the
+old one stays as previous), the new policy is loaded and smoke-checked; if that fails the
+store rolls back and the old policy drives on.
 
 Every outcome is reported on ``dtccl/fleet/{bus}/updates`` (``UpdateReport``) and kept in
 ``reports``: ``installed``, ``rejected`` with its reason, ``rolled_back`` (``smoke_failed``).
+A ``wrong_length`` / ``wrong_hash`` / ``fetch_failed`` rejection is of the replies, and the
+release is tried again; the others are final for that signed manifest.
+
+Every announcement and ``latest`` reply may carry the cloud's short-lived signed "latest"
+statement (``dtccl.protocol.timestamp``); ``update_channel()`` says whether a valid one is
+within its lifetime, which the bus reports in its status: a freeze (only an old valid
+release answers, or nothing) shows as ``stale`` within that lifetime.
 """
 
 from __future__ import annotations
@@ -27,7 +41,7 @@ from typing import Any
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 
 from dtccl.protocol.artifact import ArtifactError
-from dtccl.protocol.keys import announce_key, latest_key, updates_key
+from dtccl.protocol.keys import announce_key, artifact_key, latest_key, updates_key
 from dtccl.protocol.link import Link, Sample
 from dtccl.protocol.manifest import Manifest, utc_now
 from dtccl.protocol.messages import (
@@ -39,11 +53,19 @@ from dtccl.protocol.messages import (
     encode,
 )
 from dtccl.protocol.release import (
+    RETRYABLE,
     Installed,
     Reason,
     ReleaseRejected,
     check_artifact,
+    check_chunk,
     check_manifest,
+)
+from dtccl.protocol.timestamp import (
+    Freshness,
+    FreshnessClock,
+    TimestampRejected,
+    check_timestamp,
 )
 from edge_agent.models import ModelStore
 
@@ -53,6 +75,8 @@ LATEST_PERIOD_S = 60.0
 # A "latest" query nobody answered (the gate not up yet, or its queryable not yet known to the
 # router) is asked again after 2 s, doubling up to LATEST_PERIOD_S.
 LATEST_RETRY_S = 2.0
+# A release whose pieces no replier served correctly is asked for again after 2 s, doubling.
+FETCH_RETRY_S = 2.0
 
 # Loads a checkpoint directory as a planner and smoke-checks it; raises if it is unusable.
 PolicyLoader = Callable[[Path], Any]
@@ -90,6 +114,9 @@ class Updater:
         self.clock = clock
         self._next_latest = 0.0  # clock time of the next "latest" query
         self._latest_retry_s = LATEST_RETRY_S
+        self._fetch_retry_s = FETCH_RETRY_S
+        self.freshness = FreshnessClock()
+        self._channel: Freshness = "unknown"
         self._handle = link.subscribe(announce_key(vehicle_class), self.on_announcement)
 
     def close(self) -> None:
@@ -124,7 +151,42 @@ class Updater:
         with self._lock:
             queue, self._queue = self._queue, []
         for a in queue:
+            self._note_timestamp(a)
             self._consider(a)
+
+    def _note_timestamp(self, a: ModelAnnouncement) -> None:
+        """Take the announcement's signed "latest" statement as news of a live channel if it
+        checks out (``timestamp.check_timestamp``); a replayed or expired one is not."""
+        if a.timestamp is None:
+            return
+        try:
+            ts = check_timestamp(
+                a.timestamp,
+                trusted_keys=self.trusted_keys,
+                vehicle_class=self.vehicle_class,
+                manifest=a.release.manifest,
+                now=self.now(),
+                last_issued=self.freshness.last_issued,
+            )
+        except TimestampRejected as exc:
+            self.counters["timestamps_refused"] += 1
+            log.warning('refused a "latest" statement: %s', exc)
+            return
+        self.freshness.accept(ts)
+        self.counters["timestamps"] += 1
+
+    def update_channel(self) -> Freshness:
+        """``fresh`` while a valid signed "latest" statement is within its lifetime, ``stale``
+        once it has lapsed (frozen: only old statements, or none, reach this bus), ``unknown``
+        before the first one. Logged once when it turns stale."""
+        state = self.freshness.state(self.now())
+        if state == "stale" and self._channel != "stale":
+            log.warning(
+                'update channel stale: no valid "latest" statement since %s (frozen?)',
+                self.freshness.last_issued,
+            )
+        self._channel = state
+        return state
 
     def _consider(self, a: ModelAnnouncement) -> None:
         m = a.release.manifest
@@ -150,17 +212,26 @@ class Updater:
                 now=self.now(),
                 max_bytes=self.max_bytes,
             )
-            data = self._fetch(a.artifact_key)
-            check_artifact(data, checked)
+            data = self._fetch(checked)
+            try:
+                check_artifact(data, checked)
+            except ReleaseRejected as exc:  # every piece matched, the whole did not
+                raise ReleaseRejected(
+                    Reason.MALFORMED, f"the manifest is inconsistent: {exc}"
+                ) from None
             try:
                 path = self.store.unpack(checked, data)
             except ArtifactError as exc:
                 raise ReleaseRejected(Reason.MALFORMED, str(exc)) from None
         except ReleaseRejected as exc:
-            if exc.reason != Reason.FETCH_FAILED:  # a fetch is retried on the next announcement
+            if exc.reason in RETRYABLE:  # the replies were bad, not the release: ask again
+                self._next_latest = min(self._next_latest, self.clock() + self._fetch_retry_s)
+                self._fetch_retry_s = min(2 * self._fetch_retry_s, LATEST_PERIOD_S)
+            else:
                 self._refused.add(seen)
             self._report(m, "rejected", exc.reason, exc.detail)
             return
+        self._fetch_retry_s = FETCH_RETRY_S
         with self._lock:  # the driving thread takes it at its safe point
             self.staged = Staged(checked, path)
         log.info("staged %s %s (release %d)", m.model, m.version, m.release_counter)
@@ -172,11 +243,27 @@ class Updater:
         m = self.staged.manifest
         return Installed(m.model, m.version, m.release_counter)
 
-    def _fetch(self, key: str) -> bytes:
-        replies = self.link.query(key, timeout_s=self.fetch_timeout_s)
-        if not replies:
-            raise ReleaseRejected(Reason.FETCH_FAILED, f"no reply for {key}")
-        return replies[0].payload
+    def _fetch(self, m: Manifest) -> bytes:
+        """The artifact, piece by piece; a piece takes the first reply that checks out.
+        ``ReleaseRejected`` (a ``RETRYABLE`` reason) if a piece had none: the last bad
+        reply's reason, or ``fetch_failed`` if nobody answered."""
+        out = bytearray()
+        for index in range(len(m.chunks)):
+            key = artifact_key(m.vehicle_class, m.model, m.version, index)
+            refusal = ReleaseRejected(Reason.FETCH_FAILED, f"no reply for {key}")
+            for reply in self.link.query(key, timeout_s=self.fetch_timeout_s):
+                try:
+                    check_chunk(reply.payload, m, index)
+                except ReleaseRejected as exc:
+                    refusal = exc
+                    self.counters["bad_replies"] += 1
+                    log.warning("dropped a bad reply for %s: %s", key, exc)
+                    continue
+                out += reply.payload
+                break
+            else:
+                raise refusal
+        return bytes(out)
 
     def swap(self, loader: PolicyLoader) -> Any | None:
         """At a safe point: install the staged release and return its loaded policy, or

@@ -12,7 +12,7 @@ the router to it; Zenoh checks that the rule's key expression *includes* the mes
 a bus ``B``       put ``fleet/B/clips/*``, ``fleet/B/status``, ``fleet/B/updates``; declare
 (class ``C``)     the token ``fleet/B/alive``; subscribe to ``fleet/B/acks/*`` and
                   ``models/C/announce``; query ``models/C/latest`` and
-                  ``models/C/*/*/artifact``; receive those puts and replies; learn of the
+                  ``models/C/*/*/artifact/*``; receive those puts and replies; learn of the
                   cloud's clip / status / update subscriptions and of ``models/C``'s
                   queryables (without them its session would have no route for its puts)
 ``dtccl:ingest``  subscribe to every bus's clips, statuses and updates; put acks; ask and

@@ -9,7 +9,8 @@
     dtccl/fleet/{bus_id}/alive               liveliness token of a running bus
     dtccl/models/{vehicle_class}/announce    put      cloud -> bus  ModelAnnouncement
     dtccl/models/{vehicle_class}/latest      queryable            the latest ModelAnnouncement
-    dtccl/models/{vehicle_class}/{model}/{version}/artifact   queryable   the packed model
+    dtccl/models/{vehicle_class}/{model}/{version}/artifact/{i}   queryable   piece i of the
+                                             packed model (``Manifest.chunk_bytes`` each)
 
 Ids are single key chunks: letters, digits, ``.``, ``_``, ``-`` (no ``/`` and none of Zenoh's
 wildcard or reserved characters), so an id can never widen a subscription.
@@ -79,16 +80,32 @@ def latest_key(vehicle_class: str) -> str:
     return f"{MODELS}/{check_id(vehicle_class, 'vehicle class')}/latest"
 
 
-def artifact_key(vehicle_class: str, model: str, version: str) -> str:
+def artifact_key(vehicle_class: str, model: str, version: str, index: int) -> str:
+    """Piece ``index`` of a release's artifact. A bus derives it from the signed manifest's
+    class, model and version, never from what an announcement says."""
+    if not isinstance(index, int) or isinstance(index, bool) or index < 0:
+        raise KeyExprError(f"artifact chunk index must be an integer >= 0, got {index!r}")
     return (
         f"{MODELS}/{check_id(vehicle_class, 'vehicle class')}/{check_id(model, 'model')}/"
-        f"{check_id(version, 'version')}/artifact"
+        f"{check_id(version, 'version')}/artifact/{index}"
     )
 
 
+def parse_artifact_key(key: str) -> tuple[str, str, str, int]:
+    """``(vehicle_class, model, version, index)`` of an ``artifact_key``; ``KeyExprError``
+    if ``key`` is not one."""
+    parts = key.split("/")
+    if len(parts) != 7 or "/".join(parts[:2]) != MODELS or parts[5] != "artifact":
+        raise KeyExprError(f"{key!r} is not {MODELS}/CLASS/MODEL/VERSION/artifact/INDEX")
+    c, m, v, i = parts[2], parts[3], parts[4], parts[6]
+    if not i.isdigit() or (len(i) > 1 and i.startswith("0")) or len(i) > 9:
+        raise KeyExprError(f"{key!r}: chunk index {i!r} is not a decimal number")
+    return check_id(c, "vehicle class"), check_id(m, "model"), check_id(v, "version"), int(i)
+
+
 def artifacts_of(vehicle_class: str) -> str:
-    """What a model publisher serves for one vehicle class."""
-    return f"{MODELS}/{check_id(vehicle_class, 'vehicle class')}/*/*/artifact"
+    """What a model publisher serves for one vehicle class (every piece of every release)."""
+    return f"{MODELS}/{check_id(vehicle_class, 'vehicle class')}/*/*/artifact/*"
 
 
 def parse_fleet_key(key: str, kind: str) -> tuple[str, str]:

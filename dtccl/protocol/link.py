@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, NoReturn, Self
 
 from dtccl.protocol.keys import key_matches
+from dtccl.protocol.manifest import CHUNK_BYTES
 from dtccl.protocol.messages import JSON_ENCODING
 
 if TYPE_CHECKING:
@@ -220,6 +221,7 @@ def client_config(
     timeout_ms: int = -1,
     multicast: bool = False,
     tls: Identity | None = None,
+    max_message_bytes: int | None = None,
 ) -> dict[str, Any]:
     """A client of the routers at ``endpoints`` that does not give up
     (``exit_on_failure = false``). With ``timeout_ms = -1`` ``zenoh.open`` waits for a router
@@ -229,7 +231,11 @@ def client_config(
 
     With ``tls`` (an ``identity.Identity``) the client shows that certificate to ``tls/``
     endpoints and checks the router's against the fleet CA (mutual TLS, docs/SECURITY.md);
-    every endpoint must then be ``tls/``: a plain TCP fallback would skip both checks."""
+    every endpoint must then be ``tls/``: a plain TCP fallback would skip both checks.
+
+    ``max_message_bytes`` bounds every message this session receives: Zenoh drops a larger
+    one while reassembling it (the session lives on), so no sender can make it hold more
+    (a bus uses ``BUS_MAX_MESSAGE_BYTES``)."""
     if not endpoints:
         raise ValueError("a Zenoh client needs at least one endpoint, e.g. tls/127.0.0.1:7447")
     config: dict[str, Any] = {
@@ -248,6 +254,11 @@ def client_config(
         if plain:
             raise ValueError(f"a client with a TLS identity connects to tls/ only, not {plain}")
         config["transport"] = {"link": {"protocols": ["tls"], "tls": tls_connect(tls)}}
+    if max_message_bytes is not None:
+        if max_message_bytes < 1:
+            raise ValueError(f"max_message_bytes must be >= 1, got {max_message_bytes}")
+        rx = {"max_message_size": max_message_bytes}
+        config.setdefault("transport", {}).setdefault("link", {})["rx"] = rx
     return config
 
 
@@ -258,6 +269,10 @@ def router_config(listen: Sequence[str], *, multicast: bool = False) -> dict[str
         "scouting": {"multicast": {"enabled": multicast}, "gossip": {"enabled": False}},
     }
 
+
+# What a bus receives: acks, announcements, "latest" replies and artifact pieces (at most
+# ``manifest.CHUNK_BYTES`` each); the slack covers Zenoh's and the messages' own headers.
+BUS_MAX_MESSAGE_BYTES = CHUNK_BYTES + (256 << 10)
 
 _sessions_opened = False  # set by the first open_session: see ``zenoh_was_used``
 
@@ -323,9 +338,12 @@ class ZenohLink(Link):
         attempt_ms: int = 1000,
         retry_s: float = 0.2,
         tls: Identity | None = None,
+        max_message_bytes: int | None = None,
     ) -> ZenohLink:
         link = cls(None)
-        config = client_config(endpoints, timeout_ms=attempt_ms, tls=tls)
+        config = client_config(
+            endpoints, timeout_ms=attempt_ms, tls=tls, max_message_bytes=max_message_bytes
+        )
         link._opener = threading.Thread(
             target=link._open_loop, args=(config, retry_s), name="zenoh-open", daemon=True
         )
@@ -467,6 +485,7 @@ def exit_after_close(code: int) -> NoReturn:
 
 
 __all__ = [
+    "BUS_MAX_MESSAGE_BYTES",
     "Handle",
     "Link",
     "MemoryHub",

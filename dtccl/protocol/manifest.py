@@ -1,7 +1,11 @@
 """The model manifest, its canonical bytes, ed25519 keys, signing and verifying.
 
-A release is a ``Manifest`` (what the artifact is: model, version, sha256, length, created,
-expires, release counter, vehicle class) signed by a release key. The signature covers
+A release is a ``Manifest`` (what the artifact is: model, version, sha256, length, the sha256
+of each ``chunk_bytes`` piece, created, expires, release counter, vehicle class) signed by a
+release key. The chunk digests let a bus judge every reply on its own as it arrives (a bad
+reply is that replier's fault, not the release's, and costs at most one chunk of memory),
+and the artifact's keys on the link are derived from the signed fields, so nobody can point
+a bus at other bytes. The signature covers
 ``canonical_bytes(manifest)``: JSON with sorted keys, no whitespace, ASCII only, so any
 implementation that builds the same object signs the same bytes. A bus pins the public keys it
 trusts (``key_id`` = the first 16 hex digits of the sha256 of the raw public key) and
@@ -15,21 +19,29 @@ from __future__ import annotations
 
 import base64
 import binascii
+import dataclasses
 import hashlib
 import json
 import os
 import re
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-MANIFEST_FORMAT = "dtccl.model-manifest/1"
+MANIFEST_FORMAT = "dtccl.model-manifest/2"
+# The artifact travels in pieces of at most this many bytes (one query each); a bus refuses
+# any larger message on its link (``link.BUS_MAX_MESSAGE_BYTES``), so a reply cannot cost it
+# more memory than one piece whatever its sender claims.
+CHUNK_BYTES = 1 << 20
+MIN_CHUNK_BYTES = 4096
+_SHA256 = r"^[0-9a-f]{64}$"
 _VERSION = re.compile(r"\d{1,9}(\.\d{1,9}){0,3}")
 
 
@@ -70,8 +82,10 @@ class Manifest(BaseModel):
     format: str = MANIFEST_FORMAT
     model: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
     version: str
-    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    sha256: str = Field(pattern=_SHA256)
     length: int = Field(ge=1)
+    chunk_bytes: int = Field(ge=MIN_CHUNK_BYTES, le=CHUNK_BYTES)
+    chunks: tuple[Annotated[str, Field(pattern=_SHA256)], ...]
     created: datetime
     expires: datetime
     release_counter: int = Field(ge=1)
@@ -99,7 +113,63 @@ class Manifest(BaseModel):
     def _lifetime(self) -> Manifest:
         if self.expires <= self.created:
             raise ValueError(f"manifest expires ({self.expires}) before it is created")
+        n = chunk_count(self.length, self.chunk_bytes)
+        if len(self.chunks) != n:
+            raise ValueError(
+                f"{self.length} bytes in chunks of {self.chunk_bytes} are {n} chunks, "
+                f"the manifest lists {len(self.chunks)} digests"
+            )
         return self
+
+    def chunk_length(self, index: int) -> int:
+        """The exact length of piece ``index`` (the last one may be short)."""
+        if not 0 <= index < len(self.chunks):
+            raise IndexError(f"chunk {index} of {len(self.chunks)}")
+        return min(self.chunk_bytes, self.length - index * self.chunk_bytes)
+
+
+def chunk_count(length: int, chunk_bytes: int) -> int:
+    return -(-length // chunk_bytes)
+
+
+@dataclass(frozen=True)
+class ArtifactDigest:
+    """What a manifest says about the bytes: ``sha256``, ``length``, ``chunk_bytes`` and the
+    sha256 of each piece (``chunks``), as ``Manifest(**digest.fields(), ...)`` takes them."""
+
+    sha256: str
+    length: int
+    chunk_bytes: int
+    chunks: tuple[str, ...]
+
+    def fields(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def digest_artifact(pieces: Iterable[bytes], chunk_bytes: int = CHUNK_BYTES) -> ArtifactDigest:
+    """The digest of the bytes ``pieces`` concatenate to (read in any piece sizes: a file is
+    digested as it is read, never whole in memory)."""
+    whole, chunks, length = hashlib.sha256(), [], 0
+    current, filled = hashlib.sha256(), 0
+    for piece in pieces:
+        view = memoryview(piece)
+        whole.update(view)
+        length += len(view)
+        while len(view):
+            take = min(chunk_bytes - filled, len(view))
+            current.update(view[:take])
+            filled, view = filled + take, view[take:]
+            if filled == chunk_bytes:
+                chunks.append(current.hexdigest())
+                current, filled = hashlib.sha256(), 0
+    if filled:
+        chunks.append(current.hexdigest())
+    return ArtifactDigest(whole.hexdigest(), length, chunk_bytes, tuple(chunks))
+
+
+def digest_file(path: str | os.PathLike[str], chunk_bytes: int = CHUNK_BYTES) -> ArtifactDigest:
+    with open(path, "rb") as f:
+        return digest_artifact(iter(lambda: f.read(chunk_bytes), b""), chunk_bytes)
 
 
 def canonical_bytes(manifest: Manifest) -> bytes:
@@ -137,19 +207,24 @@ def sign_manifest(manifest: Manifest, private_key: Ed25519PrivateKey) -> SignedM
 def verify_signature(signed: SignedManifest, trusted: Mapping[str, Ed25519PublicKey]) -> Manifest:
     """The manifest if ``signed`` verifies against a pinned key; ``SignatureError`` with
     ``unknown_key`` or ``bad_signature`` otherwise."""
-    public = trusted.get(signed.key_id)
+    verify_detached(canonical_bytes(signed.manifest), signed.key_id, signed.signature, trusted)
+    return signed.manifest
+
+
+def verify_detached(
+    message: bytes, key: str, signature: str, trusted: Mapping[str, Ed25519PublicKey]
+) -> None:
+    """``signature`` (base64) of ``message`` by the pinned key ``key``, or ``SignatureError``
+    (``unknown_key`` / ``bad_signature``): every signed statement of the link checks here."""
+    public = trusted.get(key)
     if public is None:
-        raise SignatureError(
-            "unknown_key", f"signed by key {signed.key_id}, not one of the pinned keys"
-        )
+        raise SignatureError("unknown_key", f"signed by key {key}, not one of the pinned keys")
     try:
-        signature = base64.b64decode(signed.signature, validate=True)
-        public.verify(signature, canonical_bytes(signed.manifest))
+        public.verify(base64.b64decode(signature, validate=True), message)
     except (InvalidSignature, binascii.Error, ValueError):
         raise SignatureError(
-            "bad_signature", f"the signature does not verify with key {signed.key_id}"
+            "bad_signature", f"the signature does not verify with key {key}"
         ) from None
-    return signed.manifest
 
 
 # --- keys on disk ------------------------------------------------------------------------------
@@ -223,12 +298,17 @@ def utc_now() -> datetime:
 
 
 __all__ = [
+    "CHUNK_BYTES",
     "MANIFEST_FORMAT",
+    "ArtifactDigest",
     "KeyFileError",
     "Manifest",
     "SignatureError",
     "SignedManifest",
     "canonical_bytes",
+    "chunk_count",
+    "digest_artifact",
+    "digest_file",
     "generate_keypair",
     "key_id",
     "load_private_key",
@@ -237,5 +317,6 @@ __all__ = [
     "parse_version",
     "sign_manifest",
     "utc_now",
+    "verify_detached",
     "verify_signature",
 ]

@@ -23,6 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from dtccl.protocol import PROTOCOL_VERSION
 from dtccl.protocol.keys import ID_PATTERN, KeyExprError, check_id
 from dtccl.protocol.manifest import SignedManifest, parse_version
+from dtccl.protocol.timestamp import SignedTimestamp
 
 CLIP_ENCODING = "application/mcap;dtccl.clip/1"
 JSON_ENCODING = "application/json"
@@ -130,6 +131,9 @@ class BusStatus(Message):
     clips_acked: int = Field(ge=0)
     clips_dropped: int = Field(ge=0)
     malformed: int = Field(ge=0)
+    # The update channel (``timestamp.Freshness``): ``stale`` = no valid signed "latest"
+    # statement within its lifetime (frozen or cut off), ``unknown`` = never had one.
+    updates: Literal["fresh", "stale", "unknown"] = "unknown"
 
     _bus = field_validator("bus_id")(_id("bus id"))
     _model = field_validator("model")(_id("model"))
@@ -142,10 +146,15 @@ class BusStatus(Message):
 
 
 class ModelAnnouncement(Message):
-    """A new release for a vehicle class: the signed manifest and where to fetch it."""
+    """A new release for a vehicle class: the signed manifest. Where its artifact is follows
+    from the manifest's own signed fields (``keys.artifact_key``), so an announcement cannot
+    send a bus to other bytes. ``timestamp``: the cloud's short-lived signed statement that
+    this is the class's latest release (``dtccl.protocol.timestamp``), fresh in every
+    announcement and ``latest`` reply; a bus that stops getting valid ones reports its update
+    channel ``stale`` (frozen) in its status."""
 
     release: SignedManifest
-    artifact_key: str
+    timestamp: SignedTimestamp | None = None
 
 
 UpdateOutcome = Literal["installed", "rejected", "rolled_back"]

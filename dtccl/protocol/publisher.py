@@ -1,33 +1,49 @@
 """The model publisher: the cloud's end of model releases (the gate reuses it).
 
-``publish(signed, artifact)`` keeps the artifact, serves it on its artifact key (a queryable,
-so a bus fetches it when it is ready, not when it is announced), answers ``latest`` queries
-(a bus that was off when a release was announced asks on start) and puts the announcement.
+``publish(signed, artifact)`` keeps the artifact, serves its pieces on their artifact keys (a
+queryable, so a bus fetches it when it is ready, not when it is announced; one
+``Manifest.chunk_bytes`` piece per query, so no reply is larger than that), answers ``latest``
+queries (a bus that was off when a release was announced asks on start) and puts the
+announcement; both carry a freshly signed "latest" statement when it has a ``timestamper``.
 """
 
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 
-from dtccl.protocol.keys import announce_key, artifact_key, artifacts_of, latest_key
+from dtccl.protocol.keys import (
+    KeyExprError,
+    announce_key,
+    artifacts_of,
+    latest_key,
+    parse_artifact_key,
+)
 from dtccl.protocol.link import Handle, Link
-from dtccl.protocol.manifest import SignedManifest
+from dtccl.protocol.manifest import Manifest, SignedManifest
 from dtccl.protocol.messages import ARTIFACT_ENCODING, JSON_ENCODING, ModelAnnouncement, encode
+from dtccl.protocol.timestamp import SignedTimestamp
 
 
 def announcement_for(signed: SignedManifest) -> ModelAnnouncement:
-    m = signed.manifest
-    return ModelAnnouncement(
-        release=signed, artifact_key=artifact_key(m.vehicle_class, m.model, m.version)
-    )
+    return ModelAnnouncement(release=signed)
 
 
 class ModelPublisher:
     """Serves the artifacts and the latest announcement of one vehicle class on ``link``."""
 
-    def __init__(self, link: Link, vehicle_class: str) -> None:
-        self.link, self.vehicle_class = link, vehicle_class
-        self.artifacts: dict[str, bytes] = {}
+    def __init__(
+        self,
+        link: Link,
+        vehicle_class: str,
+        *,
+        timestamper: Callable[[Manifest], SignedTimestamp] | None = None,
+    ) -> None:
+        """``timestamper`` signs the short-lived "latest" statement each announcement and
+        ``latest`` reply carries (``timestamp.sign_timestamp`` with the release key); without
+        one they carry none and buses report their update channel ``unknown``."""
+        self.link, self.vehicle_class, self.timestamper = link, vehicle_class, timestamper
+        self.artifacts: dict[tuple[str, str], tuple[int, bytes]] = {}  # (model, version)
         self.latest: ModelAnnouncement | None = None
         self.served = 0
         self._lock = threading.Lock()
@@ -42,26 +58,44 @@ class ModelPublisher:
         """Serve ``artifact`` for ``signed`` and announce it. The bytes are served as given
         (a publisher does not check them: the bus does, and the tests rely on that)."""
         a = announcement_for(signed)
+        m = signed.manifest
         with self._lock:
-            self.artifacts[a.artifact_key] = artifact
+            self.artifacts[(m.model, m.version)] = (m.chunk_bytes, artifact)
             self.latest = a
         if announce:
             self.announce(a)
         return a
 
     def announce(self, announcement: ModelAnnouncement) -> None:
-        self.link.put(announce_key(self.vehicle_class), encode(announcement), block=True)
+        payload = encode(self._stamped(announcement))
+        self.link.put(announce_key(self.vehicle_class), payload, block=True)
+
+    def _stamped(self, a: ModelAnnouncement) -> ModelAnnouncement:
+        if self.timestamper is None:
+            return a
+        return a.model_copy(update={"timestamp": self.timestamper(a.release.manifest)})
 
     def _artifact(self, key: str) -> tuple[bytes, str] | None:
+        try:
+            _, model, version, index = parse_artifact_key(key)
+        except KeyExprError:
+            return None  # a wildcard or junk query: no piece answers it
         with self._lock:
-            data = self.artifacts.get(key)
-            self.served += data is not None
-        return None if data is None else (data, ARTIFACT_ENCODING)
+            entry = self.artifacts.get((model, version))
+        if entry is None:
+            return None
+        size, data = entry
+        piece = data[index * size : (index + 1) * size]
+        if not piece:
+            return None
+        with self._lock:
+            self.served += index == 0  # whole artifacts begun, for the tests and the page
+        return piece, ARTIFACT_ENCODING
 
     def _latest(self, _key: str) -> tuple[bytes, str] | None:
         with self._lock:
             latest = self.latest
-        return None if latest is None else (encode(latest), JSON_ENCODING)
+        return None if latest is None else (encode(self._stamped(latest)), JSON_ENCODING)
 
     def close(self) -> None:
         for h in self._handles:

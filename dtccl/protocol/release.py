@@ -10,8 +10,12 @@ A bus accepts a release only if, in this order:
    older release or the same one again), and so is its release counter
    (``release_counter_not_newer``)
 5. its length is at most what the bus will download (``too_large``), checked before any byte
-   is fetched; after the download the bytes have exactly that length (``wrong_length``) and
-   hash (``wrong_hash``)
+   is fetched; then each piece as it arrives has exactly its length (``wrong_length``) and
+   the sha256 the manifest lists for it (``wrong_hash``), and the whole artifact the
+   manifest's sha256 (``check_chunk``, ``check_artifact``)
+
+A piece that fails is that reply's fault: the bus tries the next reply, then asks again later
+(``RETRYABLE``), so a replier with junk cannot make a genuine release unreachable.
 
 A refusal is a ``ReleaseRejected`` with one of the ``Reason`` codes and a sentence.
 """
@@ -109,6 +113,26 @@ def check_manifest(
     return m
 
 
+# Refusals of a reply, not of the release: the updater asks again.
+RETRYABLE = frozenset({Reason.WRONG_LENGTH, Reason.WRONG_HASH, Reason.FETCH_FAILED})
+
+
+def check_chunk(data: bytes, manifest: Manifest, index: int) -> None:
+    """Piece ``index`` of the artifact: its exact length first, then its sha256."""
+    want = manifest.chunk_length(index)
+    if len(data) != want:
+        raise ReleaseRejected(
+            Reason.WRONG_LENGTH,
+            f"chunk {index} has {len(data)} bytes, the manifest says {want}",
+        )
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != manifest.chunks[index]:
+        raise ReleaseRejected(
+            Reason.WRONG_HASH,
+            f"chunk {index} sha256 {digest} is not the manifest's {manifest.chunks[index]}",
+        )
+
+
 def check_artifact(data: bytes, manifest: Manifest) -> None:
     """Length first (cheap, and it bounds the hashing), then sha256."""
     if len(data) != manifest.length:
@@ -122,4 +146,12 @@ def check_artifact(data: bytes, manifest: Manifest) -> None:
         )
 
 
-__all__ = ["Installed", "Reason", "ReleaseRejected", "check_artifact", "check_manifest"]
+__all__ = [
+    "RETRYABLE",
+    "Installed",
+    "Reason",
+    "ReleaseRejected",
+    "check_artifact",
+    "check_chunk",
+    "check_manifest",
+]

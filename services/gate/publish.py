@@ -21,7 +21,6 @@ announces it. The bus checks everything again (signature, version, length, hash)
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import logging
 import os
 import shutil
@@ -39,6 +38,7 @@ from dtccl.protocol.link import Link
 from dtccl.protocol.manifest import (
     Manifest,
     SignedManifest,
+    digest_artifact,
     load_private_key,
     parse_version,
     sign_manifest,
@@ -47,6 +47,8 @@ from dtccl.protocol.manifest import (
 from dtccl.protocol.messages import ModelAnnouncement
 from dtccl.protocol.publisher import ModelPublisher
 from dtccl.protocol.settings_util import split_csv
+from dtccl.protocol.timestamp import DEFAULT_LIFETIME as DEFAULT_TIMESTAMP_LIFETIME
+from dtccl.protocol.timestamp import SignedTimestamp, sign_timestamp
 from services.registry.records import ModelVersionEntry
 
 log = logging.getLogger(__name__)
@@ -60,7 +62,8 @@ CommaList = Annotated[list[str], NoDecode]
 class ReleaseSettings(BaseSettings):
     """``DTCCL_RELEASE_KEY`` (PEM ed25519 private key; required to publish, no default),
     ``DTCCL_RELEASE_DIR`` (default ``<DTCCL_DATA_DIR>/releases``), ``DTCCL_VEHICLE_CLASS``,
-    ``DTCCL_RELEASE_LIFETIME_DAYS`` and ``DTCCL_RELEASE_MODEL`` (the model name the buses
+    ``DTCCL_RELEASE_LIFETIME_DAYS``, ``DTCCL_TIMESTAMP_LIFETIME_S`` (the signed "latest"
+    statement's lifetime, default 600) and ``DTCCL_RELEASE_MODEL`` (the model name the buses
     run, when it differs from the registry's model name; empty: the registry's), and
     ``DTCCL_ZENOH_CONNECT`` for ``ZenohReleasePublisher`` (comma-separated routers)."""
 
@@ -71,6 +74,9 @@ class ReleaseSettings(BaseSettings):
     release_dir: Path | None = None
     vehicle_class: str = Field(default="ebus-12m", pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
     release_lifetime_days: PositiveInt = 90
+    # The signed "latest" statement's lifetime: a bus that hears no fresh one for this long
+    # reports its update channel stale (frozen); a few of its 60 s queries plus clock skew.
+    timestamp_lifetime_s: float = Field(default=600.0, ge=60.0)
     release_model: str = ""
     zenoh_connect: CommaList = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     # The folder of this party's TLS identity (dtccl fleet enroll): <name>.pem, <name>.key,
@@ -138,11 +144,13 @@ class ReleasePublisher:
         vehicle_class: str,
         lifetime: timedelta = timedelta(days=90),
         model: str = "",
+        timestamp_lifetime: timedelta = DEFAULT_TIMESTAMP_LIFETIME,
     ) -> None:
         self.key, self.release_dir = private_key, Path(release_dir)
         self.vehicle_class = check_id(vehicle_class, "vehicle class")
         self.lifetime, self.model = lifetime, model
-        self.models = ModelPublisher(link, self.vehicle_class)
+        self.timestamp_lifetime = timestamp_lifetime
+        self.models = ModelPublisher(link, self.vehicle_class, timestamper=self._timestamp)
         self.published: list[ModelAnnouncement] = []
         self._lock = threading.Lock()
 
@@ -155,9 +163,14 @@ class ReleasePublisher:
             vehicle_class=settings.vehicle_class,
             lifetime=timedelta(days=settings.release_lifetime_days),
             model=settings.release_model,
+            timestamp_lifetime=timedelta(seconds=settings.timestamp_lifetime_s),
         )
         publisher.restore()
         return publisher
+
+    def _timestamp(self, manifest: Manifest) -> SignedTimestamp:
+        """A fresh signed "latest" statement for ``manifest`` (each announcement and reply)."""
+        return sign_timestamp(manifest, self.key, now=utc_now(), lifetime=self.timestamp_lifetime)
 
     def target(self, model: str, version: int | str) -> Path:
         return self.release_dir / model / str(version)
@@ -171,18 +184,17 @@ class ReleasePublisher:
                 signed, data = self._load(target)
             else:
                 data = read_artifact(artifact_path)
-                digest = hashlib.sha256(data).hexdigest()
-                if digest != version.artifact_sha256:
+                digest = digest_artifact([data])
+                if digest.sha256 != version.artifact_sha256:
                     raise PublishError(
-                        f"{version.model_name} v{version.version}: artifact sha256 {digest} is "
-                        f"not the registered {version.artifact_sha256}"
+                        f"{version.model_name} v{version.version}: artifact sha256 "
+                        f"{digest.sha256} is not the registered {version.artifact_sha256}"
                     )
                 now = utc_now()
                 manifest = Manifest(
                     model=model,
                     version=str(version.version),
-                    sha256=digest,
-                    length=len(data),
+                    **digest.fields(),
                     created=now,
                     expires=now + self.lifetime,
                     release_counter=version.version,

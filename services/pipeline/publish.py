@@ -62,17 +62,22 @@ class SignedReleasePublisher:
         return self.release_dir / version.model_name / str(version.version)
 
     def publish(self, version: ModelVersionEntry, artifact_path: Path) -> None:
-        from dtccl.protocol.manifest import Manifest, sign_manifest, utc_now
+        from dtccl.protocol.manifest import Manifest, digest_file, sign_manifest, utc_now
 
         target = self.target(version)
         if (target / MANIFEST_FILE).is_file():
             return  # published before (a redelivered gate task)
+        digest = digest_file(artifact_path)  # read in pieces: never whole in memory
+        if digest.sha256 != version.artifact_sha256:
+            raise ValueError(
+                f"{artifact_path}: sha256 {digest.sha256} is not the registered "
+                f"{version.artifact_sha256} of {version.model_name} v{version.version}"
+            )
         now = utc_now()
         manifest = Manifest(
             model=version.model_name,
             version=str(version.version),
-            sha256=version.artifact_sha256,
-            length=artifact_path.stat().st_size,
+            **digest.fields(),
             created=now,
             expires=now + self.lifetime,
             release_counter=version.version,

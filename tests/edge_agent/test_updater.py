@@ -12,15 +12,17 @@ from link_testing import (
     MODEL,
     VEHICLE_CLASS,
     make_release,
+    signing_key,
     trusted,
     wait_for,
 )
 
-from dtccl.protocol.keys import ALL_UPDATES, announce_key, latest_key
-from dtccl.protocol.link import MemoryHub, ZenohLink
-from dtccl.protocol.messages import UpdateReport, decode
+from dtccl.protocol.keys import ALL_UPDATES, announce_key, artifact_key, artifacts_of, latest_key
+from dtccl.protocol.link import BUS_MAX_MESSAGE_BYTES, MemoryHub, ZenohLink
+from dtccl.protocol.messages import ARTIFACT_ENCODING, UpdateReport, decode
 from dtccl.protocol.publisher import ModelPublisher
 from dtccl.protocol.router import InProcessRouter
+from dtccl.protocol.timestamp import sign_timestamp
 from edge_agent.models import ModelStore
 from edge_agent.updater import Updater
 
@@ -144,6 +146,100 @@ def test_an_unanswered_latest_query_is_asked_again_soon_then_once_a_minute(tmp_p
     assert asked == [0.0, 2.0, 6.0, 14.0, 74.0]
 
 
+def _junk(size: int):
+    """A queryable on every artifact piece that answers ``size`` bytes of junk."""
+    served: list[str] = []
+
+    def handler(key: str):
+        served.append(key)
+        return b"\x5a" * size, ARTIFACT_ENCODING
+
+    return handler, served
+
+
+def test_a_junk_replier_racing_the_publisher_does_not_block_the_release(tmp_path) -> None:
+    """Two replies per piece, the junk one first: the bus drops it and takes the genuine one
+    (before, the first reply decided and the release was refused for good)."""
+    hub = MemoryHub()
+    junk, served = _junk(1000)
+    hub.link().serve(artifacts_of(VEHICLE_CLASS), junk)  # registered first: answers first
+    pub = ModelPublisher(hub.link(), VEHICLE_CLASS)
+    u = _updater(hub.link(), tmp_path)
+    signed, _ = make_release("1.1", 11)
+    pub.publish(*make_release("1.1", 11))
+    u.process()
+    assert u.staged is not None and u.staged.manifest == signed.manifest
+    assert len(served) == len(signed.manifest.chunks) == u.counters["bad_replies"] >= 2
+    assert u.reports == []
+    assert u.swap(_loads) == "policy at base-policy-1.1"
+
+
+def test_a_release_whose_replies_were_all_bad_is_fetched_once_a_good_replier_answers(
+    tmp_path,
+) -> None:
+    """Only junk answers at first: the bus reports ``wrong_length``, keeps the release open
+    and asks again after 2 s, 4 s ...; once the genuine publisher answers, it installs."""
+    hub = MemoryHub()
+    t = [0.0]
+    junk, served = _junk(7)
+    rogue = hub.link().serve(artifacts_of(VEHICLE_CLASS), junk)
+    cloud = hub.link()
+    u = _updater(hub.link(), tmp_path, clock=lambda: t[0])
+    signed, data = make_release("1.1", 11)
+    pub = ModelPublisher(cloud, VEHICLE_CLASS)
+    pub.publish(signed, data, announce=False)
+    pub.artifacts.clear()  # the "latest" it serves names the release; only junk serves pieces
+    u.process()
+    assert [(r.outcome, r.reason) for r in u.reports] == [("rejected", "wrong_length")]
+    assert "chunk 0 has 7 bytes" in u.reports[0].detail
+    for now, tries in ((1.9, 1), (2.0, 2), (5.9, 2), (6.0, 3)):  # 2 s, then 4 s later
+        t[0] = now
+        u.process()
+        assert len(served) == tries, now
+    rogue.close()
+    pub.publish(signed, data, announce=False)  # the genuine pieces are served now
+    t[0] = 14.0
+    u.process()
+    assert u.staged is not None and u.staged.manifest == signed.manifest
+    assert u.swap(_loads) == "policy at base-policy-1.1"
+
+
+def test_a_frozen_update_channel_shows_as_stale_in_the_bus_status(tmp_path) -> None:
+    """A freeze: the genuine publisher is gone and someone answers "latest" with a recorded,
+    still validly signed, announcement. The release itself still verifies (its manifest lives
+    for a day) but the statement it carries lapses after its 10 minutes: the bus refuses it
+    and reports its channel stale, instead of believing it is up to date."""
+    hub = MemoryHub()
+    now = [datetime.now(UTC).replace(microsecond=0)]
+    key = signing_key(0)
+    pub = ModelPublisher(hub.link(), VEHICLE_CLASS, timestamper=lambda m: sign_timestamp(
+        m, key, now=now[0], lifetime=timedelta(minutes=10)))  # fmt: skip
+    recorded: list[bytes] = []
+    hub.link().subscribe(announce_key(VEHICLE_CLASS), lambda s: recorded.append(s.payload))
+    t = [0.0]
+    u = _updater(hub.link(), tmp_path, now=lambda: now[0], clock=lambda: t[0])
+    assert u.update_channel() == "unknown"
+    pub.publish(*make_release("1.1", 11))
+    u.process()
+    assert u.update_channel() == "fresh" and u.counters["timestamps"] >= 1
+    assert u.swap(_loads) is not None
+    pub.close()  # the genuine publisher is cut off; a freezer replays what it recorded
+    replayed = recorded[-1]
+    hub.link().serve(latest_key(VEHICLE_CLASS), lambda _k: (replayed, "application/json"))
+    for minutes in (5, 9):
+        now[0] += timedelta(minutes=minutes - (0 if minutes == 5 else 5))
+        t[0] += 60.0 * minutes
+        u.process()
+        assert u.update_channel() == "fresh", minutes  # the statement is still in its life
+    now[0] += timedelta(minutes=1)
+    t[0] += 60.0
+    u.process()
+    assert u.update_channel() == "stale"
+    assert u.counters["timestamps_refused"] >= 1
+    assert u.reports[-1].outcome == "installed"  # the release it runs is not blamed
+    assert u.store.state.current.release.version == "1.1"
+
+
 # --- the attacks, over real Zenoh --------------------------------------------------------------
 
 
@@ -216,10 +312,12 @@ def test_each_attack_is_refused_over_zenoh(net, tmp_path, attack: str) -> None:
 
         assert wait_for(judged, 20.0)
         assert u.staged is None, f"{attack} was staged"
-        (r,) = u.reports
-        assert (r.outcome, r.reason) == ("rejected", REASONS[attack])
-        assert wait_for(lambda: len(reports) == 1, 10.0)  # the cloud heard why
-        assert reports[0] == r
+        # A bad reply (wrong hash or length) is retried later, so it may be reported again.
+        mine = list(u.reports)
+        assert {(r.outcome, r.reason) for r in mine} == {("rejected", REASONS[attack])}
+        assert attack in ("wrong_hash", "wrong_length") or len(mine) == 1
+        assert wait_for(lambda: len(reports) >= len(mine), 10.0)  # the cloud heard why
+        assert reports[: len(mine)] == mine
         assert u.store.state.current.release.version == "2.0"
         assert not (tmp_path / "releases").exists() or not any((tmp_path / "releases").iterdir())
     finally:
@@ -246,6 +344,48 @@ def test_a_good_release_is_fetched_over_zenoh(net, tmp_path) -> None:
     finally:
         u.close()
         pub.close()
+
+
+@pytest.mark.timeout(60)
+def test_a_huge_reply_never_reaches_a_bus_and_the_genuine_piece_installs(tmp_path) -> None:
+    """A 24 MiB reply to a ~1 MB release: the bus's session takes no message above
+    ``BUS_MAX_MESSAGE_BYTES`` (Zenoh drops it while reassembling), so the bus never holds it;
+    the genuine replies install the release. (Before, the bus read the whole reply and only
+    then refused it for its length.)"""
+    with InProcessRouter() as r:
+        cloud, rogue_link = ZenohLink.connect([r.endpoint]), ZenohLink.connect([r.endpoint])
+        bus = ZenohLink.connect([r.endpoint], max_message_bytes=BUS_MAX_MESSAGE_BYTES)
+        unbounded = ZenohLink.connect([r.endpoint])
+        links = (cloud, rogue_link, bus, unbounded)
+        assert all(link.wait_connected(20) for link in links)
+        huge, served = _junk(24 << 20)
+        rogue_link.serve(artifacts_of(VEHICLE_CLASS), huge)
+        pub = ModelPublisher(cloud, VEHICLE_CLASS)
+        u = _updater(bus, tmp_path)
+        try:
+            signed, data = make_release("1.1", 11)
+            pub.publish(signed, data)
+            piece = artifact_key(VEHICLE_CLASS, MODEL, "1.1", 0)
+            # The rogue does answer (a session without the bound gets its 24 MiB) ...
+            assert wait_for(lambda: any(len(s.payload) == 24 << 20 for s in
+                                        unbounded.query(piece, timeout_s=5.0)), 20)  # fmt: skip
+            # ... but the bus only ever sees the genuine piece.
+            assert [len(s.payload) for s in bus.query(piece, timeout_s=5.0)] == [
+                signed.manifest.chunk_bytes
+            ]
+
+            def staged() -> bool:
+                u.process()
+                return u.staged is not None
+
+            assert wait_for(staged, 20.0)
+            assert u.counters["bad_replies"] == 0 and served
+            assert u.swap(_loads) == "policy at base-policy-1.1"
+        finally:
+            u.close()
+            pub.close()
+            for link in reversed(links):
+                link.close()
 
 
 def test_a_state_file_without_a_current_model_drives_the_base_policy(tmp_path) -> None:

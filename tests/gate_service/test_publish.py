@@ -153,7 +153,7 @@ def test_no_release_key_no_publisher(tmp_path, monkeypatch) -> None:
 
 
 def test_the_worker_hook_opens_its_session_on_first_publish(router, tmp_path, keys) -> None:
-    from dtccl.protocol.keys import announce_key
+    from dtccl.protocol.keys import announce_key, artifact_key
     from dtccl.protocol.messages import ModelAnnouncement, decode
     from services.gate.publish import ZenohReleasePublisher
 
@@ -170,7 +170,12 @@ def test_the_worker_hook_opens_its_session_on_first_publish(router, tmp_path, ke
             assert hook._link is None  # nothing opened before the first promotion
             assert wait_for(lambda: (hook.publish(version, artifact), got)[1] != [], 10)
             assert got[0].release.manifest.version == "1"
-            assert bus.query(got[0].artifact_key)[0].payload == artifact.read_bytes()
+            m = got[0].release.manifest
+            pieces = [
+                bus.query(artifact_key(VEHICLE_CLASS, m.model, m.version, i))[0].payload
+                for i in range(len(m.chunks))
+            ]
+            assert b"".join(pieces) == artifact.read_bytes()
     finally:
         hook.close()
         reg.dispose()

@@ -15,7 +15,14 @@ from typing import ClassVar
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from dtccl.protocol.artifact import pack_checkpoint
-from dtccl.protocol.manifest import Manifest, SignedManifest, key_id, sign_manifest
+from dtccl.protocol.manifest import (
+    Manifest,
+    SignedManifest,
+    chunk_count,
+    digest_artifact,
+    key_id,
+    sign_manifest,
+)
 
 TESTS = Path(__file__).resolve().parent.parent
 BASE_POLICY = TESTS.parent / "dtccl" / "planners" / "learned" / "data" / "base-policy"
@@ -92,21 +99,29 @@ def make_release(
     created: datetime | None = None,
     lifetime: timedelta = timedelta(days=1),
     length: int | None = None,
-    sha256: str | None = None,
 ) -> tuple[SignedManifest, bytes]:
     data = base_artifact() if artifact is None else artifact
     created = created or datetime.now(UTC) - timedelta(minutes=1)
     m = Manifest(
         model=model,
         version=version,
-        sha256=sha256 or sha(data),
-        length=length or len(data),
+        **_digest(data, length),
         created=created,
         expires=created + lifetime,
         release_counter=counter,
         vehicle_class=vehicle_class,
     )
     return sign_manifest(m, signing_key(key)), data
+
+
+def _digest(data: bytes, length: int | None) -> dict:
+    """The manifest's fields for ``data``; with ``length``, a manifest that claims that many
+    bytes (as many piece digests as it needs; they cannot all match)."""
+    fields = digest_artifact([data]).fields()
+    if length is not None:
+        n = chunk_count(length, fields["chunk_bytes"])
+        fields |= {"length": length, "chunks": (fields["chunks"][0],) * n}
+    return fields
 
 
 def wait_for(predicate, timeout_s: float = 20.0, step_s: float = 0.02) -> bool:

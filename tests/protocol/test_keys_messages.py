@@ -29,14 +29,36 @@ def test_keys_are_built_and_parsed_back() -> None:
     assert keys.parse_fleet_key(k, "clips") == ("bus-007", "bus-007-b0001-s00004-f125")
     assert keys.parse_fleet_key(keys.ack_key("b", "c"), "acks") == ("b", "c")
     assert keys.parse_bus_key(keys.status_key("bus-1"), "status") == "bus-1"
-    assert keys.artifact_key("ebus-12m", "base-policy", "1.2.0") == (
-        "dtccl/models/ebus-12m/base-policy/1.2.0/artifact"
-    )
+    a = keys.artifact_key("ebus-12m", "base-policy", "1.2.0", 3)
+    assert a == "dtccl/models/ebus-12m/base-policy/1.2.0/artifact/3"
+    assert keys.parse_artifact_key(a) == ("ebus-12m", "base-policy", "1.2.0", 3)
     assert keys.key_matches(keys.ALL_CLIPS, k)
     assert keys.key_matches(keys.acks_of("bus-007"), keys.ack_key("bus-007", "x"))
     assert not keys.key_matches(keys.acks_of("bus-007"), keys.ack_key("bus-008", "x"))
     assert keys.key_matches("dtccl/**", k) and keys.key_matches("dtccl/fleet/**/c", "dtccl/fleet/c")
-    assert keys.key_matches(keys.artifacts_of("ebus-12m"), keys.artifact_key("ebus-12m", "m", "1"))
+    piece = keys.artifact_key("ebus-12m", "m", "1", 0)
+    assert keys.key_matches(keys.artifacts_of("ebus-12m"), piece)
+    assert not keys.key_matches(keys.artifacts_of("tram"), piece)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        "dtccl/models/ebus-12m/m/1/artifact",  # no piece
+        "dtccl/models/ebus-12m/m/1/artifact/-1",
+        "dtccl/models/ebus-12m/m/1/artifact/01",  # one piece, one spelling
+        "dtccl/models/ebus-12m/m/1/artifact/1e3",
+        "dtccl/models/ebus-12m/m/1/artifact/*",
+        "dtccl/models/ebus-12m/m/1/manifest/0",
+        "dtccl/fleet/ebus-12m/m/1/artifact/0",
+        "dtccl/models/ebus-12m/*/1/artifact/0",
+    ],
+)
+def test_only_a_piece_of_one_release_parses_as_an_artifact_key(bad: str) -> None:
+    with pytest.raises(keys.KeyExprError):
+        keys.parse_artifact_key(bad)
+    with pytest.raises(keys.KeyExprError, match="index"):
+        keys.artifact_key("ebus-12m", "m", "1", -1)
 
 
 @pytest.mark.parametrize(

@@ -197,8 +197,8 @@ def test_models_come_only_from_the_cloud_and_only_to_their_class(pki, secure_rou
     bus7, bus8, bus9 = (pki.link(r, b) for b in ("bus-07", "bus-08", "bus-09"))
     publisher = ModelPublisher(gate, VEHICLE_CLASS)
     signed, data = make_release("1.1", 5)
-    key = announcement_for(signed).artifact_key
-    assert key == artifact_key(VEHICLE_CLASS, signed.manifest.model, "1.1")
+    key = artifact_key(VEHICLE_CLASS, signed.manifest.model, "1.1", 0)
+    assert len(signed.manifest.chunks) >= 2  # the artifact travels in pieces
     heard: list[ModelAnnouncement] = []
     bus7.subscribe(
         announce_key(VEHICLE_CLASS), lambda s: heard.append(decode(ModelAnnouncement, s.payload))
@@ -211,7 +211,7 @@ def test_models_come_only_from_the_cloud_and_only_to_their_class(pki, secure_rou
 
     bus8.serve(key, rogue)
     bus8.serve(latest_key(VEHICLE_CLASS), rogue)
-    fake = announcement_for(make_release("9.9", 99)[0]).model_copy(update={"artifact_key": key})
+    fake = announcement_for(make_release("9.9", 99)[0])
     try:
         bus8.put(announce_key(VEHICLE_CLASS), encode(fake), block=True)
         publisher.publish(signed, data)  # the genuine one, after the forged one
@@ -223,7 +223,7 @@ def test_models_come_only_from_the_cloud_and_only_to_their_class(pki, secure_rou
 
         assert wait_for(lambda: fetched() != [], 20)
         for _ in range(3):  # the rogue queryable never wins a race: it is never asked
-            assert fetched() == [data]
+            assert fetched() == [data[: signed.manifest.chunk_bytes]]
         latest = [
             decode(ModelAnnouncement, s.payload) for s in bus7.query(latest_key(VEHICLE_CLASS))
         ]
@@ -236,4 +236,5 @@ def test_models_come_only_from_the_cloud_and_only_to_their_class(pki, secure_rou
         publisher.close()
         for link in (bus9, bus8, bus7, gate):
             link.close()
-    assert json.loads(encode(heard[0]))["artifact_key"] == key
+    # Where the artifact is follows from the signed manifest: the announcement names no key.
+    assert set(json.loads(encode(heard[0]))) == {"protocol", "release", "timestamp"}

@@ -61,7 +61,8 @@ def test_versions_compare_as_numbers() -> None:
 def test_the_canonical_bytes_are_sorted_compact_and_stable() -> None:
     signed, _ = make_release("1.1", 11, created=datetime(2026, 12, 1, 8, 0, 0, 999, tzinfo=UTC))
     text = canonical_bytes(signed.manifest).decode()
-    assert text.startswith('{"created":"2026-12-01T08:00:00Z","expires":"2026-12-02T08:00:00Z"')
+    assert text.startswith('{"chunk_bytes":1048576,"chunks":["')
+    assert '],"created":"2026-12-01T08:00:00Z","expires":"2026-12-02T08:00:00Z"' in text
     assert " " not in text
     again = Manifest.model_validate_json(signed.manifest.model_dump_json())
     assert canonical_bytes(again) == canonical_bytes(signed.manifest)
