@@ -1,11 +1,15 @@
 """``dtccl keys``, ``dtccl release`` and ``dtccl bench link``: the signing side of releases
 and the fleet link's benchmark (docs/PROTOCOL.md). Registered by ``dtccl.cli.build_parser``.
 
-- ``dtccl keys generate --out DIR [--name NAME]``: an ed25519 release key pair
+- ``dtccl keys generate --out DIR [--name NAME]``: an ed25519 key pair (a release key, or
+  with ``--name root`` the offline root key whose public half the buses pin)
+- ``dtccl keys rotate --root ROOT.key [--list CURRENT.json] --add NEW.pub --revoke KEY_ID
+  --out NEW.json``: the next root-signed release-key list (``dtccl.protocol.keyring``)
 - ``dtccl release sign MODEL_DIR --version V --key KEY [...]``: pack the checkpoint into
   ``OUT/<model>-<version>.tar`` and write the signed manifest
   ``OUT/<model>-<version>.manifest.json``
-- ``dtccl release verify MANIFEST --vehicle-class C --artifact FILE --trusted PUB [...]``: what
+- ``dtccl release verify MANIFEST --vehicle-class C --artifact FILE --trusted PUB [...]``
+  (or ``--root ROOT.pub --keys LIST.json``: the release keys a root-signed list names): what
   a bus of class C checks (the artifact's length before a byte of it is read);
   exit 0 if accepted, 1 with the reason if refused, 2 on a user error
 
@@ -51,6 +55,116 @@ def cmd_keys_generate(args: argparse.Namespace) -> int:
     doc = {"private_key": str(private), "public_key": str(public), "key_id": kid}
     _print(args, doc, f"wrote {private} (keep secret) and {public}; key id {kid}")
     return 0
+
+
+def cmd_keys_rotate(args: argparse.Namespace) -> int:
+    """The next signed release-key list: ``--list``'s keys (it must be this root's), less
+    ``--revoke``, plus ``--add``, as version + 1 (without ``--list``: version 1)."""
+    from dtccl.atomic import atomic_file
+    from dtccl.protocol.keyring import (
+        KeyListRejected,
+        parse_key_list,
+        sign_key_list,
+        verify_key_list,
+    )
+    from dtccl.protocol.manifest import (
+        KeyFileError,
+        key_id,
+        load_private_key,
+        load_public_key,
+        utc_now,
+    )
+
+    try:
+        root = load_private_key(args.root)
+        added = [(path, load_public_key(path)) for path in args.add]
+    except KeyFileError as exc:
+        raise _user_error(str(exc)) from None
+    root_id = key_id(root.public_key())
+    keys: dict[str, Any] = {}
+    version = 1
+    if args.list:
+        try:
+            signed = parse_key_list(Path(args.list).read_bytes())
+            current = verify_key_list(signed, {root_id: root.public_key()})
+        except OSError as exc:
+            raise _user_error(f"{args.list}: cannot read: {exc.strerror}") from None
+        except KeyListRejected as exc:
+            if exc.reason == "unknown_root_key":
+                raise _user_error(
+                    f"{args.list}: signed by root key {signed.key_id}, not by {args.root} "
+                    f"({root_id})"
+                ) from None
+            raise _user_error(f"{args.list}: {exc.detail}") from None
+        keys = {k.key_id: k.public() for k in current.keys}
+        version = current.version + 1
+    elif args.revoke:
+        raise _user_error("--revoke needs --list (the list to revoke from)")
+    for kid in args.revoke:
+        if kid not in keys:
+            raise _user_error(
+                f"--revoke {kid}: not in list {version - 1} (it has {', '.join(keys)})"
+            )
+        del keys[kid]
+    for path, public in added:
+        kid = key_id(public)
+        if kid == root_id:
+            raise _user_error(f"--add {path}: that is the root key; a release key must differ")
+        if kid in keys:
+            raise _user_error(f"--add {path}: key {kid} is already in the list")
+        keys[kid] = public
+    if not keys:
+        raise _user_error(
+            "the new list would be empty: every release would be refused (--add a key)"
+        )
+    new = sign_key_list(keys.values(), root, version=version, now=utc_now())
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_file(out, "w", encoding="utf-8") as f:
+        f.write(new.model_dump_json(indent=2) + "\n")
+    ids = list(new.key_list.key_ids())
+    doc = {
+        "out": str(out),
+        "version": version,
+        "keys": ids,
+        "added": [key_id(p) for _, p in added],
+        "revoked": list(args.revoke),
+        "root_key_id": root_id,
+    }
+    _print(args, doc, f"wrote {out}: release-key list {version}, keys {', '.join(ids)}")
+    return 0
+
+
+def _verify_trusted(args: argparse.Namespace) -> dict[str, Any]:
+    """``release verify``'s release keys: ``--trusted``, or those of the ``--keys`` list
+    once a ``--root`` key is found to have signed it."""
+    from dtccl.protocol.keyring import (
+        KeyListRejected,
+        parse_key_list,
+        trusted_release_keys,
+        verify_key_list,
+    )
+    from dtccl.protocol.manifest import KeyFileError, load_trusted_keys
+
+    if bool(args.trusted) == bool(args.keys):
+        raise _user_error("give --trusted PUB, or --keys LIST.json with --root ROOT.pub")
+    if args.keys and not args.root:
+        raise _user_error("--keys needs --root (the root public key that signed the list)")
+    try:
+        if args.trusted:
+            trusted = load_trusted_keys(args.trusted)
+            if not trusted:
+                raise _user_error("no public key found in --trusted")
+            return trusted
+        root = load_trusted_keys(args.root)
+        signed = parse_key_list(Path(args.keys).read_bytes())
+        return trusted_release_keys(verify_key_list(signed, root))
+    except KeyFileError as exc:
+        raise _user_error(str(exc)) from None
+    except OSError as exc:
+        raise _user_error(f"{args.keys}: cannot read: {exc.strerror}") from None
+    except KeyListRejected as exc:
+        raise _user_error(f"{args.keys}: refused: {exc}") from None
 
 
 def cmd_release_sign(args: argparse.Namespace) -> int:
@@ -116,7 +230,7 @@ def cmd_release_sign(args: argparse.Namespace) -> int:
 def cmd_release_verify(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from dtccl.protocol.manifest import KeyFileError, SignedManifest, load_trusted_keys, utc_now
+    from dtccl.protocol.manifest import SignedManifest, utc_now
     from dtccl.protocol.release import (
         Installed,
         Reason,
@@ -130,12 +244,7 @@ def cmd_release_verify(args: argparse.Namespace) -> int:
     except ValidationError as exc:
         problem = exc.errors()[0]["msg"]
         raise _user_error(f"{args.manifest}: not a signed manifest: {problem}") from None
-    try:
-        trusted = load_trusted_keys(args.trusted)
-    except KeyFileError as exc:
-        raise _user_error(str(exc)) from None
-    if not trusted:
-        raise _user_error("no public key found in --trusted")
+    trusted = _verify_trusted(args)
     m = signed.manifest
     installed = Installed(m.model, args.installed_version, args.installed_counter)
     doc: dict[str, Any] = {"manifest": args.manifest, "model": m.model, "version": m.version}
@@ -194,6 +303,14 @@ def add_link_parsers(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--name", default="release", help="file name stem (default: release)")
     g.add_argument("--json", action="store_true")
     g.set_defaults(func=cmd_keys_generate)
+    r = ks.add_parser("rotate", help="write the next root-signed release-key list")
+    r.add_argument("--root", required=True, help="the root private key (dtccl keys generate)")
+    r.add_argument("--list", default=None, help="the current list (omit: start at version 1)")
+    r.add_argument("--add", action="append", default=[], help="a release .pub to add")
+    r.add_argument("--revoke", action="append", default=[], help="a KEY_ID to remove")
+    r.add_argument("--out", required=True, help="the new list's file")
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=cmd_keys_rotate)
 
     p = sub.add_parser("release", help="sign and verify model releases")
     rs = p.add_subparsers(dest="release_cmd", required=True)
@@ -211,7 +328,9 @@ def add_link_parsers(sub: argparse._SubParsersAction) -> None:
     v = rs.add_parser("verify", help="check a release as a bus would")
     v.add_argument("manifest", help="MODEL-VERSION.manifest.json")
     v.add_argument("--artifact", default=None, help="the .tar: also check length and sha256")
-    v.add_argument("--trusted", nargs="+", required=True, help="public key files or folders")
+    v.add_argument("--trusted", nargs="+", default=None, help="public key files or folders")
+    v.add_argument("--root", nargs="+", default=None, help="root .pub files or folders")
+    v.add_argument("--keys", default=None, help="a release-key list signed by --root")
     v.add_argument("--vehicle-class", required=True, help="the bus's vehicle class (required)")
     v.add_argument("--installed-version", default="0")
     v.add_argument("--installed-counter", type=int, default=0)

@@ -87,6 +87,7 @@ class EdgeAgent:
             bus_id=settings.bus_id,
             vehicle_class=settings.vehicle_class,
             trusted_keys=load_trusted_keys(settings.trusted_keys),
+            root_keys=load_trusted_keys(settings.root_keys),
             max_bytes=settings.max_artifact_bytes,
             fetch_timeout_s=settings.fetch_timeout_s,
         )

@@ -4,7 +4,9 @@
 ``<dir>/state.json`` names the current release and the previous one (for rollback) and the
 release counters refused after a failed smoke check, written atomically (temp file + rename),
 so a power cut leaves either the old or the new state. With no state the bus runs its base
-policy (version ``"0"``, release counter 0).
+policy (version ``"0"``, release counter 0). ``<dir>/release-keys.json`` is the newest
+root-signed release-key list the bus took (``dtccl.protocol.keyring``), written the same way,
+so a restart keeps the rotated keys and still refuses an older list.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from pathlib import Path
 
 from dtccl.atomic import atomic_file
 from dtccl.protocol.artifact import unpack_artifact
+from dtccl.protocol.keyring import SignedKeyList, parse_key_list
 from dtccl.protocol.manifest import Manifest
 from dtccl.protocol.release import Installed
 
@@ -71,6 +74,21 @@ class ModelStore:
         with atomic_file(self._state_path, "w", permissions=None) as f:  # 0600, private
             json.dump(doc, f, indent=1)
         self.state = state
+
+    @property
+    def _keys_path(self) -> Path:
+        return self.root / "release-keys.json"
+
+    def load_release_keys(self) -> SignedKeyList | None:
+        """The key list kept by ``save_release_keys``, unchecked (the caller verifies it);
+        ``None`` if there is none; ``KeyListRejected("malformed")`` if it is damaged."""
+        if not self._keys_path.is_file():
+            return None
+        return parse_key_list(self._keys_path.read_bytes())
+
+    def save_release_keys(self, signed: SignedKeyList) -> None:
+        with atomic_file(self._keys_path, "w", encoding="utf-8") as f:
+            f.write(signed.model_dump_json())
 
     def unpack(self, manifest: Manifest, artifact: bytes) -> Path:
         """Unpack a verified artifact into ``releases/`` (a leftover of a crash is replaced)."""

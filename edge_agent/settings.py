@@ -1,7 +1,8 @@
 """The edge agent's settings: environment variables with the ``DTCCL_`` prefix.
 
-Lists (``DTCCL_ZENOH_CONNECT``, ``DTCCL_TRUSTED_KEYS``) are comma-separated. No key is
-trusted by default: without ``DTCCL_TRUSTED_KEYS`` every announced release is refused as
+Lists (``DTCCL_ZENOH_CONNECT``, ``DTCCL_TRUSTED_KEYS``, ``DTCCL_ROOT_KEYS``) are
+comma-separated. No key is trusted by default: without ``DTCCL_TRUSTED_KEYS`` (and without a
+root-signed release-key list, with ``DTCCL_ROOT_KEYS``) every announced release is refused as
 ``unknown_key`` (the bus keeps driving its installed model).
 """
 
@@ -36,6 +37,10 @@ class EdgeSettings(BaseSettings):
     models_dir: Path = Path("var/edge/models")
     base_policy: Path | None = None  # default: the shipped base policy
     trusted_keys: CommaList = Field(default_factory=list)  # *.pub files or folders of them
+    # The pinned root keys (*.pub files or folders): with them the bus takes the newer
+    # root-signed release-key lists announcements carry, which replace DTCCL_TRUSTED_KEYS
+    # (then only the keys until the first list); without them lists are ignored.
+    root_keys: CommaList = Field(default_factory=list)
     max_artifact_bytes: int = Field(default=256 << 20, ge=1)
     source: Literal["sim", "log"] = "sim"
     log_dir: Path | None = None  # source=log: a folder of recorded clip files
@@ -51,7 +56,7 @@ class EdgeSettings(BaseSettings):
     max_in_flight: int = Field(default=16, ge=1)
     fetch_timeout_s: float = Field(default=30.0, gt=0)
 
-    @field_validator("zenoh_connect", "trusted_keys", mode="before")
+    @field_validator("zenoh_connect", "trusted_keys", "root_keys", mode="before")
     @classmethod
     def _split(cls, v: object) -> object:
         return split_csv(v)  # comma-separated in the environment

@@ -11,6 +11,14 @@ replier with junk cannot block the release; if no good reply came for a piece, t
 is asked for again later (every ``FETCH_RETRY_S``, doubling up to ``LATEST_PERIOD_S``). The
 whole artifact's sha256 is checked before it is unpacked.
 
+Release keys under a pinned root (``dtccl.protocol.keyring``): with ``root_keys`` given, an
+announcement's root-signed release-key list is checked first, before its manifest and its
+statement. A newer valid list replaces the release keys (the configured ``trusted_keys`` are
+only the keys until the first list) and is kept in the models dir, so a restart keeps it and
+an older list stays refused; a release key it no longer names is revoked (its releases are
+refused ``unknown_key``, and a release it signed that is staged but not yet swapped in is
+dropped). Without ``root_keys`` the lists are ignored and the pinned keys are all there is.
+
 The driving thread calls ``swap()`` between scenes: the staged release becomes current (the
 old one stays as previous), the new policy is loaded and smoke-checked; if that fails the
 store rolls back and the old policy drives on.
@@ -41,6 +49,13 @@ from typing import Any
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 
 from dtccl.protocol.artifact import ArtifactError
+from dtccl.protocol.keyring import (
+    KeyList,
+    KeyListRejected,
+    SignedKeyList,
+    check_key_list,
+    trusted_release_keys,
+)
 from dtccl.protocol.keys import announce_key, artifact_key, latest_key, updates_key
 from dtccl.protocol.link import Link, Sample
 from dtccl.protocol.manifest import Manifest, utc_now
@@ -86,6 +101,8 @@ PolicyLoader = Callable[[Path], Any]
 class Staged:
     manifest: Manifest
     path: Path
+    key_id: str = ""  # the release key that signed it (a revocation unstages it)
+    signature: str = ""
 
 
 class Updater:
@@ -98,6 +115,7 @@ class Updater:
         vehicle_class: str,
         trusted_keys: Mapping[str, Ed25519PublicKey],
         max_bytes: int,
+        root_keys: Mapping[str, Ed25519PublicKey] | None = None,
         fetch_timeout_s: float = 30.0,
         now: Callable[[], datetime] = utc_now,
         clock: Callable[[], float] = time.monotonic,
@@ -109,7 +127,8 @@ class Updater:
         self.counters: Counter[str] = Counter()
         self.staged: Staged | None = None
         self._queue: list[ModelAnnouncement] = []
-        self._refused: set[tuple[str, int]] = set()  # (signature, counter) already judged
+        # (signature, counter) already judged -> the reason it was refused
+        self._refused: dict[tuple[str, int], str] = {}
         self._lock = threading.Lock()
         self.clock = clock
         self._next_latest = 0.0  # clock time of the next "latest" query
@@ -117,6 +136,12 @@ class Updater:
         self._fetch_retry_s = FETCH_RETRY_S
         self.freshness = FreshnessClock()
         self._channel: Freshness = "unknown"
+        self.root_keys = dict(root_keys or {})
+        self.key_list: KeyList | None = None  # the newest root-signed list taken
+        self._key_list_signed: SignedKeyList | None = None
+        self._refused_lists: set[str] = set()  # signatures: counted and logged once each
+        if self.root_keys:
+            self._restore_key_list()
         self._handle = link.subscribe(announce_key(vehicle_class), self.on_announcement)
 
     def close(self) -> None:
@@ -151,8 +176,61 @@ class Updater:
         with self._lock:
             queue, self._queue = self._queue, []
         for a in queue:
+            self._note_key_list(a)  # first: it decides which keys the other two need
             self._note_timestamp(a)
             self._consider(a)
+
+    def _restore_key_list(self) -> None:
+        """The list kept in the models dir, checked again against the pinned root (a damaged
+        or foreign file is refused and logged: the configured keys are used)."""
+        try:
+            signed = self.store.load_release_keys()
+            if signed is None:
+                return
+            kl = check_key_list(signed, root_keys=self.root_keys, installed_version=0)
+        except KeyListRejected as exc:
+            self.counters["key_lists_refused"] += 1
+            log.error("the kept release-key list is refused, using the configured keys: %s", exc)
+            return
+        self._take_key_list(signed, kl)
+
+    def _note_key_list(self, a: ModelAnnouncement) -> None:
+        """Take the announcement's root-signed release-key list if it is newer than the one
+        held (``keyring.check_key_list``): kept on disk first, then trusted."""
+        signed = a.release_keys
+        if signed is None or not self.root_keys or signed == self._key_list_signed:
+            return  # none, no root pinned, or the list held carried again
+        if signed.signature in self._refused_lists:
+            return  # refused already (a replay repeats with every "latest" reply)
+        held = 0 if self.key_list is None else self.key_list.version
+        try:
+            kl = check_key_list(signed, root_keys=self.root_keys, installed_version=held)
+        except KeyListRejected as exc:
+            self._refused_lists.add(signed.signature)
+            self.counters["key_lists_refused"] += 1
+            log.warning("refused a release-key list: %s", exc)
+            return
+        self.store.save_release_keys(signed)  # before it is used: a restart keeps it
+        self._take_key_list(signed, kl)
+        self.counters["key_lists"] += 1
+        log.info("release keys: list %d, keys %s", kl.version, ", ".join(kl.key_ids()))
+
+    def _take_key_list(self, signed: SignedKeyList, kl: KeyList) -> None:
+        self.key_list, self._key_list_signed = kl, signed
+        self.trusted_keys = trusted_release_keys(kl)
+        # A release refused for an unknown key may be signed by one this list adds.
+        self._refused = {s: r for s, r in self._refused.items() if r != Reason.UNKNOWN_KEY}
+        with self._lock:
+            staged = self.staged
+            if staged is not None and staged.key_id in self.trusted_keys:
+                staged = None  # still trusted: it stays staged
+            elif staged is not None:
+                self.staged = None
+        if staged is not None:  # signed by a key this list revokes: never swapped in
+            m = staged.manifest
+            self._refused[(staged.signature, m.release_counter)] = Reason.UNKNOWN_KEY
+            detail = f"signed by key {staged.key_id}, revoked by key list {kl.version}"
+            self._report(m, "rejected", Reason.UNKNOWN_KEY, detail)
 
     def _note_timestamp(self, a: ModelAnnouncement) -> None:
         """Take the announcement's signed "latest" statement as news of a live channel if it
@@ -228,12 +306,12 @@ class Updater:
                 self._next_latest = min(self._next_latest, self.clock() + self._fetch_retry_s)
                 self._fetch_retry_s = min(2 * self._fetch_retry_s, LATEST_PERIOD_S)
             else:
-                self._refused.add(seen)
+                self._refused[seen] = exc.reason
             self._report(m, "rejected", exc.reason, exc.detail)
             return
         self._fetch_retry_s = FETCH_RETRY_S
         with self._lock:  # the driving thread takes it at its safe point
-            self.staged = Staged(checked, path)
+            self.staged = Staged(checked, path, a.release.key_id, a.release.signature)
         log.info("staged %s %s (release %d)", m.model, m.version, m.release_counter)
 
     def staged_release(self) -> Installed | None:

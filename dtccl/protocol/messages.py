@@ -21,6 +21,7 @@ from typing import Annotated, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from dtccl.protocol import PROTOCOL_VERSION
+from dtccl.protocol.keyring import SignedKeyList
 from dtccl.protocol.keys import ID_PATTERN, KeyExprError, check_id
 from dtccl.protocol.manifest import SignedManifest, parse_version
 from dtccl.protocol.timestamp import SignedTimestamp
@@ -151,10 +152,15 @@ class ModelAnnouncement(Message):
     send a bus to other bytes. ``timestamp``: the cloud's short-lived signed statement that
     this is the class's latest release (``dtccl.protocol.timestamp``), fresh in every
     announcement and ``latest`` reply; a bus that stops getting valid ones reports its update
-    channel ``stale`` (frozen) in its status."""
+    channel ``stale`` (frozen) in its status. ``release_keys``: the fleet's current release
+    keys signed by the root key (``dtccl.protocol.keyring``), checked by a bus before the
+    manifest and the statement: how it learns of a rotated or revoked release key."""
 
     release: SignedManifest
     timestamp: SignedTimestamp | None = None
+    # Left out when absent, so an announcement without one is what a bus built before the
+    # field reads (an unknown field, even null, is refused).
+    release_keys: SignedKeyList | None = Field(default=None, exclude_if=lambda v: v is None)
 
 
 UpdateOutcome = Literal["installed", "rejected", "rolled_back"]

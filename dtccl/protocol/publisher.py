@@ -4,7 +4,8 @@
 queryable, so a bus fetches it when it is ready, not when it is announced; one
 ``Manifest.chunk_bytes`` piece per query, so no reply is larger than that), answers ``latest``
 queries (a bus that was off when a release was announced asks on start) and puts the
-announcement; both carry a freshly signed "latest" statement when it has a ``timestamper``.
+announcement; both carry a freshly signed "latest" statement when it has a ``timestamper``,
+and the fleet's signed release-key list when it has a ``key_list`` (``keyring.py``).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 
+from dtccl.protocol.keyring import SignedKeyList
 from dtccl.protocol.keys import (
     KeyExprError,
     announce_key,
@@ -38,11 +40,15 @@ class ModelPublisher:
         vehicle_class: str,
         *,
         timestamper: Callable[[Manifest], SignedTimestamp] | None = None,
+        key_list: SignedKeyList | None = None,
     ) -> None:
         """``timestamper`` signs the short-lived "latest" statement each announcement and
         ``latest`` reply carries (``timestamp.sign_timestamp`` with the release key); without
-        one they carry none and buses report their update channel ``unknown``."""
+        one they carry none and buses report their update channel ``unknown``.
+        ``key_list``: the root-signed release-key list each of them carries (assign
+        ``self.key_list`` to hand out a newer one); without one they carry none."""
         self.link, self.vehicle_class, self.timestamper = link, vehicle_class, timestamper
+        self.key_list = key_list
         self.artifacts: dict[tuple[str, str], tuple[int, bytes]] = {}  # (model, version)
         self.latest: ModelAnnouncement | None = None
         self.served = 0
@@ -71,9 +77,12 @@ class ModelPublisher:
         self.link.put(announce_key(self.vehicle_class), payload, block=True)
 
     def _stamped(self, a: ModelAnnouncement) -> ModelAnnouncement:
-        if self.timestamper is None:
-            return a
-        return a.model_copy(update={"timestamp": self.timestamper(a.release.manifest)})
+        update: dict[str, object] = {}
+        if self.key_list is not None:
+            update["release_keys"] = self.key_list
+        if self.timestamper is not None:
+            update["timestamp"] = self.timestamper(a.release.manifest)
+        return a.model_copy(update=update) if update else a
 
     def _artifact(self, key: str) -> tuple[bytes, str] | None:
         try:

@@ -16,6 +16,10 @@ announces it. The bus checks everything again (signature, version, length, hash)
   release again (``restore``) to buses that ask for it on start.
 - The release counter is the registry's version number: it only grows, as buses require.
 - No key, no publisher: ``DTCCL_RELEASE_KEY`` has no default (``ReleaseSettings``).
+- ``DTCCL_RELEASE_KEYS`` (optional): the root-signed release-key list
+  (``dtccl keys rotate``) attached to every announcement and ``latest`` reply, how buses
+  that pin the root learn of a rotated or revoked release key. It must list the release
+  key (checked at start): buses that hold it would refuse every release otherwise.
 """
 
 from __future__ import annotations
@@ -33,12 +37,14 @@ from typing import Annotated, Any
 from pydantic import Field, PositiveInt, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from dtccl.protocol.keyring import KeyListRejected, SignedKeyList, parse_key_list
 from dtccl.protocol.keys import check_id
 from dtccl.protocol.link import Link
 from dtccl.protocol.manifest import (
     Manifest,
     SignedManifest,
     digest_artifact,
+    key_id,
     load_private_key,
     parse_version,
     sign_manifest,
@@ -64,13 +70,16 @@ class ReleaseSettings(BaseSettings):
     ``DTCCL_RELEASE_DIR`` (default ``<DTCCL_DATA_DIR>/releases``), ``DTCCL_VEHICLE_CLASS``,
     ``DTCCL_RELEASE_LIFETIME_DAYS``, ``DTCCL_TIMESTAMP_LIFETIME_S`` (the signed "latest"
     statement's lifetime, default 600) and ``DTCCL_RELEASE_MODEL`` (the model name the buses
-    run, when it differs from the registry's model name; empty: the registry's), and
+    run, when it differs from the registry's model name; empty: the registry's),
+    ``DTCCL_RELEASE_KEYS`` (optional: the root-signed release-key list every announcement
+    carries, ``dtccl keys rotate``; it must list the release key), and
     ``DTCCL_ZENOH_CONNECT`` for ``ZenohReleasePublisher`` (comma-separated routers)."""
 
     model_config = SettingsConfigDict(env_prefix="DTCCL_", extra="ignore")
 
     data_dir: Path = Path(".dtccl")
     release_key: Path | None = None
+    release_keys: Path | None = None  # the signed release-key list (dtccl keys rotate)
     release_dir: Path | None = None
     vehicle_class: str = Field(default="ebus-12m", pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
     release_lifetime_days: PositiveInt = 90
@@ -105,6 +114,27 @@ def require_key(settings: ReleaseSettings) -> Path:
 
 class PublishError(RuntimeError):
     """The artifact is not the version's (sha256 differs) or cannot be read."""
+
+
+def load_key_list(settings: ReleaseSettings, private_key: Any) -> SignedKeyList | None:
+    """The configured release-key list (``None`` if none is); ``ValueError`` naming the
+    file if it cannot be read or parsed, or does not list the release key."""
+    path = settings.release_keys
+    if path is None:
+        return None
+    try:
+        signed = parse_key_list(Path(path).read_bytes())
+    except OSError as exc:
+        raise ValueError(f"DTCCL_RELEASE_KEYS {path}: cannot read: {exc.strerror}") from None
+    except KeyListRejected as exc:
+        raise ValueError(f"DTCCL_RELEASE_KEYS {path}: {exc.detail}") from None
+    mine = key_id(private_key.public_key())
+    if mine not in signed.key_list.key_ids():
+        raise ValueError(
+            f"DTCCL_RELEASE_KEYS {path}: list {signed.key_list.version} does not list the "
+            f"release key {mine} (buses holding it would refuse every release)"
+        )
+    return signed
 
 
 def read_artifact(artifact_path: str | os.PathLike[str]) -> bytes:
@@ -145,25 +175,31 @@ class ReleasePublisher:
         lifetime: timedelta = timedelta(days=90),
         model: str = "",
         timestamp_lifetime: timedelta = DEFAULT_TIMESTAMP_LIFETIME,
+        key_list: SignedKeyList | None = None,
     ) -> None:
+        """``key_list``: the root-signed release-key list every announcement carries."""
         self.key, self.release_dir = private_key, Path(release_dir)
         self.vehicle_class = check_id(vehicle_class, "vehicle class")
         self.lifetime, self.model = lifetime, model
         self.timestamp_lifetime = timestamp_lifetime
-        self.models = ModelPublisher(link, self.vehicle_class, timestamper=self._timestamp)
+        self.models = ModelPublisher(
+            link, self.vehicle_class, timestamper=self._timestamp, key_list=key_list
+        )
         self.published: list[ModelAnnouncement] = []
         self._lock = threading.Lock()
 
     @classmethod
     def from_settings(cls, settings: ReleaseSettings, link: Link) -> ReleasePublisher:
+        key = load_private_key(require_key(settings))
         publisher = cls(
             link,
-            load_private_key(require_key(settings)),
+            key,
             settings.resolved_release_dir(),
             vehicle_class=settings.vehicle_class,
             lifetime=timedelta(days=settings.release_lifetime_days),
             model=settings.release_model,
             timestamp_lifetime=timedelta(seconds=settings.timestamp_lifetime_s),
+            key_list=load_key_list(settings, key),
         )
         publisher.restore()
         return publisher
@@ -250,7 +286,8 @@ class ZenohReleasePublisher:
 
     def __init__(self, settings: ReleaseSettings | None = None) -> None:
         self.settings = settings or ReleaseSettings()
-        load_private_key(require_key(self.settings))  # fail now, not at the first promotion
+        key = load_private_key(require_key(self.settings))
+        load_key_list(self.settings, key)  # both fail now, not at the first promotion
         self._inner: ReleasePublisher | None = None
         self._link: Any = None
         self._lock = threading.Lock()
@@ -291,5 +328,6 @@ __all__ = [
     "ReleasePublisher",
     "ReleaseSettings",
     "ZenohReleasePublisher",
+    "load_key_list",
     "read_artifact",
 ]

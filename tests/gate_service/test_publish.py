@@ -14,7 +14,12 @@ from link_testing import BASE_POLICY, wait_for
 
 from dtccl.protocol.artifact import pack_checkpoint
 from dtccl.protocol.link import ZenohLink
-from dtccl.protocol.manifest import generate_keypair, load_private_key, load_trusted_keys
+from dtccl.protocol.manifest import (
+    generate_keypair,
+    load_private_key,
+    load_trusted_keys,
+    utc_now,
+)
 from services.gate.publish import PublishError, ReleasePublisher, ReleaseSettings
 
 pytestmark = pytest.mark.timeout(60)
@@ -179,3 +184,56 @@ def test_the_worker_hook_opens_its_session_on_first_publish(router, tmp_path, ke
     finally:
         hook.close()
         reg.dispose()
+
+
+def test_a_rotated_release_key_signs_what_a_bus_pinning_the_root_installs(router, tmp_path) -> None:
+    """End to end over Zenoh: the bus pins the root key and was given the old release key;
+    the gate signs with a new key and attaches list 2 (DTCCL_RELEASE_KEYS: new key in, old
+    key revoked); the bus takes the list first, installs the release, keeps the list."""
+    from dtccl.protocol.keyring import sign_key_list
+    from edge_agent.models import ModelStore
+    from edge_agent.updater import Updater
+    from services.gate.publish import ZenohReleasePublisher
+
+    folder = tmp_path / "keys"
+    (root, root_pub), (_, old_pub), (new, new_pub) = (
+        generate_keypair(folder, name) for name in ("root", "old", "new")
+    )
+    listed = sign_key_list(
+        [load_trusted_keys([new_pub]).popitem()[1]], load_private_key(root),
+        version=2, now=utc_now(),
+    )  # fmt: skip
+    keys_file = tmp_path / "release-keys.json"
+    keys_file.write_text(listed.model_dump_json())
+    reg, version, artifact = _promoted(tmp_path)
+    settings = ReleaseSettings(
+        release_key=new, release_keys=keys_file, data_dir=tmp_path, vehicle_class=VEHICLE_CLASS
+    )
+    with _link(router) as cloud, _link(router) as bus:
+        store = ModelStore(tmp_path / "bus-models", "planner", BASE_POLICY)
+        updater = Updater(
+            bus, store, bus_id="bus-07", vehicle_class=VEHICLE_CLASS,
+            trusted_keys=load_trusted_keys([old_pub]), root_keys=load_trusted_keys([root_pub]),
+            max_bytes=64 << 20, fetch_timeout_s=5.0,
+        )  # fmt: skip
+        publisher = ReleasePublisher.from_settings(settings, cloud)
+        try:
+            a = publisher.publish(version, artifact)
+            assert a.release_keys is None  # the list travels on the wire, stamped per send
+            assert wait_for(lambda: (updater.process(), updater.staged)[1] is not None)
+            assert updater.swap(lambda p: f"policy:{Path(p).name}") is not None
+            assert store.state.current.release.version == "1"
+            assert updater.key_list.version == 2
+            assert set(updater.trusted_keys) == set(load_trusted_keys([new_pub]))
+            assert updater.counters["timestamps"] >= 1  # signed by the new key, taken
+            kept = store.load_release_keys()
+            assert kept == listed
+        finally:
+            publisher.close()
+            updater.close()
+    reg.dispose()
+    # the gate refuses to start with a list that does not name its release key
+    old_key = folder / "old.key"
+    wrong = settings.model_copy(update={"release_key": old_key})
+    with pytest.raises(ValueError, match="does not list the release key"):
+        ZenohReleasePublisher(wrong)

@@ -83,6 +83,18 @@ def trusted(*seeds: int) -> dict:
     return {key_id(signing_key(s).public_key()): signing_key(s).public_key() for s in seeds}
 
 
+ROOT = 100  # the seed of the tests' root key (dtccl.protocol.keyring)
+
+
+def key_list(version: int, *seeds: int, root: int = ROOT, issued: datetime | None = None):
+    """The release keys ``seeds`` as list ``version``, signed by root key ``root``."""
+    from dtccl.protocol.keyring import sign_key_list
+
+    public = [signing_key(s).public_key() for s in seeds]
+    now = issued or datetime.now(UTC)
+    return sign_key_list(public, signing_key(root), version=version, now=now)
+
+
 @lru_cache(maxsize=1)
 def base_artifact() -> bytes:
     return pack_checkpoint(BASE_POLICY)
