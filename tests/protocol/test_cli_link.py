@@ -5,25 +5,16 @@ from __future__ import annotations
 import json
 
 import pytest
-from link_testing import BASE_POLICY, sha
+from link_testing import BASE_POLICY, run_cli, sha
 
 from dtccl.cli import main
 
 
-def _run(capsys, *argv: str) -> tuple[int, dict | str, str]:
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    try:
-        return code, json.loads(out), err
-    except json.JSONDecodeError:
-        return code, out, err
-
-
 def test_generate_sign_and_verify(tmp_path, capsys) -> None:
     keys, rel = tmp_path / "keys", tmp_path / "rel"
-    code, doc, _ = _run(capsys, "keys", "generate", "--out", str(keys), "--json")
+    code, doc, _ = run_cli(capsys, "keys", "generate", "--out", str(keys), "--json")
     assert code == 0 and len(doc["key_id"]) == 16
-    code, doc, _ = _run(
+    code, doc, _ = run_cli(
         capsys, "release", "sign", str(BASE_POLICY), "--version", "1.1", "--counter", "5",
         "--key", str(keys / "release.key"), "--out", str(rel), "--json",
     )  # fmt: skip
@@ -34,21 +25,21 @@ def test_generate_sign_and_verify(tmp_path, capsys) -> None:
     manifest = str(rel / "base-policy-1.1.manifest.json")
     verify = ("release", "verify", manifest, "--trusted", str(keys), "--json")
     verify_as = (*verify, "--vehicle-class", "ebus-12m")
-    code, doc, _ = _run(capsys, *verify_as, "--artifact", str(tar))
+    code, doc, _ = run_cli(capsys, *verify_as, "--artifact", str(tar))
     assert code == 0 and doc["accepted"] and doc["artifact_checked"]
-    code, doc, _ = _run(capsys, *verify_as, "--installed-version", "1.1")
+    code, doc, _ = run_cli(capsys, *verify_as, "--installed-version", "1.1")
     assert (code, doc["accepted"], doc["reason"]) == (1, False, "version_not_newer")
-    code, doc, _ = _run(capsys, *verify, "--vehicle-class", "tram")
+    code, doc, _ = run_cli(capsys, *verify, "--vehicle-class", "tram")
     assert doc["reason"] == "wrong_vehicle_class"
     tar.write_bytes(tar.read_bytes()[:-1])
-    code, doc, _ = _run(capsys, *verify_as, "--artifact", str(tar))
+    code, doc, _ = run_cli(capsys, *verify_as, "--artifact", str(tar))
     assert doc["reason"] == "wrong_length" and "(not read)" in doc["detail"]
     with pytest.raises(SystemExit) as exit_info:  # the bus's class is required
         main(["release", "verify", manifest, "--trusted", str(keys)])
     assert exit_info.value.code == 2 and "--vehicle-class" in capsys.readouterr().err
-    _run(capsys, "keys", "generate", "--out", str(tmp_path / "other"), "--json")
+    run_cli(capsys, "keys", "generate", "--out", str(tmp_path / "other"), "--json")
     other = str(tmp_path / "other")
-    code, doc, _ = _run(
+    code, doc, _ = run_cli(
         capsys, "release", "verify", manifest, "--trusted", other, "--vehicle-class", "ebus-12m",
         "--json",
     )  # fmt: skip
@@ -73,14 +64,14 @@ def test_user_errors_are_one_line(tmp_path, capsys, argv, message: str) -> None:
 
     key, _ = generate_keypair(tmp_path, "k")
     argv = tuple(str(key) if a == "KEY" else a for a in argv)
-    code, _, err = _run(capsys, *argv)
+    code, _, err = run_cli(capsys, *argv)
     assert code == 2
     assert err.startswith("error: ") and message in err and err.count("\n") == 1
 
 
 @pytest.mark.timeout(120)
 def test_bench_link_reports_every_run(capsys, tmp_path) -> None:
-    code, doc, _ = _run(
+    code, doc, _ = run_cli(
         capsys, "bench", "link", "--buses", "2", "--per-bus", "5", "--payload-kb", "50",
         "--repeats", "1", "--spool-dir", str(tmp_path), "--json",
     )  # fmt: skip
