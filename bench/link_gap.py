@@ -34,7 +34,7 @@ from typing import Any
 import dtccl.protocol.receiver as receiver_module
 from dtccl.benchmarks import machine
 from dtccl.protocol.router import InProcessRouter
-from edge_agent.bench import DEFAULT_PAYLOAD, _protocol, _raw
+from edge_agent.bench import DEFAULT_PAYLOAD, BenchNet, _protocol, _raw
 
 
 class _NoHash:
@@ -96,9 +96,10 @@ def main(argv: list[str] | None = None) -> int:
     cpu: dict[str, list[float]] = {k: [] for k in variants}
     complete: dict[str, list[bool]] = {k: [] for k in variants}
     with InProcessRouter() as router:
+        net = BenchNet(router)
         for i in range(args.rounds):
             for name, run in variants.items():
-                result = run(router)
+                result = run(net)
                 runs[name].append(result["clips_per_s"])
                 cpu[name].append(result["cpu_ms_per_clip"])
                 complete[name].append(bool(result["complete"]))

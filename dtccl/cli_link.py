@@ -289,6 +289,7 @@ def bench_link_doc(args: argparse.Namespace) -> dict[str, Any]:
             repeats=args.repeats,
             seed=args.seed,
             spool_dir=args.spool_dir,
+            tls=getattr(args, "link_tls", False),
         )
     except ValueError as exc:
         raise _user_error(str(exc)) from None
@@ -351,6 +352,13 @@ def add_link_parsers(sub: argparse._SubParsersAction) -> None:
             ("--receiver-workers", {"type": int, "default": 2, "help": "link: hash threads"}),
             ("--repeats", {"type": int, "default": 3, "help": "link: runs; median shown"}),
             ("--spool-dir", {"default": None, "help": "link: the buses' spools (default: temp)"}),
+            (
+                "--link-tls",
+                {
+                    "action": "store_true",
+                    "help": "link: mutual TLS + the fleet's ACL (a throwaway CA)",
+                },
+            ),
         ):
             if flag not in taken:
                 b.add_argument(flag, **kw)

@@ -1,7 +1,9 @@
 """The link benchmark: clips per second and MB/s from N buses to one subscriber on loopback,
 beside raw Zenoh puts of the same payloads.
 
-Both runs use an in-process router and one client session per bus plus one for the cloud.
+Both runs use an in-process router and one client session per bus plus one for the cloud;
+with ``tls`` every session is mutual TLS with the fleet's access control (a throwaway CA), as
+in production, the raw runs included (they put under the buses' own clip keys).
 
 - ``raw``: each bus puts its payloads (``CongestionControl.BLOCK``) to a subscriber that
   counts them; the clock stops when the last one has arrived
@@ -21,16 +23,20 @@ real clip file).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import random
 import tempfile
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from dtccl.benchmarks import machine
+from dtccl.protocol.identity import Identity
+from dtccl.protocol.keys import ALL_CLIPS, clip_key, parse_fleet_key
 from dtccl.protocol.link import ZenohLink
 from dtccl.protocol.receiver import ClipReceiver, MemoryClipStore
 from dtccl.protocol.router import InProcessRouter
@@ -63,25 +69,67 @@ def _figures(n: int, size: int, seconds: float, cpu_s: float) -> dict[str, float
     }
 
 
-RAW_KEYS = "bench/raw/**"  # the raw runs' subscription: the puts and the probes
-_PROBE = "bench/raw/probe/"  # + the bus's index
+# The raw runs put under the buses' own clip keys, which the fleet's access control lets a
+# bus put and only ingest receive, so the same runs work over TLS + ACL (``tls=True``).
+RAW_KEYS = ALL_CLIPS  # the raw runs' subscription: the puts and the probes
+_PROBE = "probe"  # the clip id of a bus's probe
+
+
+def bench_bus_id(bus: int) -> str:
+    return f"bus-{bus:03d}"
 
 
 def probe_key(bus: int) -> str:
     """Bus ``bus``'s probe: once one arrives, that bus's puts have a route (raw puts have no
     resend: one sent before the route is dropped, not blocked)."""
-    return f"{_PROBE}{bus}"
+    return clip_key(bench_bus_id(bus), _PROBE)
 
 
 def probed_bus(key: str) -> int | None:
     """The bus whose probe ``key`` is, or None for a payload."""
-    return int(key[len(_PROBE) :]) if key.startswith(_PROBE) else None
+    bus_id, item = parse_fleet_key(key, "clips")
+    return int(bus_id.removeprefix("bus-")) if item == _PROBE else None
 
 
 def put_raw(link: ZenohLink, bus: int, per_bus: int, payload: bytes) -> None:
     """Bus ``bus``'s raw puts (``BLOCK``)."""
     for j in range(per_bus):
-        link.put(f"bench/raw/b{bus}/{j}", payload, block=True)
+        link.put(clip_key(bench_bus_id(bus), f"raw-{j}"), payload, block=True)
+
+
+@dataclass(frozen=True)
+class BenchNet:
+    """The router and who connects to it: plain TCP, or (``tls``) the identities of a
+    throwaway fleet CA, the router enforcing mutual TLS and the fleet's access control as
+    in production; the cloud end is ingest, the buses ``bus-000`` ..."""
+
+    router: InProcessRouter
+    cloud: Identity | None = None
+    buses: tuple[Identity, ...] = ()
+
+    def cloud_link(self) -> ZenohLink:
+        return ZenohLink.connect([self.router.endpoint], tls=self.cloud)
+
+    def bus_link(self, bus: int) -> ZenohLink:
+        tls = self.buses[bus] if self.buses else None
+        return ZenohLink.connect([self.router.endpoint], tls=tls)
+
+
+def tls_net(folder: Path, buses: int) -> BenchNet:
+    """A fleet CA under ``folder`` with a router, ingest and ``buses`` bus identities, and an
+    unstarted TLS + ACL router on its roster."""
+    from dtccl.protocol import identity as ident
+
+    ca = folder / "ca"
+    ident.create_ca(ca)
+    router_id = ident.enroll_cloud(ca, folder / "router", "router")
+    ingest = ident.enroll_cloud(ca, folder / "ingest", "ingest")
+    ids = tuple(
+        ident.enroll_bus(ca, folder / bench_bus_id(i), bench_bus_id(i), vehicle_class="bench")
+        for i in range(buses)
+    )
+    router = InProcessRouter(tls=router_id, roster=ident.read_roster(ca))
+    return BenchNet(router, ingest, ids)
 
 
 def spooled_forwarder(
@@ -96,13 +144,13 @@ def spooled_forwarder(
 ) -> Forwarder:
     """Bus ``bus``'s spool under ``root``, holding ``per_bus`` clips of ``payload``, and its
     forwarder."""
-    spool = Spool(root / f"bus-{bus:03d}", max_bytes=max_bytes)
+    spool = Spool(root / bench_bus_id(bus), max_bytes=max_bytes)
     for j in range(per_bus):
-        spool.put(f"bus-{bus:03d}-c{j:05d}", payload, digest)
+        spool.put(f"{bench_bus_id(bus)}-c{j:05d}", payload, digest)
     return Forwarder(
         link,
         spool,
-        f"bus-{bus:03d}",
+        bench_bus_id(bus),
         backoff=Backoff(5.0, 5.0),  # no resend unless an ack is really lost
         max_in_flight=max_in_flight,
         seed=bus,
@@ -118,7 +166,7 @@ def drain(forwarder: Forwarder) -> None:
 
 
 def _raw(
-    router: InProcessRouter, buses: int, per_bus: int, payload: bytes, hash_workers: int = 0
+    net: BenchNet, buses: int, per_bus: int, payload: bytes, hash_workers: int = 0
 ) -> dict[str, Any]:
     """Raw puts to a counting subscriber. With ``hash_workers`` > 0 the subscriber also
     sha256-hashes every payload on that many threads, as the receiver does, and a payload
@@ -147,16 +195,19 @@ def _raw(
             arrived()
 
     total = buses * per_bus
-    with ZenohLink.connect([router.endpoint]) as cloud:
+    with net.cloud_link() as cloud:
         cloud.subscribe(RAW_KEYS, count)
-        links = [ZenohLink.connect([router.endpoint]) for _ in range(buses)]
+        links = [net.bus_link(i) for i in range(buses)]
         try:
             for link in (cloud, *links):
                 link.wait_connected(30.0)
             # Until every bus's puts have a route. Per bus: a late probe of the bus before
             # must not pass for this one's.
             for i, link in enumerate(links):
+                give_up = time.monotonic() + 30.0
                 while not _wait(lambda i=i: i in probed, 0.2):
+                    if time.monotonic() > give_up:  # e.g. an access control that drops them
+                        raise RuntimeError(f"bench: bus {i}'s probes never arrived in 30 s")
                     link.put(probe_key(i), b"?")
 
             t0, c0 = time.perf_counter(), time.process_time()
@@ -183,7 +234,7 @@ def _raw(
 
 
 def _protocol(
-    router: InProcessRouter,
+    net: BenchNet,
     buses: int,
     per_bus: int,
     payload: bytes,
@@ -195,11 +246,11 @@ def _protocol(
     total = buses * per_bus
     with (
         tempfile.TemporaryDirectory(prefix="dtccl-bench-", dir=spool_dir) as tmp,
-        ZenohLink.connect([router.endpoint]) as cloud,
+        net.cloud_link() as cloud,
     ):
         store = MemoryClipStore(keep_bytes=False)
         receiver = ClipReceiver(cloud, store, workers=workers)
-        links = [ZenohLink.connect([router.endpoint]) for _ in range(buses)]
+        links = [net.bus_link(i) for i in range(buses)]
         forwarders: list[Forwarder] = []
         try:
             for i, link in enumerate(links):
@@ -260,9 +311,11 @@ def bench_link(
     repeats: int = 3,
     seed: int = 0,
     spool_dir: str | None = None,
+    tls: bool = False,
 ) -> dict[str, Any]:
     """``spool_dir``: the folder the buses' spools go under (default: the system temp
-    folder), to see what the bus's disk costs (docs/BENCHMARKS.md, "Link")."""
+    folder), to see what the bus's disk costs (docs/BENCHMARKS.md, "Link"). ``tls``: every
+    run over mutual TLS with the fleet's access control (a throwaway CA), raw Zenoh too."""
     if buses < 1 or per_bus < 1:
         raise ValueError(f"--buses and --per-bus must be >= 1, got {buses} and {per_bus}")
     if clip_file:
@@ -276,12 +329,18 @@ def bench_link(
     if spool_dir is not None and not Path(spool_dir).is_dir():
         raise ValueError(f"--spool-dir {spool_dir!r} is not a folder")
     raws, hashed, protos = [], [], []
-    with InProcessRouter() as router:
+    with contextlib.ExitStack() as stack:
+        if tls:
+            pki = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="dtccl-pki-")))
+            net = tls_net(pki, buses)
+        else:
+            net = BenchNet(InProcessRouter())
+        stack.enter_context(net.router)
         for _ in range(repeats):  # interleaved, so that a busy moment hits all three
-            raws.append(_raw(router, buses, per_bus, payload))
-            hashed.append(_raw(router, buses, per_bus, payload, hash_workers=max(workers, 1)))
+            raws.append(_raw(net, buses, per_bus, payload))
+            hashed.append(_raw(net, buses, per_bus, payload, hash_workers=max(workers, 1)))
             protos.append(
-                _protocol(router, buses, per_bus, payload, max_in_flight, workers, spool_dir)
+                _protocol(net, buses, per_bus, payload, max_in_flight, workers, spool_dir)
             )
     raw, raw_hashed, proto = _median(raws), _median(hashed), _median(protos)
 
@@ -299,6 +358,7 @@ def bench_link(
         "receiver_workers": workers,
         "repeats": repeats,
         "spool_dir": str(Path(spool_dir or tempfile.gettempdir()).resolve()),
+        "tls": tls,
         "raw_zenoh": raw,
         "raw_zenoh_sha256": raw_hashed,
         "protocol": proto,
@@ -324,4 +384,4 @@ def bench_link(
     }
 
 
-__all__ = ["bench_link"]
+__all__ = ["BenchNet", "bench_link", "tls_net"]

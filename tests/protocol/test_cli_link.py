@@ -90,6 +90,21 @@ def test_bench_link_reports_every_run(capsys, tmp_path) -> None:
     assert list(tmp_path.iterdir()) == []  # the spools are gone with the run
 
 
+@pytest.mark.timeout(120)
+def test_bench_link_runs_over_mutual_tls_and_the_fleet_acl(capsys) -> None:
+    """``--link-tls``: every run (raw Zenoh too) through a TLS + ACL router of a throwaway
+    CA; the raw puts go under the buses' own clip keys, which only ingest may receive, so a
+    run that completes shows the ACL let exactly that traffic through."""
+    code, doc, _ = run_cli(
+        capsys, "bench", "link", "--buses", "2", "--per-bus", "4", "--payload-kb", "50",
+        "--repeats", "1", "--link-tls", "--json",
+    )  # fmt: skip
+    assert code == 0 and doc["tls"] is True
+    assert doc["raw_zenoh"]["received"] == doc["raw_zenoh_sha256"]["received"] == 8
+    assert doc["protocol"]["acked"] == doc["protocol"]["stored"] == 8
+    assert all(doc[run]["complete"] for run in ("raw_zenoh", "raw_zenoh_sha256", "protocol"))
+
+
 def _bench_script(name: str) -> dict:
     """Run ``bench/<name>`` at its smallest size (1 bus, 3 clips, 1 round); its JSON."""
     import subprocess
