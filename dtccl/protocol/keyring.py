@@ -27,13 +27,10 @@ from __future__ import annotations
 
 import base64
 import binascii
-import hashlib
-import json
 from collections.abc import Iterable, Mapping
 from datetime import datetime
 from typing import Annotated, Literal
 
-from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 from pydantic import (
     BaseModel,
@@ -44,7 +41,15 @@ from pydantic import (
     model_validator,
 )
 
-from dtccl.protocol.manifest import SignatureError, key_id, verify_detached
+from dtccl.protocol.manifest import (
+    SignatureError,
+    canonical_json,
+    key_id,
+    raw_public_key,
+    sign_detached,
+    utc_seconds,
+    verify_detached,
+)
 
 KEY_LIST_FORMAT: Literal["dtccl.release-keys/1"] = "dtccl.release-keys/1"
 # At most this many release keys in one list (a few in rotation; bounds a message's size).
@@ -68,10 +73,6 @@ class KeyListRejected(ValueError):
         self.reason, self.detail = reason, detail
 
 
-def raw_public_key(public_key: Ed25519PublicKey) -> bytes:
-    return public_key.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
-
-
 class ReleaseKey(BaseModel):
     """One release public key: ``key_id`` (as ``manifest.key_id``) and the 32 raw bytes,
     base64. The id must be the key's own."""
@@ -83,8 +84,7 @@ class ReleaseKey(BaseModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> ReleaseKey:
-        raw = self.raw()
-        if hashlib.sha256(raw).hexdigest()[:16] != self.key_id:
+        if key_id(self.public()) != self.key_id:
             raise ValueError(f"key_id {self.key_id} is not the id of its public key")
         return self
 
@@ -119,9 +119,7 @@ class KeyList(BaseModel):
     @field_validator("issued")
     @classmethod
     def _time(cls, v: datetime) -> datetime:
-        if v.tzinfo is None:
-            raise ValueError("issued must carry a time zone (UTC)")
-        return v.replace(microsecond=0)
+        return utc_seconds(v, "issued")
 
     @field_validator("keys")
     @classmethod
@@ -147,9 +145,7 @@ class SignedKeyList(BaseModel):
 
 def key_list_bytes(key_list: KeyList) -> bytes:
     """The bytes a root signature covers: sorted keys, no whitespace, ASCII, ``Z`` time."""
-    doc = key_list.model_dump(mode="json")
-    doc["issued"] = key_list.issued.strftime("%Y-%m-%dT%H:%M:%SZ")
-    return json.dumps(doc, sort_keys=True, separators=(",", ":"), ensure_ascii=True).encode()
+    return canonical_json(key_list, ("issued",))
 
 
 def sign_key_list(
@@ -163,11 +159,8 @@ def sign_key_list(
     so the same keys give the same bytes)."""
     keys = sorted((ReleaseKey.of(k) for k in release_keys), key=lambda k: k.key_id)
     kl = KeyList(version=version, issued=now, keys=tuple(keys))
-    return SignedKeyList(
-        key_list=kl,
-        key_id=key_id(root_key.public_key()),
-        signature=base64.b64encode(root_key.sign(key_list_bytes(kl))).decode(),
-    )
+    kid, signature = sign_detached(key_list_bytes(kl), root_key)
+    return SignedKeyList(key_list=kl, key_id=kid, signature=signature)
 
 
 def verify_key_list(signed: SignedKeyList, root_keys: Mapping[str, Ed25519PublicKey]) -> KeyList:

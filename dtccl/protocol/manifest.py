@@ -68,9 +68,11 @@ def parse_version(version: str) -> tuple[int, ...]:
     return tuple(parts)
 
 
-def _utc(value: datetime) -> datetime:
+def utc_seconds(value: datetime, what: str = "timestamps") -> datetime:
+    """``value`` in UTC, whole seconds (what every signed statement keeps); ``ValueError``
+    naming ``what`` for a naive time."""
     if value.tzinfo is None:
-        raise ValueError("timestamps must carry a time zone (UTC)")
+        raise ValueError(f"{what} must carry a time zone (UTC)")
     return value.astimezone(UTC).replace(microsecond=0)
 
 
@@ -107,7 +109,7 @@ class Manifest(BaseModel):
     @field_validator("created", "expires")
     @classmethod
     def _times(cls, v: datetime) -> datetime:
-        return _utc(v)
+        return utc_seconds(v)
 
     @model_validator(mode="after")
     def _lifetime(self) -> Manifest:
@@ -172,12 +174,20 @@ def digest_file(path: str | os.PathLike[str], chunk_bytes: int = CHUNK_BYTES) ->
         return digest_artifact(iter(lambda: f.read(chunk_bytes), b""), chunk_bytes)
 
 
-def canonical_bytes(manifest: Manifest) -> bytes:
-    """The bytes a signature covers: sorted keys, no whitespace, ASCII, ``Z`` times."""
-    doc = manifest.model_dump(mode="json")
-    for k in ("created", "expires"):
-        doc[k] = getattr(manifest, k).strftime("%Y-%m-%dT%H:%M:%SZ")
+def canonical_json(statement: BaseModel, times: Iterable[str]) -> bytes:
+    """The bytes a signature over ``statement`` covers (the manifest, the "latest" statement,
+    the key list): sorted keys, no whitespace, ASCII, the ``times`` fields as
+    ``YYYY-MM-DDTHH:MM:SSZ``, so any implementation that builds the same object signs the
+    same bytes."""
+    doc = statement.model_dump(mode="json")
+    for k in times:
+        doc[k] = getattr(statement, k).strftime("%Y-%m-%dT%H:%M:%SZ")
     return json.dumps(doc, sort_keys=True, separators=(",", ":"), ensure_ascii=True).encode()
+
+
+def canonical_bytes(manifest: Manifest) -> bytes:
+    """The bytes a manifest's signature covers (``canonical_json``)."""
+    return canonical_json(manifest, ("created", "expires"))
 
 
 class SignedManifest(BaseModel):
@@ -190,18 +200,24 @@ class SignedManifest(BaseModel):
     signature: str
 
 
+def raw_public_key(public_key: Ed25519PublicKey) -> bytes:
+    """The key's 32 raw bytes."""
+    return public_key.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
+
+
 def key_id(public_key: Ed25519PublicKey) -> str:
-    raw = public_key.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
-    return hashlib.sha256(raw).hexdigest()[:16]
+    return hashlib.sha256(raw_public_key(public_key)).hexdigest()[:16]
+
+
+def sign_detached(message: bytes, private_key: Ed25519PrivateKey) -> tuple[str, str]:
+    """``(key_id, base64 signature)`` of ``message``: what ``verify_detached`` checks."""
+    signature = base64.b64encode(private_key.sign(message)).decode()
+    return key_id(private_key.public_key()), signature
 
 
 def sign_manifest(manifest: Manifest, private_key: Ed25519PrivateKey) -> SignedManifest:
-    signature = private_key.sign(canonical_bytes(manifest))
-    return SignedManifest(
-        manifest=manifest,
-        key_id=key_id(private_key.public_key()),
-        signature=base64.b64encode(signature).decode(),
-    )
+    kid, signature = sign_detached(canonical_bytes(manifest), private_key)
+    return SignedManifest(manifest=manifest, key_id=kid, signature=signature)
 
 
 def verify_signature(signed: SignedManifest, trusted: Mapping[str, Ed25519PublicKey]) -> Manifest:
@@ -306,6 +322,7 @@ __all__ = [
     "SignatureError",
     "SignedManifest",
     "canonical_bytes",
+    "canonical_json",
     "chunk_count",
     "digest_artifact",
     "digest_file",
@@ -315,8 +332,11 @@ __all__ = [
     "load_public_key",
     "load_trusted_keys",
     "parse_version",
+    "raw_public_key",
+    "sign_detached",
     "sign_manifest",
     "utc_now",
+    "utc_seconds",
     "verify_detached",
     "verify_signature",
 ]

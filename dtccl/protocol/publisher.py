@@ -90,16 +90,10 @@ class ModelPublisher:
         except KeyExprError:
             return None  # a wildcard or junk query: no piece answers it
         with self._lock:
-            entry = self.artifacts.get((model, version))
-        if entry is None:
-            return None
-        size, data = entry
-        piece = data[index * size : (index + 1) * size]
-        if not piece:
-            return None
-        with self._lock:
-            self.served += index == 0  # whole artifacts begun, for the tests and the page
-        return piece, ARTIFACT_ENCODING
+            size, data = self.artifacts.get((model, version), (1, b""))
+            piece = data[index * size : (index + 1) * size]
+            self.served += index == 0 and bool(piece)  # artifacts begun, for tests and the page
+        return (piece, ARTIFACT_ENCODING) if piece else None
 
     def _latest(self, _key: str) -> tuple[bytes, str] | None:
         with self._lock:

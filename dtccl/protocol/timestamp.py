@@ -17,9 +17,7 @@ The signature covers ``timestamp_bytes``: sorted-key compact ASCII JSON, times a
 
 from __future__ import annotations
 
-import base64
 import hashlib
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import datetime, timedelta
@@ -32,7 +30,9 @@ from dtccl.protocol.manifest import (
     Manifest,
     SignatureError,
     canonical_bytes,
-    key_id,
+    canonical_json,
+    sign_detached,
+    utc_seconds,
     verify_detached,
 )
 
@@ -52,12 +52,6 @@ class TimestampRejected(ValueError):
         self.reason, self.detail = reason, detail
 
 
-def _whole_seconds(value: datetime) -> datetime:
-    if value.tzinfo is None:
-        raise ValueError("timestamps must carry a time zone (UTC)")
-    return value.replace(microsecond=0)
-
-
 class Timestamp(BaseModel):
     """The latest release of a vehicle class as of ``issued`` (whole seconds, UTC)."""
 
@@ -73,7 +67,7 @@ class Timestamp(BaseModel):
     @field_validator("issued", "expires")
     @classmethod
     def _times(cls, v: datetime) -> datetime:
-        return _whole_seconds(v)
+        return utc_seconds(v)
 
     @model_validator(mode="after")
     def _lifetime(self) -> Timestamp:
@@ -96,10 +90,7 @@ def manifest_digest(manifest: Manifest) -> str:
 
 
 def timestamp_bytes(ts: Timestamp) -> bytes:
-    doc = ts.model_dump(mode="json")
-    for k in ("issued", "expires"):
-        doc[k] = getattr(ts, k).strftime("%Y-%m-%dT%H:%M:%SZ")
-    return json.dumps(doc, sort_keys=True, separators=(",", ":"), ensure_ascii=True).encode()
+    return canonical_json(ts, ("issued", "expires"))
 
 
 def sign_timestamp(
@@ -117,12 +108,8 @@ def sign_timestamp(
         issued=now,
         expires=now + lifetime,
     )
-    signature = private_key.sign(timestamp_bytes(ts))
-    return SignedTimestamp(
-        timestamp=ts,
-        key_id=key_id(private_key.public_key()),
-        signature=base64.b64encode(signature).decode(),
-    )
+    kid, signature = sign_detached(timestamp_bytes(ts), private_key)
+    return SignedTimestamp(timestamp=ts, key_id=kid, signature=signature)
 
 
 def check_timestamp(

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
-import json
 import time
 from dataclasses import replace
 from datetime import UTC, datetime, timedelta
@@ -135,18 +134,6 @@ def _digest(data: bytes, length: int | None) -> dict:
         n = chunk_count(length, fields["chunk_bytes"])
         fields |= {"length": length, "chunks": (fields["chunks"][0],) * n}
     return fields
-
-
-def run_cli(capsys, *argv: str) -> tuple[int, dict | str, str]:
-    """``dtccl ARGV`` in process: its exit code, its stdout (parsed if JSON) and stderr."""
-    from dtccl.cli import main
-
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    try:
-        return code, json.loads(out), err
-    except json.JSONDecodeError:
-        return code, out, err
 
 
 def wait_for(predicate, timeout_s: float = 20.0, step_s: float = 0.02) -> bool:

@@ -5,7 +5,8 @@ naming what is wrong."""
 from __future__ import annotations
 
 import pytest
-from link_testing import BASE_POLICY, run_cli
+from cli_setup import run_cli
+from link_testing import BASE_POLICY
 
 from dtccl.protocol.keyring import check_key_list, parse_key_list
 from dtccl.protocol.manifest import key_id, load_public_key, load_trusted_keys

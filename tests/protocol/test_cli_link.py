@@ -5,7 +5,8 @@ from __future__ import annotations
 import json
 
 import pytest
-from link_testing import BASE_POLICY, run_cli, sha
+from cli_setup import run_cli
+from link_testing import BASE_POLICY, sha
 
 from dtccl.cli import main
 

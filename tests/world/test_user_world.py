@@ -13,8 +13,9 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from cli_setup import run_cli
 
-from dtccl.cli import EXIT_USER_ERROR, main
+from dtccl.cli import EXIT_USER_ERROR
 from dtccl.world.networks import sumo_game_dir
 from dtccl.world.user_world import WORLD_ENV
 
@@ -78,62 +79,53 @@ def world(tmp_path, monkeypatch) -> Path:
     yield tmp_path / "world"
 
 
-def _run(capsys, *argv: str) -> tuple[int, dict | str, str]:
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    try:
-        return code, json.loads(out), err
-    except json.JSONDecodeError:
-        return code, out, err
-
-
 def _snapshot(root: Path) -> dict[str, bytes]:
     return {str(p): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 def test_import_add_check_and_drive_a_grid_line(grid_net, world, capsys, monkeypatch):
     w = ["--world", str(world)]
-    code, doc, _ = _run(capsys, "world", "import", str(grid_net), *w, "--json")
+    code, doc, _ = run_cli(capsys, "world", "import", str(grid_net), *w, "--json")
     assert code == 0 and doc["network"] == "grid"
     index = json.loads((world / "world.json").read_text())
     assert index["networks"][0]["sha256"] == hashlib.sha256(grid_net.read_bytes()).hexdigest()
-    code, doc, _ = _run(
+    code, doc, _ = run_cli(
         capsys, "routes", "add", "grid-north", "--network", "grid", "--edges", "B0B1", "B1B2",
         *w, "--json",
     )  # fmt: skip
     assert code == 0 and doc["lanes"] == 3
     assert {p["kind"] for p in doc["places"]} >= {"cut_in", "red_light"}
-    code, doc, _ = _run(capsys, "routes", *w, "--json")
+    code, doc, _ = run_cli(capsys, "routes", *w, "--json")
     mine = [r for r in doc["routes"] if r["world"]]
     assert [r["name"] for r in mine] == ["grid-north"] and mine[0]["length_m"] > 500
     assert len(doc["routes"]) > 1  # the shipped routes stay listed
     # Checked per segment: the right turn at B1 is too tight for the 12 m bus, and says so.
-    code, doc, _ = _run(
+    code, doc, _ = run_cli(
         capsys, "routes", "check", "--network", "grid", "--edges", "B0B1", "B1C1", *w, "--json"
     )
     assert code == 1 and not doc["feasible"]
     (bad,) = [g for g in doc["segments"] if not g["ok"]]
     assert bad["connector"] and bad["lane"].startswith(":B1_")
     assert re.search(r"bends at radius \d+\.\d m < 10\.0 m at s=\d+ m", bad["reasons"][0])
-    code, doc, _ = _run(capsys, "routes", "check", "grid-north", *w, "--json")
+    code, doc, _ = run_cli(capsys, "routes", "check", "grid-north", *w, "--json")
     assert code == 0 and doc["feasible"]
     # Driven with the world selected: the split covers the world's route, and the cut-in car
     # is there although every lane is two vertices 300 m apart.
     monkeypatch.setenv(WORLD_ENV, str(world))
-    code, doc, _ = _run(capsys, "scenarios", "check", "--split", "cut_in", "--scenarios", "1",
+    code, doc, _ = run_cli(capsys, "scenarios", "check", "--split", "cut_in", "--scenarios", "1",
                         "--json")  # fmt: skip
     assert code == 0 and doc["kinds"]["cut_in"] == {"scenes": 1, "with_cue": 1, "without": []}
 
 
 def test_bad_input_is_one_error_line_and_leaves_the_world_alone(grid_net, world, tmp_path, capsys):
     w = ["--world", str(world)]
-    assert _run(capsys, "world", "import", str(grid_net), *w)[0] == 0
+    assert run_cli(capsys, "world", "import", str(grid_net), *w)[0] == 0
     not_a_net = tmp_path / "notes.net.xml"
     not_a_net.write_text("<notes><note>hello</note></notes>")
     no_bus = tmp_path / "nobus.net.xml"
     # The same grid where edge B1B2 forbids buses.
     no_bus.write_text(re.sub(r'(<lane id="B1B2_\d")', r'\1 disallow="bus"', grid_net.read_text()))
-    assert _run(capsys, "world", "import", str(no_bus), "--name", "nobus", *w)[0] == 0
+    assert run_cli(capsys, "world", "import", str(no_bus), "--name", "nobus", *w)[0] == 0
     before = _snapshot(world)
     rou = tmp_path / "lines.rou.xml"
     rou.write_text('<routes><vehicle id="v0" line="7" depart="0"><route edges="B0B1"/>'
@@ -159,11 +151,11 @@ def test_bad_input_is_one_error_line_and_leaves_the_world_alone(grid_net, world,
         ),
     ]
     for argv, named in cases:  # each fails, and the world is as it was
-        code, out, err = _run(capsys, *argv)
+        code, out, err = run_cli(capsys, *argv)
         assert code == EXIT_USER_ERROR and out == "", argv
         assert err.count("\n") == 1 and err.startswith("error: ") and named in err, err
         assert _snapshot(world) == before, argv
-    code, _, err = _run(capsys, "routes", "add", "r", "--network", "grid", "--line", "7",
+    code, _, err = run_cli(capsys, "routes", "add", "r", "--network", "grid", "--line", "7",
                           "--from", str(rou), *w)  # fmt: skip
     assert code == 0, err
 
@@ -174,12 +166,12 @@ def test_an_osm_extract_converts_reproducibly_with_its_bus_lines(tmp_path, capsy
     digests = []
     for k in range(2):
         world = tmp_path / f"w{k}"
-        code, doc, err = _run(capsys, "world", "import", str(osm), "--name", "tiny",
+        code, doc, err = run_cli(capsys, "world", "import", str(osm), "--name", "tiny",
                               "--world", str(world), "--json")  # fmt: skip
         assert code == 0, err
         digests.append(doc["sha256"])
     assert digests[0] == digests[1]  # same extract, same network bytes
-    code, doc, err = _run(capsys, "routes", "add", "bus55", "--network", "tiny", "--line", "55",
+    code, doc, err = run_cli(capsys, "routes", "add", "bus55", "--network", "tiny", "--line", "55",
                           "--world", str(world), "--json")  # fmt: skip
     assert code == 0, err
     assert doc["stops"] == ["10", "11"]  # the relation's platforms, as netconvert placed them
@@ -203,8 +195,8 @@ def test_the_shipped_routes_and_default_splits_do_not_move(grid_net, world, caps
     shipped = ("c3b1ed5db8ef34de", "5a50996c9cd8c43c", "0cbeeb97bf36da0c")
     assert digests() == shipped
     w = ["--world", str(world)]
-    assert _run(capsys, "world", "import", str(grid_net), *w)[0] == 0
-    assert _run(capsys, "routes", "add", "g", "--network", "grid", "--edges", "B0B1", *w)[0] == 0
+    assert run_cli(capsys, "world", "import", str(grid_net), *w)[0] == 0
+    assert run_cli(capsys, "routes", "add", "g", "--network", "grid", "--edges", "B0B1", *w)[0] == 0
     assert digests() == shipped  # no world selected: nothing changed
     monkeypatch.setenv(WORLD_ENV, str(world))
     assert {s.route for s in split_specs("nominal", 4, 0)} == {"g"}
