@@ -52,6 +52,8 @@ TARGETS: dict[str, tuple[str, ...]] = {
         "tests/protocol/test_release_bounds.py",
     ),
     "dtccl/protocol/keys.py": ("tests/protocol/test_keys_messages.py",),
+    "dtccl/protocol/timestamp.py": ("tests/protocol/test_timestamp.py",),
+    "dtccl/protocol/keyring.py": ("tests/protocol/test_keyring.py",),
     "services/trainer/stats.py": ("tests/trainer/test_stats_columns.py",),
     "services/trainer/losses.py": ("tests/trainer/test_losses.py",),
     "services/augment/replay_filter.py": ("tests/augment/test_replay_filter.py",),

@@ -99,3 +99,37 @@ def test_a_key_left_out_of_the_newest_list_is_revoked() -> None:
     with pytest.raises(ReleaseRejected) as info:
         check(0, newest)
     assert info.value.reason == "unknown_key"
+
+
+def _detail(fn, *args, **kw) -> str:
+    with pytest.raises(KeyListRejected) as info:
+        fn(*args, **kw)
+    return info.value.detail
+
+
+def test_each_refusal_names_what_it_refused() -> None:
+    # A bus's log line must say what was wrong, not just the code (found by mutation testing).
+    stranger = key_list(1, 0, root=7)
+    detail = _detail(check_key_list, stranger, root_keys=ROOTS, installed_version=0)
+    assert stranger.key_id in detail and "not a pinned root key" in detail
+    forged = key_list(3, 0).model_copy(update={"signature": "not base64!"})
+    detail = _detail(check_key_list, forged, root_keys=ROOTS, installed_version=0)
+    assert "does not verify" in detail and forged.key_id in detail
+    detail = _detail(check_key_list, key_list(2, 0), root_keys=ROOTS, installed_version=3)
+    assert "version 2" in detail and "held 3" in detail
+    assert _detail(parse_key_list, b"[1]") == (
+        "not a signed key list: (root): Input should be an object"
+    )
+    doc = json.loads(key_list(1, 0).model_dump_json())
+    doc["key_list"]["version"] = 0
+    assert _detail(parse_key_list, json.dumps(doc)).startswith(
+        "not a signed key list: key_list.version: "
+    )
+
+
+def test_a_public_key_must_be_strict_base64_of_32_bytes() -> None:
+    good = ReleaseKey.of(signing_key(0).public_key())
+    with pytest.raises(ValueError, match="public_key is not base64"):
+        ReleaseKey(key_id=good.key_id, public_key=good.public_key[:8] + "!" + good.public_key[8:])
+    with pytest.raises(ValueError, match="public_key has 31 bytes, an ed25519 key has 32"):
+        ReleaseKey(key_id=good.key_id, public_key=base64.b64encode(b"x" * 31).decode())

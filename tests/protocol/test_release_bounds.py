@@ -15,6 +15,7 @@ from dtccl.protocol.release import (
     Reason,
     ReleaseRejected,
     check_artifact,
+    check_chunk,
     check_manifest,
 )
 
@@ -143,3 +144,28 @@ def test_a_signature_refusal_says_why() -> None:
     signed, _ = make_release("1.1", 11, created=CREATED, key=1)  # a key the bus does not pin
     e = _rejection(_check, signed)
     assert e.reason == Reason.UNKNOWN_KEY and signed.key_id in e.detail
+
+
+def test_each_piece_is_judged_on_its_exact_length_then_its_own_hash() -> None:
+    # The updater takes a reply only if check_chunk passes it (edge_agent/updater.py).
+    signed, data = make_release("1.1", 11, created=CREATED)
+    m = _check(signed)
+    size = m.chunk_bytes
+    pieces = [data[i : i + size] for i in range(0, len(data), size)]
+    assert len(pieces) == len(m.chunks) >= 2 and len(pieces[-1]) < size  # the last is short
+    for i, piece in enumerate(pieces):
+        check_chunk(piece, m, i)  # exactly the manifest's piece: accepted
+        assert m.chunk_length(i) == len(piece)
+        for wrong in (piece[:-1], piece + b"\0"):
+            e = _rejection(check_chunk, wrong, m, i)
+            assert e.reason == Reason.WRONG_LENGTH
+            assert e.detail == f"chunk {i} has {len(wrong)} bytes, the manifest says {len(piece)}"
+        flipped = piece[:-1] + bytes([piece[-1] ^ 1])
+        e = _rejection(check_chunk, flipped, m, i)
+        assert (
+            e.reason == Reason.WRONG_HASH and m.chunks[i] in e.detail and f"chunk {i}" in e.detail
+        )
+    e = _rejection(check_chunk, pieces[1], m, 0)  # a right piece for the wrong index
+    assert e.reason == Reason.WRONG_LENGTH
+    with pytest.raises(IndexError):
+        m.chunk_length(len(m.chunks))

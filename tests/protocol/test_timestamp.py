@@ -80,3 +80,37 @@ def test_the_channel_is_unknown_then_fresh_then_stale() -> None:
     assert clock.state(NOW + LIFETIME) == "stale"
     clock.accept(_check(_stamp(at=NOW + LIFETIME), now=NOW + LIFETIME))
     assert clock.state(NOW + LIFETIME) == "fresh"
+
+
+def _detail(signed, **kw) -> str:
+    with pytest.raises(TimestampRejected) as info:
+        _check(signed, **kw)
+    return info.value.detail
+
+
+def test_each_refusal_names_what_it_refused() -> None:
+    # A bus's log line must say what was wrong, not just the code (found by mutation testing).
+    stranger = _stamp(key=1)
+    assert stranger.key_id in _detail(stranger)
+    assert "tram-30m" in _detail(_stamp(), vehicle_class="tram-30m")
+    assert (NOW + LIFETIME).isoformat() in _detail(_stamp(), now=NOW + LIFETIME)
+    later = NOW + timedelta(minutes=1)
+    detail = _detail(_stamp(), last_issued=later)
+    assert NOW.isoformat() in detail and later.isoformat() in detail
+    other = make_release("1.2", 12, created=NOW - timedelta(days=1), lifetime=timedelta(days=30))
+    stamp = _stamp(other[0].manifest)
+    detail = _detail(stamp)
+    assert "release 12" in detail and "release 11" in detail
+    assert stamp.timestamp.manifest_sha256[:12] + "…" in detail
+
+
+def test_the_clock_keeps_the_newest_issue_time_and_the_latest_expiry() -> None:
+    clock = FreshnessClock()
+    clock.accept(_check(_stamp()))
+    assert clock.last_issued == NOW  # what the next statement's rollback check compares to
+    short = sign_timestamp(
+        MANIFEST, signing_key(0), now=NOW + timedelta(minutes=1), lifetime=timedelta(minutes=2)
+    )
+    clock.accept(_check(short, now=NOW + timedelta(minutes=1)))
+    assert clock.last_issued == NOW + timedelta(minutes=1)
+    assert clock.fresh_until == NOW + LIFETIME  # a shorter-lived later statement does not cut it
