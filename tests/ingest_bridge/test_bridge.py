@@ -237,6 +237,13 @@ def test_the_fleet_monitor_sees_tokens_and_records_statuses(router, cloud) -> No
         try:
             bus_link.token(alive_key("bus-07"))
             assert wait_for(lambda: monitor.online() == {"bus-07"})
+            # until the monitor's subscription has reached the router (a put before that is
+            # dropped): an unregistered bus's status, which changes nothing
+            probe = status(1.0, 0, "1").model_copy(update={"bus_id": "bus-66"})
+            assert wait_for(
+                lambda: bus_link.put(status_key("bus-66"), encode(probe), block=True)
+                or monitor.counters["unregistered"] > 0
+            )
             for s in (status(2.0, 1, "1"), status(5.0, 2, "2"), status(9.0, 2, "2")):
                 bus_link.put(status_key("bus-07"), encode(s), block=True)
             assert wait_for(lambda: monitor.counters["status"] == 3)
@@ -276,18 +283,27 @@ def test_forged_figures_never_reach_the_registry_or_the_tallies(router, cloud) -
     with _link(router) as cloud_link, _link(router) as bus_link:
         monitor = FleetMonitor(cloud_link, cloud.registry)
         try:
-            for key, payload in (
-                (status_key("bus-07"), encode(forged_version)),
-                (status_key("bus-66"), encode(stranger)),
-                (status_key("bus-07"), raw),
-                (status_key("bus-07"), negative),
-            ):
+
+            def put(key: str, payload: bytes) -> None:
                 bus_link.put(key, payload, block=True)
-            refused = ("unknown_version", "unregistered", "malformed")
-            assert wait_for(lambda: sum(monitor.counters[k] for k in refused) == 4)
+
+            # until the monitor's subscription has reached the router (a put before that is
+            # dropped): the stranger's status again and again, as it changes nothing
+            assert wait_for(
+                lambda: put(status_key("bus-66"), encode(stranger))
+                or monitor.counters["unregistered"] > 0
+            )
+            for payload in (encode(forged_version), raw, negative):
+                put(status_key("bus-07"), payload)
+            assert wait_for(
+                lambda: (monitor.counters["unknown_version"], monitor.counters["malformed"])
+                == (1, 2)
+            )
         finally:
             monitor.close()
-    assert dict(monitor.counters) == {"unknown_version": 1, "unregistered": 1, "malformed": 2}
+    counters = dict(monitor.counters)
+    assert counters.pop("unregistered") >= 1
+    assert counters == {"unknown_version": 1, "malformed": 2}
     latest, tallies, _ = monitor.snapshot()
     assert latest == {} and tallies == []
     assert cloud.registry.get_bus("bus-07").running_version == "planner@1"
