@@ -241,8 +241,10 @@ def test_the_fleet_monitor_sees_tokens_and_records_statuses(router, cloud) -> No
             # dropped): an unregistered bus's status, which changes nothing
             probe = status(1.0, 0, "1").model_copy(update={"bus_id": "bus-66"})
             assert wait_for(
-                lambda: bus_link.put(status_key("bus-66"), encode(probe), block=True)
-                or monitor.counters["unregistered"] > 0
+                lambda: (
+                    bus_link.put(status_key("bus-66"), encode(probe), block=True)
+                    or monitor.counters["unregistered"] > 0
+                )
             )
             for s in (status(2.0, 1, "1"), status(5.0, 2, "2"), status(9.0, 2, "2")):
                 bus_link.put(status_key("bus-07"), encode(s), block=True)
@@ -290,14 +292,17 @@ def test_forged_figures_never_reach_the_registry_or_the_tallies(router, cloud) -
             # until the monitor's subscription has reached the router (a put before that is
             # dropped): the stranger's status again and again, as it changes nothing
             assert wait_for(
-                lambda: put(status_key("bus-66"), encode(stranger))
-                or monitor.counters["unregistered"] > 0
+                lambda: (
+                    put(status_key("bus-66"), encode(stranger))
+                    or monitor.counters["unregistered"] > 0
+                )
             )
             for payload in (encode(forged_version), raw, negative):
                 put(status_key("bus-07"), payload)
             assert wait_for(
-                lambda: (monitor.counters["unknown_version"], monitor.counters["malformed"])
-                == (1, 2)
+                lambda: (
+                    (monitor.counters["unknown_version"], monitor.counters["malformed"]) == (1, 2)
+                )
             )
         finally:
             monitor.close()
