@@ -5,7 +5,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TORCH_WHEEL_VERSION := 2.13.0
 
-.PHONY: all setup demo demo-sim test lint typecheck format bench clean mutation known-bugs
+.PHONY: all setup demo demo-sim test lint typecheck format bench clean mutation known-bugs \
+	compose-engine compose-test
 
 all: setup
 
@@ -63,6 +64,18 @@ mutation: setup
 # The ten one-line bugs of issue 22, each applied alone: every one must fail its tests.
 known-bugs: setup
 	nice -n 10 $(BIN)/python tests/mutation/known_bugs.py
+
+# One round of the loop through the compose stack in containers (deploy/README.md): Podman
+# from Debian's packages where no Docker daemon answers, images from a local Debian base.
+# Throwaway secrets unless the environment gives them; COMPOSE_MINUTES bounds the round.
+COMPOSE_MINUTES ?= 25
+compose-engine: setup
+	$(BIN)/python deploy/local/engine.py install
+
+compose-test: setup compose-engine
+	DTCCL_POSTGRES_PASSWORD=$${DTCCL_POSTGRES_PASSWORD:-$$(openssl rand -hex 16)} \
+	DTCCL_REDIS_PASSWORD=$${DTCCL_REDIS_PASSWORD:-$$(openssl rand -hex 16)} \
+	$(BIN)/python deploy/local/compose_round.py --max-minutes $(COMPOSE_MINUTES)
 
 bench: setup
 	$(BIN)/dtccl bench sim --json

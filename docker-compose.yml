@@ -74,14 +74,14 @@ services:
     command: ["-c", "/etc/zenoh/router.json5"]
     volumes:
       # Generated: dtccl fleet router-config (mutual TLS, access control of the roster).
-      - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
-      - ./deploy/pki/router:/etc/zenoh/certs:ro
+      - ${DTCCL_ROUTER_CONFIG:-./deploy/zenoh/router.json5}:/etc/zenoh/router.json5:ro
+      - ${DTCCL_PKI_DIR:-./deploy/pki}/router:/etc/zenoh/certs:ro
     ports: ["7447:7447"]
     restart: unless-stopped
 
   migrate:
     <<: *cloud
-    command: ["python", "-m", "services.registry", "migrate"]
+    command: ["python", "-m", "services.registry", "migrate", "--wait", "120"]
     depends_on:
       db: { condition: service_healthy }
     restart: "no"
@@ -102,7 +102,7 @@ services:
     # Not published: buses send clips over Zenoh; the REST API is for the stack's network.
     volumes:
       - dtccl-data:/var/lib/dtccl
-      - ./deploy/pki/ingest:/etc/dtccl/tls:ro
+      - ${DTCCL_PKI_DIR:-./deploy/pki}/ingest:/etc/dtccl/tls:ro
     depends_on:
       <<: *after-bootstrap
       zenoh: { condition: service_started }
@@ -144,7 +144,7 @@ services:
       DTCCL_RELEASE_ANNOUNCE: "true"
     volumes:
       - dtccl-data:/var/lib/dtccl
-      - ./deploy/pki/gate:/etc/dtccl/tls:ro
+      - ${DTCCL_PKI_DIR:-./deploy/pki}/gate:/etc/dtccl/tls:ro
     secrets: [release_key]
     depends_on: *after-bootstrap
 
@@ -154,7 +154,7 @@ services:
     command: ["python", "-m", "services.gate", "--host", "0.0.0.0", "--port", "8100"]
     volumes:
       - dtccl-data:/var/lib/dtccl
-      - ./deploy/pki/gate:/etc/dtccl/tls:ro
+      - ${DTCCL_PKI_DIR:-./deploy/pki}/gate:/etc/dtccl/tls:ro
     ports: ["8100:8100"]
     depends_on: *after-bootstrap
 
@@ -171,7 +171,7 @@ services:
       DTCCL_SPOOL_DIR: /home/dtccl/spool
       DTCCL_MODELS_DIR: /home/dtccl/models
       DTCCL_TRUSTED_KEYS: /run/secrets/release_pub
-    volumes: ["./deploy/pki/bus-01:/etc/dtccl/tls:ro"]
+    volumes: ["${DTCCL_PKI_DIR:-./deploy/pki}/bus-01:/etc/dtccl/tls:ro"]
     secrets: [release_pub]
 
   bus-02:
@@ -180,7 +180,7 @@ services:
       <<: *bus-env
       DTCCL_BUS_ID: bus-02
       DTCCL_SEED: "2"
-    volumes: ["./deploy/pki/bus-02:/etc/dtccl/tls:ro"]
+    volumes: ["${DTCCL_PKI_DIR:-./deploy/pki}/bus-02:/etc/dtccl/tls:ro"]
     secrets: [release_pub]
 
   bus-03:
@@ -189,7 +189,7 @@ services:
       <<: *bus-env
       DTCCL_BUS_ID: bus-03
       DTCCL_SEED: "3"
-    volumes: ["./deploy/pki/bus-03:/etc/dtccl/tls:ro"]
+    volumes: ["${DTCCL_PKI_DIR:-./deploy/pki}/bus-03:/etc/dtccl/tls:ro"]
     secrets: [release_pub]
 
 secrets:

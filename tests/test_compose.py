@@ -7,6 +7,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -41,10 +42,20 @@ def binary() -> Path:
     return path
 
 
-def _run(binary: Path, *args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
+LOCAL = [COMPOSE, REPO / "deploy" / "compose.local.yml"]
+ROUND = [*LOCAL, REPO / "deploy" / "local" / "compose.round.yml"]
+
+
+def _run(
+    binary: Path,
+    *args: str,
+    env: dict[str, str],
+    files: list[Path] = [COMPOSE],  # noqa: B006
+) -> subprocess.CompletedProcess:
     clean = {k: v for k, v in os.environ.items() if not k.startswith("DTCCL_")}
+    flags = [arg for f in files for arg in ("-f", str(f))]
     return subprocess.run(
-        [str(binary), "-f", str(COMPOSE), "--project-directory", str(REPO), *args],
+        [str(binary), *flags, "--project-directory", str(REPO), *args],
         env={**clean, **env}, capture_output=True, text=True, timeout=60, check=False,
     )  # fmt: skip
 
@@ -109,3 +120,56 @@ def test_only_the_dashboard_is_published_and_redis_asks_for_a_password(binary):
     for name in ("ingest", "worker-cpu", "gate", "dashboard"):
         env = services[name]["environment"]
         assert env["DTCCL_BROKER_URL"] == "redis://:demo-only@redis:6379/0", name
+
+
+def _services(binary: Path, files: list[Path]) -> dict:
+    result = _run(binary, "config", "--format", "json", env=DEMO_ENV, files=files)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout)["services"]
+
+
+def test_the_registry_free_override_changes_only_images_router_trainer_and_waits(binary):
+    """deploy/compose.local.yml (what CI runs under Podman): every image built here from the
+    local base, the router from this package's zenoh, a CPU trainer, and no service waiting
+    on a healthcheck (Podman without systemd runs none: Compose would wait forever)."""
+    main, local = _services(binary, [COMPOSE]), _services(binary, LOCAL)
+    assert set(local) == set(main)
+    for name, svc in local.items():
+        assert svc["image"].startswith("localhost/dtccl-"), name
+        for dep, how in (svc.get("depends_on") or {}).items():
+            assert how["condition"] != "service_healthy", (name, dep)
+        if name not in ("zenoh",):
+            assert svc["command"] == main[name]["command"], name  # the same processes
+        dockerfile = svc.get("build", {}).get("dockerfile", "")
+        if dockerfile.endswith(("cloud.Dockerfile", "edge.Dockerfile")):
+            assert svc["build"]["args"]["BASE"] == "localhost/dtccl-python", name
+    assert local["zenoh"]["command"][:3] == ["python", "-m", "dtccl.protocol.router"]
+    assert local["zenoh"]["volumes"] == main["zenoh"]["volumes"]  # the same config and certs
+    assert local["zenoh"]["ports"] == main["zenoh"]["ports"]
+    assert "deploy" not in local["trainer"] and "deploy" in main["trainer"]
+    assert {k for k, s in local.items() if s.get("ports")} == {"dashboard", "zenoh"}
+
+
+def test_the_local_router_is_the_pinned_zenoh_of_the_image(binary):
+    """The local router runs the cloud image's eclipse-zenoh, which pyproject pins to the
+    compose file's eclipse/zenoh tag: one zenoh version on every side."""
+    pyproject = (REPO / "pyproject.toml").read_text()
+    (pin,) = re.findall(r'"eclipse-zenoh==([^"]+)"', pyproject)
+    (tag,) = re.findall(r"image:\s*eclipse/zenoh:(\S+)", COMPOSE.read_text())
+    assert pin == tag
+    local = _services(binary, LOCAL)
+    assert local["zenoh"]["image"] == local["ingest"]["image"] == "localhost/dtccl-cloud:latest"
+
+
+def test_the_round_sizes_keep_every_stage_and_the_secrets(binary):
+    """The CI round's file only sizes the round: the services and their secrets stay."""
+    services = _services(binary, ROUND)
+    gate = services["gate"]["environment"]
+    assert gate["DTCCL_RELEASE_ANNOUNCE"] == "true" and gate["DTCCL_TRAIN_MIN_CLIPS"] == "2"
+    assert int(gate["DTCCL_VISIBILITY_TIMEOUT_S"]) >= 120  # above the round's longest task
+    assert services["bus-02"]["environment"]["DTCCL_BUS_ID"] == "bus-02"
+    assert services["bus-02"]["environment"]["DTCCL_SCENES"] == "hotspots"
+    for missing in DEMO_ENV:
+        env = {k: v for k, v in DEMO_ENV.items() if k != missing}
+        result = _run(binary, "config", "-q", env=env, files=ROUND)
+        assert result.returncode != 0 and missing in result.stderr, (missing, result.stderr)

@@ -1,7 +1,9 @@
 """An in-process Zenoh router: a Python session in ``router`` mode (no zenohd needed).
 
 The embedded default and the tests run it; the compose stack uses the ``eclipse/zenoh``
-image instead, with a config from the same generator (``acl.py``). With ``tls`` (the
+image instead, with a config from the same generator (``acl.py``), and where no registry
+serves that image, ``python -m dtccl.protocol.router -c router.json5`` (``main``): the same
+router config, run by this package's zenoh (deploy/compose.local.yml). With ``tls`` (the
 router's identity) and ``roster`` it listens on ``tls/`` only, requires client certificates
 of the fleet CA and enforces the access control. ``restart()`` closes the session and opens
 a new one on the same port, which is how the tests cut the network under a running bus.
@@ -84,4 +86,50 @@ class InProcessRouter:
         self.stop()
 
 
-__all__ = ["InProcessRouter", "free_port"]
+def main(argv: list[str] | None = None) -> int:
+    """``python -m dtccl.protocol.router -c CONFIG``: a zenohd stand-in of this package's zenoh
+    version; SIGTERM or SIGINT closes the session and ends the process."""
+    import argparse
+    import logging
+    import signal
+    import sys
+    import threading
+    from pathlib import Path
+
+    import zenoh
+
+    from dtccl.protocol.link import exit_after_close
+
+    parser = argparse.ArgumentParser(prog="python -m dtccl.protocol.router")
+    parser.add_argument("-c", "--config", required=True, help="zenoh router config (JSON5)")
+    args = parser.parse_args(argv)
+    if not Path(args.config).is_file():
+        print(f"router: no config file at {args.config}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        config = zenoh.Config.from_file(args.config)
+    except Exception as exc:  # zenoh's own error type names the bad field
+        print(f"router: bad config {args.config}: {exc}", file=sys.stderr)
+        return 2
+    session = zenoh.open(config)
+    logging.getLogger("dtccl.router").info("zenoh %s router up (%s)", _zenoh_version(), args.config)
+    stop.wait()
+    session.close()
+    exit_after_close(0)
+
+
+def _zenoh_version() -> str:
+    from importlib.metadata import version
+
+    return version("eclipse-zenoh")
+
+
+__all__ = ["InProcessRouter", "free_port", "main"]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

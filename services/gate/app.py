@@ -64,6 +64,9 @@ class BusViewOut(BaseModel):
     online: bool | None  # None: this app has no Zenoh link
     km: float | None
     takeovers: int | None
+    events: int | None  # clips the bus recorded (sent or still in its spool)
+    clips_acked: int | None  # ... of which ingest acknowledged (stored)
+    clips_dropped: int | None  # ... that its full spool had to drop
     spool_depth: int | None
     route: str | None
 

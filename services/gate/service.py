@@ -124,6 +124,9 @@ class BusView:
     online: bool | None
     km: float | None = None
     takeovers: int | None = None
+    events: int | None = None  # clips the bus recorded (sent or still in its spool)
+    clips_acked: int | None = None  # ... of which ingest acknowledged (stored)
+    clips_dropped: int | None = None  # ... that its full spool had to drop
     spool_depth: int | None = None
     route: str | None = None
 
@@ -151,6 +154,9 @@ def fleet_buses(
                 online=None if online is None else b.id in online,
                 km=None if s is None else s.km,
                 takeovers=None if s is None else s.takeovers,
+                events=None if s is None else s.events,
+                clips_acked=None if s is None else s.clips_acked,
+                clips_dropped=None if s is None else s.clips_dropped,
                 spool_depth=None if s is None else s.spool_depth,
                 route=None if s is None else s.route,
             )
@@ -167,6 +173,9 @@ def fleet_buses(
                 online=bus_id in (online or set()),
                 km=None if s is None else s.km,
                 takeovers=None if s is None else s.takeovers,
+                events=None if s is None else s.events,
+                clips_acked=None if s is None else s.clips_acked,
+                clips_dropped=None if s is None else s.clips_dropped,
                 spool_depth=None if s is None else s.spool_depth,
                 route=None if s is None else s.route,
             )

@@ -1,6 +1,6 @@
 """``python -m services.registry``: migrations and bus tokens from the shell.
 
-python -m services.registry migrate                 # upgrade DTCCL_DATABASE_URL to head
+python -m services.registry migrate [--wait S]      # upgrade DTCCL_DATABASE_URL to head
 python -m services.registry current                 # the revision it is at
 python -m services.registry revision -m "add x"     # autogenerate a new migration
 python -m services.registry register-bus bus-07     # prints the bus's token, once
@@ -28,7 +28,11 @@ def _url() -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.registry")
     sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("migrate", help="upgrade the database to the latest revision")
+    mig = sub.add_parser("migrate", help="upgrade the database to the latest revision")
+    mig.add_argument(
+        "--wait", type=float, default=0.0, metavar="S",
+        help="retry connecting for up to S seconds first (a database still starting)",
+    )  # fmt: skip
     sub.add_parser("current", help="print the database's revision")
     rev = sub.add_parser("revision", help="autogenerate a migration from the models")
     rev.add_argument("-m", "--message", required=True)
@@ -43,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
         alembic_config,
         current_revision,
         upgrade_database,
+        wait_for_database,
     )
     from services.registry.repository import Registry
 
@@ -56,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
             command.revision(alembic_config(url), message=args.message, autogenerate=True)
         return 0
     url = _url()
+    if args.command == "migrate" and args.wait > 0:
+        wait_for_database(url, args.wait)
     if args.command != "current":
         upgrade_database(url)  # idempotent; a fresh embedded install needs its tables first
     if args.command == "migrate":

@@ -3,6 +3,7 @@ is what the migrations build, never ``metadata.create_all``."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -11,6 +12,7 @@ from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import Engine
+from sqlalchemy.exc import OperationalError
 
 from services.registry.db import make_engine
 
@@ -45,6 +47,34 @@ def _run(step: Callable[[Config, str], None], url_or_engine: str | Engine, revis
     finally:
         if isinstance(url_or_engine, str):
             engine.dispose()
+
+
+def wait_for_database(
+    url: str,
+    timeout_s: float,
+    *,
+    sleep: Callable[[float], None] = time.sleep,
+    clock: Callable[[], float] = time.monotonic,
+) -> None:
+    """Return once a connection to ``url`` opens; retry (0.5 s, doubling to 5 s) until
+    ``timeout_s`` has passed, then raise the last ``OperationalError``. A container started
+    beside its database (no healthcheck to wait on: Podman without systemd runs none) calls
+    this before migrating, instead of failing on the first refused connection."""
+    engine = make_engine(url)
+    deadline = clock() + timeout_s
+    delay = 0.5
+    try:
+        while True:
+            try:
+                with engine.connect():
+                    return
+            except OperationalError:
+                if clock() + delay > deadline:
+                    raise
+                sleep(delay)
+                delay = min(delay * 2, 5.0)
+    finally:
+        engine.dispose()
 
 
 def head_revision() -> str | None:

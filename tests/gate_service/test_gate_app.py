@@ -47,6 +47,9 @@ def test_fleet_has_liveliness_statuses_and_unregistered_buses(client) -> None:
     assert (b7["online"], b7["running_version"], b7["km"], b7["takeovers"]) == (
         True, "planner@2", 30.0, 3,
     )  # fmt: skip
+    # what the bus said of its clips: recorded, acknowledged, dropped (the compose round's
+    # nothing-lost check reads them)
+    assert (b7["events"], b7["clips_acked"], b7["clips_dropped"]) == (3, 0, 0)
     assert fleet["bus-08"]["online"] is False and fleet["bus-08"]["km"] == 20.0
     assert fleet["bus-09"]["online"] is False and fleet["bus-09"]["km"] is None
     assert fleet["bus-42"]["description"] == "(not registered)" and fleet["bus-42"]["online"]
