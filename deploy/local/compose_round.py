@@ -250,27 +250,41 @@ class Round:
         pending = [t for t in started if t not in ended]
         return pending[-1] if pending else None
 
+    def clip_tallies(self) -> dict[str, tuple[int, int, int, int]]:
+        """Per bus, from its last status on /fleet: (recorded, acknowledged, in its spool,
+        dropped)."""
+        fleet = {b["id"]: b for b in _get_json("http://127.0.0.1:8100/fleet")}
+        keys = ("events", "clips_acked", "spool_depth", "clips_dropped")
+        return {b: tuple(fleet[b][k] or 0 for k in keys) for b in BUSES}  # type: ignore[misc]
+
     def finish_checks(self) -> None:
-        # SIGTERM: each bus ends its scene and sends its last status (what it recorded).
+        # Nothing lost, although a worker died under a task (it comes back after
+        # DTCCL_VISIBILITY_TIMEOUT_S) and the router under every link. The buses go on
+        # recording, so first a moment when no clip is in flight: every clip each bus
+        # recorded acknowledged, its spool empty, none dropped; each acknowledged clip must
+        # then be in the registry.
+        def settled():
+            t = self.clip_tallies()
+            return t if all(r == a and s == 0 and d == 0 for r, a, s, d in t.values()) else None
+
+        tallies = self.wait("every recorded clip acknowledged", settled, every=2.0)
+        acked = sum(a for _, a, _, _ in tallies.values())
+        self.checks["settled_recorded_acked_spooled_dropped"] = tallies
+        # SIGTERM: each bus ends its scene and sends its last status.
         self.compose("stop", "-t", "90", *BUSES, timeout=180)
 
-        # Nothing lost: every clip a bus recorded was acknowledged, none dropped, and every
-        # one that reached the registry has its verdict, although a worker died under one
-        # (its task comes back after DTCCL_VISIBILITY_TIMEOUT_S) and the router under all.
         def all_judged():
             c = self.counts()
             return c if c and c["verdicts"] == c["clips"] else None
 
         self.checks["counts"] = counts = self.wait("a verdict for every stored clip", all_judged)
-        fleet = {b["id"]: b for b in _get_json("http://127.0.0.1:8100/fleet")}
-        recorded = {b: (fleet[b]["events"], fleet[b]["clips_acked"], fleet[b]["clips_dropped"])
-                    for b in BUSES}  # fmt: skip
-        self.checks["recorded_acked_dropped"] = recorded
-        if sum(r[0] or 0 for r in recorded.values()) != counts["clips"] or any(
-            r[0] != r[1] or r[2] for r in recorded.values()
-        ):
-            raise Stop(f"clips lost: buses recorded/acked/dropped {recorded}, "
-                       f"the registry holds {counts['clips']}")  # fmt: skip
+        final = self.clip_tallies()  # a clip recorded since is acknowledged or still spooled
+        self.checks["final_recorded_acked_spooled_dropped"] = final
+        if counts["clips"] < acked:
+            raise Stop(f"clips lost: the buses had {acked} acknowledged, the registry holds "
+                       f"{counts['clips']} ({tallies})")  # fmt: skip
+        if any(r != a + s or d for r, a, s, d in final.values()):
+            raise Stop(f"clips lost on a bus: recorded/acked/spooled/dropped {final}")
         worker_log = self.compose("logs", "--no-color", "worker-cpu").stdout
         task = self.checks["killed_task"]
         if (task, "succeeded") not in {(t, w) for _, t, w in TASK_LINE.findall(worker_log)}:
