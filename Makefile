@@ -34,7 +34,7 @@ TEST_WORKERS ?= 2
 # numpy-heavy domain code is left to its tests; its modules are followed silently).
 TYPED = services/pipeline services/registry services/ingest services/gate services/store \
 	services/demo dtccl/protocol edge_agent \
-	dtccl/metrics dtccl/sim dtccl/clips dtccl/geometry.py dtccl/vehicle.py dtccl/cli.py \
+	dtccl/metrics dtccl/sim dtccl/clips dtccl/geometry.py dtccl/vehicle.py dtccl/cli.py dtccl/errors.py \
 	dtccl/demo.py dtccl/planners/expert.py dtccl/planners/idm.py dtccl/planners/learned
 
 test: setup

@@ -16,10 +16,12 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+from dtccl.errors import UserFacingError
+
 EXIT_USER_ERROR = 2
 
 
-class UserError(Exception):
+class UserError(UserFacingError):
     """A mistake in what the user asked for; reported without a traceback."""
 
 
@@ -1417,35 +1419,16 @@ def _world_selected(world: str | None) -> Iterator[None]:
 
 
 def _user_error_types() -> tuple[type[BaseException], ...]:
-    types: list[type[BaseException]] = [
-        UserError,
+    """What the CLI reports as one ``error:`` line (exit 2) instead of a traceback: every
+    project error marked user-facing (``dtccl.errors``: no lookup by name, so an error that
+    moves stays caught), and the OS's "no such file" family, whose message names the path."""
+    return (
+        UserFacingError,
         FileNotFoundError,
         IsADirectoryError,
         FileExistsError,
         FloatingPointError,  # a NaN / inf loss: the run stops, the last good checkpoint stays
-    ]
-    loaders: Sequence[tuple[str, str]] = (
-        ("dtccl.world.serialization", "FormatError"),
-        ("dtccl.world.routes", "UnknownRouteError"),
-        ("dtccl.world.networks", "UnknownNetworkError"),
-        ("dtccl.world.sumo_import", "NetworkImportError"),
-        ("dtccl.world.user_world", "WorldError"),
-        ("dtccl.world.line_import", "LineError"),
-        ("dtccl.world.routes", "RouteError"),
-        ("dtccl.world.templates", "CueUnavailable"),
-        ("dtccl.world.osm_convert", "OsmConvertError"),
-        ("dtccl.planners.learned.config", "ConfigError"),
-        ("dtccl.planners.learned.dataset", "DatasetError"),
-        ("dtccl.planners.learned.checkpoint", "CheckpointError"),
     )
-    import importlib
-
-    for module, name in loaders:
-        try:
-            types.append(getattr(importlib.import_module(module), name))
-        except (ImportError, AttributeError):
-            continue
-    return tuple(types)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -11,8 +11,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from dtccl.errors import DtcclError
 
-class UnsafeNameError(ValueError):
+
+class UnsafeNameError(DtcclError, ValueError):
     """A name that is not one plain path component."""
 
 

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Literal
 
 from dtccl.atomic import atomic_file
+from dtccl.errors import DtcclError
 from dtccl.protocol.keys import check_id
 
 log = logging.getLogger(__name__)
@@ -40,7 +41,7 @@ log = logging.getLogger(__name__)
 Policy = Literal["drop_oldest", "reject_new"]
 
 
-class SpoolFull(RuntimeError):
+class SpoolFull(DtcclError, RuntimeError):
     """A clip did not fit in the spool and was not stored."""
 
 

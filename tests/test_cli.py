@@ -117,7 +117,9 @@ def test_bench_sim_pairs_each_round_and_reports_the_medians(capsys):
     for r in rounds:
         assert r["batched_scenario_steps_per_s"] > 0 and r["single_scenario_steps_per_s"] > 0
         ratio = r["batched_scenario_steps_per_s"] / r["single_scenario_steps_per_s"]
-        assert r["speedup_batched_over_single"] == pytest.approx(ratio, rel=0.01)
+        # printed to 2 decimals: on a loaded machine the ratio can be ~0.09, where the
+        # rounding alone is ~5 % (0.087 -> 0.09), so the bound is the rounding's, not 1 %
+        assert r["speedup_batched_over_single"] == pytest.approx(ratio, rel=0.01, abs=0.006)
     for key in ("speedup_batched_over_single", "batched_scenario_steps_per_cpu_s"):
         assert doc[key] == pytest.approx(sorted(r[key] for r in rounds)[1], abs=0.01)
     assert doc["expert_latency_ms_batch1_p50"] > 0 and doc["expert_latency_ms_batch2_p50"] > 0

@@ -18,11 +18,13 @@ from typing import Any
 
 import numpy as np
 
+from dtccl.errors import DtcclError
+
 F8, I8, B1 = "<f8", "<i8", "|b1"
 DTYPES = {F8: np.dtype("<f8"), I8: np.dtype("<i8"), B1: np.dtype("|b1")}
 
 
-class ArrayDecodeError(ValueError):
+class ArrayDecodeError(DtcclError, ValueError):
     """An encoded array that is not one this module writes; the message says what is wrong."""
 
 

@@ -20,6 +20,7 @@ import zlib
 from dataclasses import dataclass
 
 from dtccl.clips.errors import CORRUPTED, NOT_MCAP, SIZE, TRUNCATED, ClipError
+from dtccl.errors import DtcclError
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -29,7 +30,7 @@ OP_CHUNK, OP_STATISTICS, OP_METADATA, OP_DATA_END = 0x06, 0x0B, 0x0C, 0x0F
 _FOOTER_PREFIX = 1 + 8 + 8 + 8  # opcode, length, summary_start, summary_offset_start
 
 
-class _Malformed(ValueError):
+class _Malformed(DtcclError, ValueError):
     """A record whose fields do not fit its bytes."""
 
 
@@ -183,7 +184,7 @@ def _message(c: _Cursor) -> MessageRecord:
 _INFLATE_STEP = 1 << 20  # inflate 1 MiB at a time, so a budget is checked as bytes appear
 
 
-class _OverBudget(Exception):
+class _OverBudget(DtcclError):
     """A chunk inflates past what the scan may still decompress."""
 
 

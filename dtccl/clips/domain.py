@@ -21,6 +21,7 @@ import numpy as np
 from dtccl import TRAJECTORY_STEPS
 from dtccl.clips.arrays import B1, F8, I8, ArrayDecodeError, decode_array, encode_array
 from dtccl.clips.record import CLIP_FORMAT_VERSION, ClipMetadata, ClipRecord
+from dtccl.errors import DtcclError
 from dtccl.world.route_types import RouteReference
 from dtccl.world.scenario import (
     AGENT_KIND_NAMES,
@@ -34,7 +35,7 @@ from dtccl.world.serialization import LIGHT_NAMES
 _INT_FIELDS = frozenset(f.name for f in dataclasses.fields(ClipMetadata) if f.type in ("int", int))
 
 
-class DomainError(ValueError):
+class DomainError(DtcclError, ValueError):
     """A domain message whose content does not fit the clip (shape, value, cross-field)."""
 
 

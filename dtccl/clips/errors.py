@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dtccl.errors import DtcclError
+
 # Why a clip was refused (``ClipError.kind``), so that a caller (the ingest service) can map
 # them to its own answers (e.g. 413 for ``size``) without parsing the message.
 SIZE = "size"  # over the byte limit
@@ -15,7 +17,7 @@ SALVAGE = "salvage"  # salvage asked for, but too little survived (no scene / no
 ERROR_KINDS = (SIZE, NOT_MCAP, TRUNCATED, CORRUPTED, VERSION, SCHEMA, INVALID, SALVAGE)
 
 
-class ClipError(ValueError):
+class ClipError(DtcclError, ValueError):
     """A clip that cannot be read. ``str(e)`` is ``"<file>: <reason>"``; ``source`` (the file),
     ``reason`` and ``kind`` (one of ``ERROR_KINDS``) are kept as attributes."""
 

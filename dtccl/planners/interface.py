@@ -19,6 +19,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from dtccl import DT, TRAJECTORY_STEPS
+from dtccl.errors import DtcclError
 from dtccl.geometry import FloatArray
 from dtccl.vehicle import VehicleParams
 
@@ -92,6 +93,11 @@ class PlannerInput:
         return self.ego.shape[0]
 
 
+class FutureAccessError(DtcclError, PermissionError):
+    """A planner that may not see the scenario's future was handed it (the future rule:
+    only the expert and the log replay may look ahead)."""
+
+
 class Planner(ABC):
     """Base class: ``compute_trajectories`` times and validates ``compute_planner_trajectories``."""
 
@@ -107,7 +113,7 @@ class Planner(ABC):
 
     def compute_trajectories(self, inputs: PlannerInput) -> FloatArray:
         if inputs.future is not None and not self.may_see_future:
-            raise PermissionError(f"planner {self.name!r} may not see the scenario's future")
+            raise FutureAccessError(f"planner {self.name!r} may not see the scenario's future")
         start = time.perf_counter()
         traj = np.asarray(self.compute_planner_trajectories(inputs), dtype=np.float64)
         self.call_seconds.append(time.perf_counter() - start)

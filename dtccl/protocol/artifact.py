@@ -19,10 +19,12 @@ import tarfile
 import tempfile
 from pathlib import Path
 
+from dtccl.errors import DtcclError
+
 MAX_MEMBERS = 32
 
 
-class ArtifactError(ValueError):
+class ArtifactError(DtcclError, ValueError):
     """A directory that cannot be packed or bytes that are not a valid artifact."""
 
 

@@ -40,6 +40,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from dtccl.atomic import atomic_file
+from dtccl.errors import DtcclError
 from dtccl.protocol.keys import check_id
 
 CA_CERT, CA_KEY, ROSTER = "ca.pem", "ca.key", "fleet.json"
@@ -48,7 +49,7 @@ ROUTER = "router"
 DEFAULT_ROUTER_HOSTS = ("localhost", "127.0.0.1", "zenoh")
 
 
-class IdentityError(ValueError):
+class IdentityError(DtcclError, ValueError):
     """A CA folder, roster or identity that cannot be used (names what is wrong)."""
 
 

@@ -41,6 +41,7 @@ from pydantic import (
     model_validator,
 )
 
+from dtccl.errors import DtcclError
 from dtccl.protocol.manifest import (
     SignatureError,
     canonical_json,
@@ -58,7 +59,7 @@ MAX_KEYS = 32
 KeyId = Annotated[str, Field(pattern=r"^[0-9a-f]{16}$")]
 
 
-class KeyListRejected(ValueError):
+class KeyListRejected(DtcclError, ValueError):
     """A key list the bus does not take; ``reason`` is one of:
 
     - ``unknown_root_key``: not signed by a pinned root key

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import re
 
+from dtccl.errors import DtcclError
+
 FLEET = "dtccl/fleet"
 MODELS = "dtccl/models"
 
@@ -27,7 +29,7 @@ ID_PATTERN = r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}"
 _ID = re.compile(ID_PATTERN)
 
 
-class KeyExprError(ValueError):
+class KeyExprError(DtcclError, ValueError):
     """A key expression or an id in it is malformed."""
 
 

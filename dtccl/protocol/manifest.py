@@ -35,6 +35,8 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from dtccl.errors import DtcclError
+
 MANIFEST_FORMAT = "dtccl.model-manifest/2"
 # The artifact travels in pieces of at most this many bytes (one query each); a bus refuses
 # any larger message on its link (``link.BUS_MAX_MESSAGE_BYTES``), so a reply cannot cost it
@@ -45,11 +47,11 @@ _SHA256 = r"^[0-9a-f]{64}$"
 _VERSION = re.compile(r"\d{1,9}(\.\d{1,9}){0,3}")
 
 
-class KeyFileError(ValueError):
+class KeyFileError(DtcclError, ValueError):
     """A key file is missing, unreadable or not an ed25519 key."""
 
 
-class SignatureError(ValueError):
+class SignatureError(DtcclError, ValueError):
     """A signature is made by an unknown key or does not verify; ``reason`` is the code."""
 
     def __init__(self, reason: str, detail: str) -> None:

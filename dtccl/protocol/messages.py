@@ -20,6 +20,7 @@ from typing import Annotated, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from dtccl.errors import DtcclError
 from dtccl.protocol import PROTOCOL_VERSION
 from dtccl.protocol.keyring import SignedKeyList
 from dtccl.protocol.keys import ID_PATTERN, KeyExprError, check_id
@@ -36,7 +37,7 @@ Sha256 = Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
 Id = Annotated[str, Field(json_schema_extra={"pattern": f"^{ID_PATTERN}$"})]
 
 
-class MessageError(ValueError):
+class MessageError(DtcclError, ValueError):
     """Bytes that are not a valid message of the expected schema."""
 
 

@@ -30,6 +30,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Protocol
 
+from dtccl.errors import DtcclError
 from dtccl.protocol.keys import ALL_CLIPS, KeyExprError, ack_key, parse_fleet_key
 from dtccl.protocol.link import Link, Sample
 from dtccl.protocol.messages import AckStatus, ClipAck, ClipHeader, MessageError, decode, encode
@@ -37,7 +38,7 @@ from dtccl.protocol.messages import AckStatus, ClipAck, ClipHeader, MessageError
 log = logging.getLogger(__name__)
 
 
-class ClipRejected(ValueError):
+class ClipRejected(DtcclError, ValueError):
     """A clip that arrived intact but is not a valid clip."""
 
 

@@ -30,6 +30,7 @@ from enum import StrEnum
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 
+from dtccl.errors import DtcclError
 from dtccl.protocol.manifest import (
     Manifest,
     SignatureError,
@@ -55,7 +56,7 @@ class Reason(StrEnum):
     SMOKE_FAILED = "smoke_failed"  # the model loaded but its output is not finite: rolled back
 
 
-class ReleaseRejected(Exception):
+class ReleaseRejected(DtcclError):
     def __init__(self, reason: Reason, detail: str) -> None:
         super().__init__(f"{reason.value}: {detail}")
         self.reason, self.detail = reason, detail

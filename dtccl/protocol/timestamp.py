@@ -26,6 +26,7 @@ from typing import Annotated, Literal
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from dtccl.errors import DtcclError
 from dtccl.protocol.manifest import (
     Manifest,
     SignatureError,
@@ -44,7 +45,7 @@ DEFAULT_LIFETIME = timedelta(minutes=10)
 Freshness = Literal["fresh", "stale", "unknown"]
 
 
-class TimestampRejected(ValueError):
+class TimestampRejected(DtcclError, ValueError):
     """A statement the bus does not accept; ``reason`` is the code (as ``release.Reason``)."""
 
     def __init__(self, reason: str, detail: str) -> None:

@@ -16,6 +16,8 @@ import re
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from dtccl.errors import DtcclError
+
 Predicate = Callable[[Any], bool]
 
 SUPPORTED = frozenset(
@@ -54,7 +56,7 @@ _PY_TYPES: dict[str, tuple[type, ...]] = {
 _NUMERIC = ("minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum")
 
 
-class Unsupported(ValueError):
+class Unsupported(DtcclError, ValueError):
     """The schema uses a keyword (or a ``$ref``) this checker does not implement."""
 
 

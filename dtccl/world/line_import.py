@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dtccl.errors import UserFacingError
 from dtccl.vehicle import BUS, VehicleParams
 from dtccl.world.map_types import RoadMap
 from dtccl.world.route_types import BusRoute
@@ -40,7 +41,7 @@ from dtccl.world.routes import (
 )
 
 
-class LineError(ValueError):
+class LineError(UserFacingError, ValueError):
     """A bus line cannot be read or turned into a route (the message names what and where)."""
 
 

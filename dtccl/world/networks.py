@@ -21,6 +21,7 @@ import importlib.util
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from dtccl.errors import UserFacingError
 from dtccl.world.map_cache import cache_key, cached, file_sha256
 from dtccl.world.map_types import RoadMap
 
@@ -28,7 +29,7 @@ OSM_ATTRIBUTION = "© OpenStreetMap contributors (ODbL), via Eclipse SUMO"
 PROCEDURAL_VERSION = 2  # bump when procedural_corridor changes
 
 
-class UnknownNetworkError(ValueError):
+class UnknownNetworkError(UserFacingError, ValueError):
     """No network of that name is registered."""
 
 

@@ -14,6 +14,8 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
+from dtccl.errors import UserFacingError
+
 NETCONVERT_OPTIONS = (
     "--geometry.remove",  # simplify geometry (keeps the shape; fewer, longer segments)
     "--roundabouts.guess",
@@ -28,7 +30,7 @@ NETCONVERT_OPTIONS = (
 )
 
 
-class OsmConvertError(ValueError):
+class OsmConvertError(UserFacingError, ValueError):
     """netconvert could not turn the extract into a network (its message is kept)."""
 
 

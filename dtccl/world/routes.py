@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dtccl.errors import UserFacingError
 from dtccl.geometry import FloatArray, polyline_lengths, wrap_angle
 from dtccl.vehicle import BUS, VehicleParams, footprint_corners
 from dtccl.world.map_build import map_memo, offset_polyline_mitred
@@ -77,11 +78,11 @@ SWEEP_SPACING = 1.0  # m between the rear-axle positions of the swept-footprint 
 SWEEP_END_MARGIN = 15.0  # m at each end of a route the swept check leaves out (network fringe)
 
 
-class UnknownRouteError(ValueError):
+class UnknownRouteError(UserFacingError, ValueError):
     """No route of that name is in the catalogue."""
 
 
-class RouteError(ValueError):
+class RouteError(UserFacingError, ValueError):
     """A lane sequence is not a drivable route on the map (unknown lane, broken link, ...)."""
 
 

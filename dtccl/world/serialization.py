@@ -33,6 +33,7 @@ import numpy as np
 
 from dtccl import DT
 from dtccl.atomic import atomic_file
+from dtccl.errors import UserFacingError
 from dtccl.geometry import FloatArray, wrap_angle
 from dtccl.world.fast_schema import Unsupported, compile_schema
 from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_UNKNOWN, LIGHT_YELLOW
@@ -61,7 +62,7 @@ _DT_TOL = 1e-9  # s
 _START_TOL = 1e-3  # m and rad: row 0 must be the scenario's initial state
 
 
-class FormatError(ValueError):
+class FormatError(UserFacingError, ValueError):
     """Input that does not follow a dtccl format; the message names the file and field path.
 
     ``source`` (the file) and ``path`` (the field, e.g. ``agents.xy[3][10]``) are kept as

@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dtccl.errors import UserFacingError
 from dtccl.world.map_build import (
     dedupe_points,
     drivable_boundary_edges,
@@ -90,7 +91,7 @@ _TURN = {"s": "straight", "l": "left", "L": "left", "r": "right", "R": "right", 
 _NO_STOP_STATES = frozenset("MZO")
 
 
-class NetworkImportError(ValueError):
+class NetworkImportError(UserFacingError, ValueError):
     """A road network file is missing or cannot be turned into a ``RoadMap``."""
 
 

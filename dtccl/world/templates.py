@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from dtccl.errors import UserFacingError
 from dtccl.geometry import (
     FloatArray,
     interpolate_polyline,
@@ -1535,7 +1536,7 @@ def vehicle_before_lane_end(
 # skips such places with the reason (``cue_problem``, the same conditions the templates use).
 
 
-class CueUnavailable(ValueError):
+class CueUnavailable(UserFacingError, ValueError):
     """A hotspot template cannot place its decisive cue at this place (the message says why)."""
 
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dtccl.errors import UserFacingError
 from dtccl.world.route_types import BusRoute
 
 WORLD_ENV = "DTCCL_WORLD"
@@ -35,7 +36,7 @@ WORLD_FORMAT = "dtccl.world/1"
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_.-]{0,62}$")
 
 
-class WorldError(ValueError):
+class WorldError(UserFacingError, ValueError):
     """A world directory, or what is added to it, is not usable (the message says why)."""
 
 

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from dtccl import TRAJECTORY_STEPS
+from dtccl.errors import DtcclError
 from dtccl.geometry import FloatArray
 from dtccl.planners.learned.batch_keys import (
     AGENT_FEATURES,
@@ -71,7 +72,7 @@ SHARD_FORMAT = "dtccl-triplets"
 SHARD_VERSION = 2  # 2: negative action labels; version-1 shards read as unlabelled
 
 
-class ShardError(ValueError):
+class ShardError(DtcclError, ValueError):
     """A triplet shard is missing, foreign, damaged or inconsistent."""
 
 

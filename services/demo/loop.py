@@ -37,6 +37,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dtccl.errors import DtcclError
 from services.demo.config import DemoConfig
 
 REPO = Path(__file__).resolve().parents[2]
@@ -45,7 +46,7 @@ REQUEST_ID = "demo-round-1"
 OWNED = ("data", "buses", "keys", "logs", "heldout", "recorded", "summary.json", "dashboard.html")
 
 
-class Stalled(RuntimeError):
+class Stalled(DtcclError, RuntimeError):
     """The round cannot go on: a child died, or ``max_minutes`` passed while a stage waited."""
 
 
@@ -84,7 +85,7 @@ def phases(timeline: dict[str, float], end_s: float) -> dict[str, float]:
     return out
 
 
-class Terminated(Exception):
+class Terminated(DtcclError):
     """SIGTERM reached the demo: stop the round, and every child with it."""
 
 

@@ -37,6 +37,7 @@ from typing import Annotated, Any
 from pydantic import Field, PositiveInt, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from dtccl.errors import DtcclError
 from dtccl.protocol.keyring import KeyListRejected, SignedKeyList, parse_key_list
 from dtccl.protocol.keys import check_id
 from dtccl.protocol.link import Link
@@ -112,7 +113,7 @@ def require_key(settings: ReleaseSettings) -> Path:
     return settings.release_key
 
 
-class PublishError(RuntimeError):
+class PublishError(DtcclError, RuntimeError):
     """The artifact is not the version's (sha256 differs) or cannot be read."""
 
 

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, fields
 
 from dtccl.clips.errors import SIZE, ClipError
 from dtccl.clips.record import ClipRecord, check_ids
+from dtccl.errors import DtcclError
 from services.registry.errors import ConflictError, NotFoundError
 from services.registry.models import Clip
 from services.registry.records import ClipEntry, NewClip
@@ -53,7 +54,7 @@ UNKNOWN_BUS = "unknown_bus"
 Enqueue = Callable[[ClipEntry], None]
 
 
-class IntakeError(Exception):
+class IntakeError(DtcclError):
     """A refused clip. ``detail`` is for the sender; ``clip_error_kind`` is the clip reader's
     ``ClipError.kind`` when the reader refused it."""
 

@@ -18,10 +18,12 @@ from collections import OrderedDict, deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
+from dtccl.errors import DtcclError
+
 DEFAULT_INTAKE_SLOTS = 2  # = the bridge's default workers; 2 cores validate 2 clips at a time
 
 
-class IntakeBusy(Exception):
+class IntakeBusy(DtcclError):
     """No intake slot came free in time."""
 
 

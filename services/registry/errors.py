@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from dtccl.errors import DtcclError
 
-class RegistryError(Exception):
+
+class RegistryError(DtcclError):
     """Base class."""
 
 

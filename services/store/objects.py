@@ -24,19 +24,21 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from dtccl.errors import DtcclError
+
 _KEY = re.compile(r"[0-9a-f]{64}")
 _CHUNK = 1 << 20
 
 
-class ObjectNotFoundError(KeyError):
+class ObjectNotFoundError(DtcclError, KeyError):
     """No object under this key."""
 
 
-class CorruptObjectError(ValueError):
+class CorruptObjectError(DtcclError, ValueError):
     """The stored bytes no longer hash to their key."""
 
 
-class ObjectTooLargeError(ValueError):
+class ObjectTooLargeError(DtcclError, ValueError):
     """More bytes than the cap given to ``stage``."""
 
     def __init__(self, limit: int) -> None:

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from dtccl.clips.record import ClipRecord
+from dtccl.errors import DtcclError
 from dtccl.fleet.passes import PassReport, drive_passes, pass_specs
 from dtccl.planners.learned.dataset import write_json_atomic
 from dtccl.world.scenario import Scenario
@@ -57,7 +58,7 @@ TRAIN, VALIDATION, TEST = "train", "validation", "test"
 EVAL_SPLITS = (VALIDATION, TEST)
 
 
-class DataLayoutError(ValueError):
+class DataLayoutError(DtcclError, ValueError):
     """A work dir whose saved data this version cannot read (an older layout)."""
 
 

@@ -42,6 +42,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from dtccl.errors import DtcclError
 from dtccl.planners.learned import batch_keys as K
 from dtccl.planners.learned.checkpoint import checkpoint_sha256, load_checkpoint, save_checkpoint
 from dtccl.planners.learned.config import ConfigError
@@ -90,7 +91,7 @@ ENCODER_MODULES = (
 _HEADS = ("projection", "trajectory_head", "score_head")
 
 
-class FinetuneError(ValueError):
+class FinetuneError(DtcclError, ValueError):
     """The fine-tuning inputs are unusable (no / too few triplets, mismatched features ...)."""
 
 

@@ -27,6 +27,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
+from dtccl.errors import UserFacingError
 from dtccl.planners.learned.config import ConfigError, FeatureConfig, ModelConfig
 from dtccl.planners.learned.model import PlutoModel
 
@@ -37,7 +38,7 @@ CONFIG_FILE = "config.json"
 MODEL_CLASS = "PlutoModel"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserFacingError, ValueError):
     """A checkpoint directory is missing, incomplete, corrupt or does not match the code."""
 
 

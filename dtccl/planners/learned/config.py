@@ -13,11 +13,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from dtccl import TRAJECTORY_STEPS
+from dtccl.errors import UserFacingError
 
 TRAJECTORY_FRAMES = ("reference", "ego")  # ModelConfig.trajectory_frame
 
 
-class ConfigError(ValueError):
+class ConfigError(UserFacingError, ValueError):
     """A configuration value is out of range or does not match the code."""
 
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from dtccl import TRAJECTORY_STEPS
 from dtccl.atomic import atomic_file
+from dtccl.errors import UserFacingError
 from dtccl.planners.learned import batch_keys as K
 from dtccl.planners.learned.config import ConfigError, FeatureConfig, ModelConfig
 from dtccl.world.route_types import NOMINAL, SCENARIO_KINDS
@@ -49,7 +50,7 @@ _SMALL_INT_KEYS = (
 )
 
 
-class DatasetError(ValueError):
+class DatasetError(UserFacingError, ValueError):
     """A dataset directory is missing, corrupt, or was built with another configuration."""
 
 
