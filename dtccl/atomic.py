@@ -7,6 +7,7 @@ place; on any failure the temp file is removed and an existing target is left un
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import tempfile
 from collections.abc import Iterator
@@ -41,4 +42,28 @@ def atomic_file(
         raise
 
 
-__all__ = ["atomic_file"]
+def write_json_atomic(path: str | os.PathLike[str], doc: Any, *, compact: bool = False) -> Path:
+    """``doc`` as JSON and a newline, atomically. Default: indented (documents people read:
+    metrics, manifests, reports). ``compact``: no spaces and no NaN / inf (the world's scene
+    and trajectory files, which a strict reader must be able to parse); its folder is made."""
+    target = Path(path)
+    if compact:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_file(target, "w", encoding="utf-8") as f:
+        if compact:
+            json.dump(doc, f, allow_nan=False, separators=(",", ":"))
+            f.write("\n")
+        else:
+            f.write(json.dumps(doc, indent=2) + "\n")
+    return target
+
+
+def torch_save_atomic(obj: Any, path: str | os.PathLike[str]) -> None:
+    """``torch.save(obj)`` to ``path`` atomically (a checkpoint is never half-written)."""
+    import torch  # here, not at the top: most users of this module never load torch
+
+    with atomic_file(path) as f:
+        torch.save(obj, f)
+
+
+__all__ = ["atomic_file", "torch_save_atomic", "write_json_atomic"]

@@ -1012,7 +1012,7 @@ def cmd_fleet_drive(args: argparse.Namespace) -> int:
         "clips": list(report.clips),
         "seconds": round(time.perf_counter() - t0, 2),
     }
-    from dtccl.planners.learned.dataset import write_json_atomic
+    from dtccl.atomic import write_json_atomic
 
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "fleet-report.json", doc)

@@ -84,10 +84,10 @@ def run_demo(out: Path, *, scenarios: int = 6, seed: int = 0, route: str | None 
 
 def _fleet(out: Path, planner, policy: Path, route: str, seed: int, km: float = 0.4) -> dict:
     """Two fake buses drive ``route`` with the base policy; clips, report and one picture."""
+    from dtccl.atomic import write_json_atomic
     from dtccl.clips import read_clip, render_clip
     from dtccl.fleet.fleet import FleetConfig, clip_sink, drive_fleet, policy_version
     from dtccl.planners.expert import ExpertPlanner
-    from dtccl.planners.learned.dataset import write_json_atomic
 
     out.mkdir(parents=True, exist_ok=True)
     version = policy_version(policy)

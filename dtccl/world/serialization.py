@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from dtccl import DT
-from dtccl.atomic import atomic_file
+from dtccl.atomic import write_json_atomic
 from dtccl.errors import UserFacingError
 from dtccl.geometry import FloatArray, wrap_angle
 from dtccl.world.fast_schema import Unsupported, compile_schema
@@ -456,7 +456,7 @@ def scenario_from_dict(d: Mapping[str, Any], source: str = "<scenario>") -> Scen
 def save_scenario(s: Scenario, path: str | os.PathLike[str]) -> Path:
     """Validate ``s`` and write it as ``dtccl.scenario/1`` JSON, atomically. Returns the path."""
     s.validate()
-    return _write_json_atomic(path, scenario_to_dict(s))
+    return write_json_atomic(path, scenario_to_dict(s), compact=True)
 
 
 def load_scenario(path: str | os.PathLike[str]) -> Scenario:
@@ -538,7 +538,7 @@ def save_trajectory(
 
     Returns the path. Arguments in the file's field order: ``scenario_id``, then the states.
     """
-    return _write_json_atomic(path, trajectory_to_dict(scenario_id, states, dt))
+    return write_json_atomic(path, trajectory_to_dict(scenario_id, states, dt), compact=True)
 
 
 def load_trajectory(
@@ -576,17 +576,3 @@ def _read_json(path: str | os.PathLike[str], source: str) -> Any:
         raise FormatError.at(
             source, "", f'{e}; write NaN as null and infinities as "Infinity" / "-Infinity"'
         ) from None
-
-
-def _write_json_atomic(path: str | os.PathLike[str], doc: Any) -> Path:
-    """Stream ``doc`` to a temp file next to ``path``, fsync, then ``os.replace`` it in place.
-
-    On any failure (e.g. a value json cannot encode) the temp file is removed and an existing
-    file at ``path`` is left untouched.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_file(path, "w", encoding="utf-8") as f:
-        json.dump(doc, f, allow_nan=False, separators=(",", ":"))
-        f.write("\n")
-    return path

@@ -41,10 +41,10 @@ from typing import Any
 
 import numpy as np
 
+from dtccl.atomic import write_json_atomic
 from dtccl.clips.record import ClipRecord
 from dtccl.errors import DtcclError
 from dtccl.fleet.passes import PassReport, drive_passes, pass_specs
-from dtccl.planners.learned.dataset import write_json_atomic
 from dtccl.world.scenario import Scenario
 from services.gate.harness import DISENGAGEMENT, NOMINAL, EvalSets
 from services.trainer.continual import FilterResult, filter_clips

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from dtccl.planners.learned.dataset import write_json_atomic
+from dtccl.atomic import write_json_atomic
 from services.augment.negatives import NEGATIVE_OPERATORS
 from services.gate.harness import (
     DISENGAGEMENT,

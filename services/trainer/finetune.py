@@ -42,11 +42,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from dtccl.atomic import write_json_atomic
 from dtccl.errors import DtcclError
 from dtccl.planners.learned import batch_keys as K
 from dtccl.planners.learned.checkpoint import checkpoint_sha256, load_checkpoint, save_checkpoint
 from dtccl.planners.learned.config import ConfigError
-from dtccl.planners.learned.dataset import DatasetError, LoadedDataset, write_json_atomic
+from dtccl.planners.learned.dataset import DatasetError, LoadedDataset
 from dtccl.planners.learned.model import PlutoModel, grow_ego_query_residual
 from dtccl.planners.learned.tensors import to_tensors
 from services.augment.triplets import ShardError, TripletBatch, read_shard

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from dtccl.atomic import atomic_file
+from dtccl.atomic import torch_save_atomic, write_json_atomic
 from dtccl.planners.learned import batch_keys as K
 from dtccl.planners.learned.checkpoint import load_checkpoint, save_checkpoint
 from dtccl.planners.learned.config import ConfigError, ModelConfig
@@ -38,7 +38,6 @@ from dtccl.planners.learned.dataset import (
     DatasetError,
     LoadedDataset,
     load_dataset,
-    write_json_atomic,
 )
 from dtccl.planners.learned.model import PlutoModel
 from dtccl.planners.learned.plots import plot_training_curves
@@ -139,11 +138,6 @@ def adamw(model: torch.nn.Module, lr: float, weight_decay: float) -> torch.optim
     """AdamW over every parameter (pretraining and fine-tuning share it)."""
     # The fused kernel (CPU and CUDA) saves ~1.5 ms per step here; same update rule.
     return torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay, fused=True)
-
-
-def _atomic_torch_save(obj: Any, path: Path) -> None:
-    with atomic_file(path) as f:
-        torch.save(obj, f)
 
 
 def pretrain(
@@ -282,7 +276,7 @@ def _train(
                 out / name, model, feature_config, model_config, metrics=row, extra=meta,
                 overwrite=True,
             )  # fmt: skip
-        _atomic_torch_save(
+        torch_save_atomic(
             {
                 "epoch": epoch,
                 "best": best,

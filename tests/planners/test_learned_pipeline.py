@@ -16,6 +16,7 @@ import pytest
 import torch
 from learning_setup import TINY, TRAIN
 
+from dtccl.atomic import write_json_atomic
 from dtccl.planners.learned import batch_keys as K
 from dtccl.planners.learned.checkpoint import CheckpointError, load_checkpoint
 from dtccl.planners.learned.dataset import (
@@ -26,7 +27,6 @@ from dtccl.planners.learned.dataset import (
     dataset_summary,
     load_dataset,
     sample_frames,
-    write_json_atomic,
 )
 from dtccl.planners.learned.planner import LearnedPlanner
 from services.trainer.pretrain import PretrainConfig, lr_factor, pretrain

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from dtccl import TRAJECTORY_STEPS
-from dtccl.atomic import atomic_file
+from dtccl.atomic import atomic_file, write_json_atomic
 from dtccl.errors import UserFacingError
 from dtccl.planners.learned import batch_keys as K
 from dtccl.planners.learned.config import ConfigError, FeatureConfig, ModelConfig
@@ -154,13 +154,6 @@ def _sha256(path: Path) -> str:
 def _write_shard(path: Path, arrays: dict[str, np.ndarray]) -> None:
     with atomic_file(path) as f:
         np.savez(f, **arrays)  # type: ignore[arg-type]  # numpy's stub: a kwarg may be allow_pickle
-
-
-def write_json_atomic(path: Path, doc: dict) -> None:
-    """Write ``doc`` as indented JSON via a temp file and rename: never a half-written file.
-    The temp file's name is unique, so processes writing the same file do not collide."""
-    with atomic_file(path, "w", encoding="utf-8") as f:
-        f.write(json.dumps(doc, indent=2) + "\n")
 
 
 def _manifest_header(
