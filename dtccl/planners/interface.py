@@ -45,7 +45,6 @@ class PlannerInput:
       current ``LIGHT_*`` state governing each (``LIGHT_UNKNOWN`` when unsignalled)
     - ``crosswalk_s (B, C, 2)`` [enter, exit] arc lengths of crosswalks (NaN pad)
     - ``bus_stop_s (B, S, 2)`` [start, end] of bus stops on the route (NaN pad)
-    Other:
     Map context (static prior knowledge plus the signals' current state):
     - ``networks``, ``routes``: per scenario, the road network and the bus route names
     - ``light_lane_ids``: per scenario, the connector lanes whose signal state is observed;
