@@ -10,6 +10,7 @@ has (deploy/README.md). Only the standard library: this runs before any image ex
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import socket
@@ -210,8 +211,25 @@ def port_taken(port: int, host: str = "127.0.0.1") -> bool:
         return s.connect_ex((host, port)) == 0
 
 
+def images() -> int:
+    """``python deploy/local/engine.py images``: the two base images compose.local.yml builds
+    FROM, for a user who runs that file by hand (compose_round.py makes them itself)."""
+    with tempfile.TemporaryDirectory(prefix="dtccl-engine-") as tmp:
+        engine = Engine(Path(tmp))
+        try:
+            engine.start()
+            print(json.dumps(engine.base_images(Path(tmp))))
+        except EngineError as exc:
+            print(f"engine: {exc}", file=sys.stderr)
+            return 2
+        finally:
+            engine.stop()
+    return 0
+
+
 if __name__ == "__main__":
-    if sys.argv[1:] != ["install"]:
-        print("usage: python deploy/local/engine.py install", file=sys.stderr)
+    commands = {"install": install, "images": images}
+    if sys.argv[1:2] not in ([c] for c in commands) or len(sys.argv) != 2:
+        print("usage: python deploy/local/engine.py {install|images}", file=sys.stderr)
         raise SystemExit(2)
-    raise SystemExit(install())
+    raise SystemExit(commands[sys.argv[1]]())
