@@ -1418,17 +1418,16 @@ def _world_selected(world: str | None) -> Iterator[None]:
             os.environ[WORLD_ENV] = old
 
 
-def _user_error_types() -> tuple[type[BaseException], ...]:
-    """What the CLI reports as one ``error:`` line (exit 2) instead of a traceback: every
-    project error marked user-facing (``dtccl.errors``: no lookup by name, so an error that
-    moves stays caught), and the OS's "no such file" family, whose message names the path."""
-    return (
-        UserFacingError,
-        FileNotFoundError,
-        IsADirectoryError,
-        FileExistsError,
-        FloatingPointError,  # a NaN / inf loss: the run stops, the last good checkpoint stays
-    )
+# What the CLI reports as one ``error:`` line (exit 2) instead of a traceback: every project
+# error marked user-facing (``dtccl.errors``: no lookup by name, so an error that moves stays
+# caught), and the OS's "no such file" family, whose message names the path.
+USER_ERROR_TYPES: tuple[type[BaseException], ...] = (
+    UserFacingError,
+    FileNotFoundError,
+    IsADirectoryError,
+    FileExistsError,
+    FloatingPointError,  # a NaN / inf loss: the run stops, the last good checkpoint stays
+)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -1450,7 +1449,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except _user_error_types() as exc:
+    except USER_ERROR_TYPES as exc:
         msg = str(exc)
         if isinstance(exc, FileNotFoundError) and exc.filename:
             msg = f"{exc.filename}: no such file"

@@ -10,6 +10,7 @@ import os
 import re
 import subprocess
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import pytest
@@ -50,7 +51,7 @@ def _run(
     binary: Path,
     *args: str,
     env: dict[str, str],
-    files: list[Path] = [COMPOSE],  # noqa: B006
+    files: Sequence[Path] = (COMPOSE,),
 ) -> subprocess.CompletedProcess:
     clean = {k: v for k, v in os.environ.items() if not k.startswith("DTCCL_")}
     flags = [arg for f in files for arg in ("-f", str(f))]
@@ -58,6 +59,12 @@ def _run(
         [str(binary), *flags, "--project-directory", str(REPO), *args],
         env={**clean, **env}, capture_output=True, text=True, timeout=60, check=False,
     )  # fmt: skip
+
+
+def _services(binary: Path, files: Sequence[Path] = (COMPOSE,)) -> dict:
+    result = _run(binary, "config", "--format", "json", env=DEMO_ENV, files=files)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout)["services"]
 
 
 def test_the_compose_file_validates(binary):
@@ -73,9 +80,7 @@ def test_no_secret_has_a_default(binary):
 
 
 def test_every_command_names_a_module_that_exists(binary):
-    result = _run(binary, "config", "--format", "json", env=DEMO_ENV)
-    assert result.returncode == 0, result.stderr
-    services = json.loads(result.stdout)["services"]
+    services = _services(binary)
     assert {"redis", "db", "zenoh", "ingest", "worker-cpu", "trainer", "gate", "dashboard"} <= set(
         services
     )
@@ -107,9 +112,7 @@ def test_every_command_names_a_module_that_exists(binary):
 def test_only_the_dashboard_is_published_and_redis_asks_for_a_password(binary):
     """Issue 18: ingest, Redis and PostgreSQL were reachable from outside the stack and Redis
     had no password on the buses' network. The Zenoh router's port is the buses' way in."""
-    result = _run(binary, "config", "--format", "json", env=DEMO_ENV)
-    assert result.returncode == 0, result.stderr
-    services = json.loads(result.stdout)["services"]
+    services = _services(binary)
     published = {name for name, svc in services.items() if svc.get("ports")}
     assert published <= {"dashboard", "zenoh"}, published
     assert "dashboard" in published
@@ -120,12 +123,6 @@ def test_only_the_dashboard_is_published_and_redis_asks_for_a_password(binary):
     for name in ("ingest", "worker-cpu", "gate", "dashboard"):
         env = services[name]["environment"]
         assert env["DTCCL_BROKER_URL"] == "redis://:demo-only@redis:6379/0", name
-
-
-def _services(binary: Path, files: list[Path]) -> dict:
-    result = _run(binary, "config", "--format", "json", env=DEMO_ENV, files=files)
-    assert result.returncode == 0, result.stderr
-    return json.loads(result.stdout)["services"]
 
 
 def test_the_registry_free_override_changes_only_images_router_trainer_and_waits(binary):

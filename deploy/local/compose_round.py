@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from engine import Engine, EngineError, port_taken
+from engine import Engine, EngineError, last_line, port_taken
 
 REPO = Path(__file__).resolve().parents[2]
 PROJECT = "dtccl-ci"  # never a user's `dtccl` project
@@ -99,8 +99,7 @@ class Round:
             capture_output=True, **kw,
         )  # fmt: skip
         if check and r.returncode != 0:
-            last = (r.stderr.strip().splitlines() or ["no output"])[-1]
-            raise Stop(f"docker compose {' '.join(args[:3])} failed: {last}")
+            raise Stop(f"docker compose {' '.join(args[:3])} failed: {last_line(r.stderr)}")
         return r
 
     def sql(self, query: str) -> str:
@@ -327,7 +326,7 @@ class Round:
         failure, code = None, 0
         try:
             self.preflight()
-            self.env = {**self.engine.start(), **{s: os.environ[s] for s in SECRETS}}
+            self.env = self.engine.start()  # this process's environment: the secrets too
             self.identities()
             self.build()
             try:
@@ -386,12 +385,11 @@ def _last_json(text: str) -> Any:
     return None
 
 
-def _champion(models: Any) -> int | None:
-    """The champion version in ``GET /models``'s document."""
-    for m in models if isinstance(models, list) else models.get("models", [models]):
-        aliases = m.get("aliases", {})
-        if "champion" in aliases:
-            return int(aliases["champion"])
+def _champion(models: list[dict[str, Any]]) -> int | None:
+    """The champion version in ``GET /models`` (a list of ``{name, aliases}``)."""
+    for m in models:
+        if "champion" in m["aliases"]:
+            return int(m["aliases"]["champion"])
     return None
 
 

@@ -40,6 +40,11 @@ def _run(cmd: list[str], *, env: dict[str, str] | None = None, timeout: float = 
     return subprocess.run(cmd, env=env, timeout=timeout, check=False, text=True, **kw)
 
 
+def last_line(text: str) -> str:
+    """The last non-empty line of a command's output: the one line a failure is reported by."""
+    return (text.strip().splitlines() or ["no output"])[-1]
+
+
 def torch_wheel() -> Path:
     """The CPU torch wheel the python image installs (``DTCCL_TORCH_WHEEL``, else the one in
     pip's find-links folder ``/opt/wheels``)."""
@@ -78,8 +83,7 @@ class Engine:
         env["CONTAINERS_CONF"] = str(CONTAINERS_CONF)
         probe = _run(["podman", "info"], env=env, capture_output=True, timeout=60)
         if probe.returncode != 0:
-            last = (probe.stderr.strip().splitlines() or ["no output"])[-1]
-            raise EngineError(f"podman cannot run here: {last}")
+            raise EngineError(f"podman cannot run here: {last_line(probe.stderr)}")
         sock = self.run_dir / "podman.sock"
         log = (self.run_dir / "podman-service.log").open("w")
         self._service = subprocess.Popen(
@@ -146,9 +150,10 @@ class Engine:
             # pip inside the build trusts exactly what this host trusts (an egress proxy's CA).
             shutil.copy("/etc/ssl/certs/ca-certificates.crt", ctx_dir / "ca-certificates.crt")
             wheel = torch_wheel()
-            os.link(wheel, ctx_dir / wheel.name) if _same_fs(wheel, ctx_dir) else shutil.copy(
-                wheel, ctx_dir / wheel.name
-            )
+            try:  # a hard link where the wheel lies on the same filesystem, else a copy
+                os.link(wheel, ctx_dir / wheel.name)
+            except OSError:
+                shutil.copy(wheel, ctx_dir / wheel.name)
             shutil.copy(HERE / "python.Dockerfile", ctx_dir / "Dockerfile")
             log = log_dir / "build-dtccl-python.log"
             with log.open("w") as out:
@@ -183,14 +188,12 @@ def install() -> int:
     ):
         r = _run(cmd, env=env, capture_output=True, timeout=900)
         if r.returncode != 0:
-            last = (r.stderr.strip().splitlines() or ["no output"])[-1]
-            print(f"compose-engine: {' '.join(cmd[:2])} failed: {last}", file=sys.stderr)
+            print(
+                f"compose-engine: {' '.join(cmd[:2])} failed: {last_line(r.stderr)}",
+                file=sys.stderr,
+            )
             return 2
     return 0
-
-
-def _same_fs(a: Path, b: Path) -> bool:
-    return a.stat().st_dev == b.stat().st_dev
 
 
 def _answers(sock: Path) -> bool:

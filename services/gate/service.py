@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
+from dtccl.protocol.messages import BusStatus
 from services.ingest.fleet import FleetMonitor, TallyPoint, VersionTally, running_version
 from services.registry.records import PromotionEntry
 from services.registry.repository import Registry
@@ -131,6 +132,22 @@ class BusView:
     route: str | None = None
 
 
+# What a bus's row shows of its last BusStatus (None each, before its first).
+_STATUS_FIELDS = (
+    "km",
+    "takeovers",
+    "events",
+    "clips_acked",
+    "clips_dropped",
+    "spool_depth",
+    "route",
+)
+
+
+def _status_fields(s: BusStatus | None) -> dict[str, Any]:
+    return {k: None if s is None else getattr(s, k) for k in _STATUS_FIELDS}
+
+
 def fleet_buses(
     registry: Registry, monitor: FleetMonitor | None, *, timeout_s: float = 0.5
 ) -> list[BusView]:
@@ -152,13 +169,7 @@ def fleet_buses(
                 running_version=b.running_version or (None if s is None else running_version(s)),
                 last_seen_at=b.last_seen_at,
                 online=None if online is None else b.id in online,
-                km=None if s is None else s.km,
-                takeovers=None if s is None else s.takeovers,
-                events=None if s is None else s.events,
-                clips_acked=None if s is None else s.clips_acked,
-                clips_dropped=None if s is None else s.clips_dropped,
-                spool_depth=None if s is None else s.spool_depth,
-                route=None if s is None else s.route,
+                **_status_fields(s),
             )
         )
     for bus_id in sorted(((online or set()) | set(latest)) - known):
@@ -171,13 +182,7 @@ def fleet_buses(
                 running_version=None if s is None else running_version(s),
                 last_seen_at=None if s is None else datetime.fromtimestamp(s.time_ns / 1e9, UTC),
                 online=bus_id in (online or set()),
-                km=None if s is None else s.km,
-                takeovers=None if s is None else s.takeovers,
-                events=None if s is None else s.events,
-                clips_acked=None if s is None else s.clips_acked,
-                clips_dropped=None if s is None else s.clips_dropped,
-                spool_depth=None if s is None else s.spool_depth,
-                route=None if s is None else s.route,
+                **_status_fields(s),
             )
         )
     return rows
