@@ -30,25 +30,25 @@ demo-sim: setup
 # process): the tests keep their own databases, Redis keys, ports and folders.
 TEST_WORKERS ?= 2
 
-# Type-checked where it pays: the services, the wire protocol and the bus's agent (the
-# numpy-heavy domain code is left to its tests; its modules are followed silently).
-TYPED = services/pipeline services/registry services/ingest services/gate services/store \
-	services/demo dtccl/protocol edge_agent \
-	dtccl/metrics dtccl/sim dtccl/clips dtccl/geometry.py dtccl/vehicle.py dtccl/cli.py dtccl/errors.py \
-	dtccl/demo.py dtccl/planners/expert.py dtccl/planners/idm.py dtccl/planners/learned
+# Type-checked: the whole tree (imports of third-party packages without stubs are followed
+# silently).
+TYPED = dtccl dtccl_cli services edge_agent
 
 test: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
 	$(BIN)/mypy --follow-imports=silent $(TYPED)
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 typecheck: setup
 	$(BIN)/mypy --follow-imports=silent $(TYPED)
 
+# The import contracts of docs/ARCHITECTURE.md ([tool.importlinter] in pyproject.toml).
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
 
 format: setup
 	$(BIN)/ruff format .

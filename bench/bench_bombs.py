@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 
-from dtccl.cli import main
+from dtccl_cli import main
 
 if __name__ == "__main__":
     args = sys.argv[1:] or ["--rounds", "3"]

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import sys
 
-from dtccl.cli import main
+from dtccl_cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["bench", "sim", "--json", *sys.argv[1:]]))

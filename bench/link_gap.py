@@ -34,7 +34,7 @@ from typing import Any
 import dtccl.protocol.receiver as receiver_module
 from dtccl.benchmarks import machine
 from dtccl.protocol.router import InProcessRouter
-from edge_agent.bench import DEFAULT_PAYLOAD, BenchNet, _protocol, _raw
+from edge_agent.bench import DEFAULT_PAYLOAD, BenchNet, protocol_run, raw_run
 
 
 class _NoHash:
@@ -77,18 +77,18 @@ def main(argv: list[str] | None = None) -> int:
     n, m = args.buses, args.per_bus
 
     variants: dict[str, Any] = {
-        "raw": lambda r: _raw(r, n, m, payload),
-        "protocol": lambda r: _protocol(r, n, m, payload, 16, 2),
-        "window_64": lambda r: _protocol(r, n, m, payload, 64, 2),
-        "in_callback": lambda r: _protocol(r, n, m, payload, 16, 0),
-        "in_callback_window_64": lambda r: _protocol(r, n, m, payload, 64, 0),
+        "raw": lambda r: raw_run(r, n, m, payload),
+        "protocol": lambda r: protocol_run(r, n, m, payload, 16, 2),
+        "window_64": lambda r: protocol_run(r, n, m, payload, 64, 2),
+        "in_callback": lambda r: protocol_run(r, n, m, payload, 16, 0),
+        "in_callback_window_64": lambda r: protocol_run(r, n, m, payload, 64, 0),
     }
     if tmpfs:
-        variants["spool_tmpfs"] = lambda r: _protocol(r, n, m, payload, 16, 2, tmpfs)
+        variants["spool_tmpfs"] = lambda r: protocol_run(r, n, m, payload, 16, 2, tmpfs)
 
     def no_hash(r: InProcessRouter) -> dict[str, Any]:
         with _receiver_without_hash(digest):
-            return _protocol(r, n, m, payload, 16, 2)
+            return protocol_run(r, n, m, payload, 16, 2)
 
     variants["no_hash"] = no_hash
 

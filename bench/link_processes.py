@@ -33,12 +33,12 @@ from dtccl.protocol.router import InProcessRouter
 from edge_agent.bench import (
     DEFAULT_PAYLOAD,
     RAW_KEYS,
-    _wait,
     drain,
     probe_key,
     probed_bus,
     put_raw,
     spooled_forwarder,
+    wait_until,
 )
 
 MODES = ("raw", "protocol")
@@ -143,7 +143,7 @@ def run_once(
             go.set()
             end, bus_cpu = out.get(timeout=180)
             if mode == "raw":  # the last put has returned; wait for it to arrive
-                _wait(lambda: got[0] >= total, 30.0)
+                wait_until(lambda: got[0] >= total, 30.0)
                 end = max(end, last[0])
             cloud_cpu = time.process_time() - c0
         finally:

@@ -20,6 +20,7 @@ RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml
 COPY dtccl ./dtccl
 COPY services ./services
 COPY edge_agent ./edge_agent
+COPY dtccl_cli ./dtccl_cli
 RUN pip install --no-deps . && rm -rf build *.egg-info
 ENV DTCCL_DATA_DIR=/var/lib/dtccl
 RUN mkdir -p /var/lib/dtccl && chown dtccl /var/lib/dtccl

@@ -15,6 +15,7 @@ RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml
 COPY dtccl ./dtccl
 COPY services ./services
 COPY edge_agent ./edge_agent
+COPY dtccl_cli ./dtccl_cli
 RUN pip install --no-deps . && rm -rf build *.egg-info
 USER dtccl
 WORKDIR /home/dtccl

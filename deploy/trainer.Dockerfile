@@ -19,6 +19,7 @@ COPY pyproject.toml README.md ./
 COPY dtccl ./dtccl
 COPY services ./services
 COPY edge_agent ./edge_agent
+COPY dtccl_cli ./dtccl_cli
 RUN pip install .
 USER dtccl
 CMD ["celery", "-A", "services.pipeline.worker", "worker", "-Q", "train", "--pool=solo", \

@@ -177,9 +177,9 @@ def render_gif(
     out = Path(out_gif)
     out.parent.mkdir(parents=True, exist_ok=True)
     duration = max(round(1000 * every * scenario.dt), 20)  # ms per frame: real time
-    with atomic_file(out) as f:
+    with atomic_file(out) as fh:
         images[0].save(
-            f, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0
+            fh, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0
         )
     return out
 
@@ -340,7 +340,7 @@ class _Scene:
         ax.set_facecolor("#f1f3f5")
         pad = 10.0
         padded = (bounds[0] - pad, bounds[1] - pad, bounds[2] + pad, bounds[3] + pad)
-        _map_drawer(self.draw_map_fn)(ax, self.map, bounds=padded)
+        map_drawer(self.draw_map_fn)(ax, self.map, bounds=padded)
         lw = 0.6 if small else 1.0
         ref = self.sc.reference.xy
         ax.plot(
@@ -434,7 +434,8 @@ class _Scene:
         face[:, 3] = 0.85
         edge = base * [0.55, 0.55, 0.55, 1.0]
         self.boxes.set_verts(list(corners))
-        self.boxes.set_facecolor(face)
+        # matplotlib's ColorType stub omits the (N, 4) RGBA array that the method accepts.
+        self.boxes.set_facecolor(face)  # type: ignore[arg-type]
         self.boxes.set_edgecolor(edge)
         small = size.max(1) < SMALL_AGENT  # pedestrians, cones: a dot marks them at any zoom
         self.dots.set_offsets(xy[idx[small]].reshape(-1, 2))
@@ -508,11 +509,14 @@ class _Scene:
         self.ax.set_aspect("equal", adjustable="box")  # the view already has the axes' shape
 
     def _legend(self, small: bool, plans: bool, driven: bool) -> None:
+        from matplotlib.artist import Artist
         from matplotlib.lines import Line2D
         from matplotlib.patches import Patch
 
         present = set(np.unique(self.sc.agents.kind).tolist())
-        handles = [Patch(facecolor=BUS_COLOR, edgecolor="#3c096c", label="bus (12 m)")]
+        handles: list[Artist] = [
+            Patch(facecolor=BUS_COLOR, edgecolor="#3c096c", label="bus (12 m)")
+        ]
         handles += [
             Patch(facecolor=AGENT_COLORS[k], edgecolor="#212529", label=AGENT_KIND_NAMES[k])
             for k in sorted(AGENT_COLORS)
@@ -662,7 +666,9 @@ def _rgba(color: str) -> tuple[float, float, float, float]:
     return to_rgba(color)
 
 
-def _map_drawer(draw_map_fn: DrawMapFn | None) -> DrawMapFn:
+def map_drawer(draw_map_fn: DrawMapFn | None) -> DrawMapFn:
+    """``draw_map_fn`` if given, else the world's ``draw_map``, else ``draw_map_simple``
+    where the world's renderer cannot be imported."""
     if draw_map_fn is not None:
         return draw_map_fn
     try:

@@ -46,7 +46,7 @@ from edge_agent.spool import Spool
 DEFAULT_PAYLOAD = 650_000  # bytes: the 131-frame clip of docs/CLIPS.md is ~656 kB
 
 
-def _wait(pred, timeout_s: float) -> bool:
+def wait_until(pred, timeout_s: float) -> bool:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         if pred():
@@ -165,7 +165,7 @@ def drain(forwarder: Forwarder) -> None:
             forwarder.wake.wait(0.05)  # until an ack frees a slot
 
 
-def _raw(
+def raw_run(
     net: BenchNet, buses: int, per_bus: int, payload: bytes, hash_workers: int = 0
 ) -> dict[str, Any]:
     """Raw puts to a counting subscriber. With ``hash_workers`` > 0 the subscriber also
@@ -205,7 +205,7 @@ def _raw(
             # must not pass for this one's.
             for i, link in enumerate(links):
                 give_up = time.monotonic() + 30.0
-                while not _wait(lambda i=i: i in probed, 0.2):
+                while not wait_until(lambda i=i: i in probed, 0.2):
                     if time.monotonic() > give_up:  # e.g. an access control that drops them
                         raise RuntimeError(f"bench: bus {i}'s probes never arrived in 30 s")
                     link.put(probe_key(i), b"?")
@@ -219,7 +219,7 @@ def _raw(
                 t.start()
             for t in threads:
                 t.join()
-            complete = _wait(lambda: got[0] >= total, 60.0)
+            complete = wait_until(lambda: got[0] >= total, 60.0)
             seconds, cpu_s = time.perf_counter() - t0, time.process_time() - c0
         finally:
             for link in links:
@@ -233,7 +233,7 @@ def _raw(
     }
 
 
-def _protocol(
+def protocol_run(
     net: BenchNet,
     buses: int,
     per_bus: int,
@@ -270,7 +270,7 @@ def _protocol(
                 t.start()
             for t in threads:
                 t.join(timeout=120)
-            _wait(lambda: sum(f.counters["acked"] for f in forwarders) >= total, 10.0)
+            wait_until(lambda: sum(f.counters["acked"] for f in forwarders) >= total, 10.0)
             seconds, cpu_s = time.perf_counter() - t0, time.process_time() - c0
             acked = sum(f.counters["acked"] for f in forwarders)
             resent = sum(f.counters["resent"] for f in forwarders)
@@ -337,10 +337,10 @@ def bench_link(
             net = BenchNet(InProcessRouter())
         stack.enter_context(net.router)
         for _ in range(repeats):  # interleaved, so that a busy moment hits all three
-            raws.append(_raw(net, buses, per_bus, payload))
-            hashed.append(_raw(net, buses, per_bus, payload, hash_workers=max(workers, 1)))
+            raws.append(raw_run(net, buses, per_bus, payload))
+            hashed.append(raw_run(net, buses, per_bus, payload, hash_workers=max(workers, 1)))
             protos.append(
-                _protocol(net, buses, per_bus, payload, max_in_flight, workers, spool_dir)
+                protocol_run(net, buses, per_bus, payload, max_in_flight, workers, spool_dir)
             )
     raw, raw_hashed, proto = _median(raws), _median(hashed), _median(protos)
 

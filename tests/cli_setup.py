@@ -7,7 +7,7 @@ import json
 
 def run_cli(capsys, *argv: str) -> tuple[int, dict | str, str]:
     """``dtccl ARGV`` in process: its exit code, its stdout (parsed if JSON) and stderr."""
-    from dtccl.cli import main
+    from dtccl_cli import main
 
     code = main(list(argv))
     out, err = capsys.readouterr()

@@ -9,13 +9,13 @@ import sys
 
 import pytest
 
-from dtccl.cli import EXIT_USER_ERROR, main
+from dtccl_cli import EXIT_USER_ERROR, main
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     return subprocess.run(
-        [sys.executable, "-m", "dtccl.cli", *args],
+        [sys.executable, "-m", "dtccl_cli", *args],
         capture_output=True,
         text=True,
         timeout=600,
@@ -152,7 +152,7 @@ def test_a_reader_that_stops_early_is_not_an_error():
     import sys
 
     proc = subprocess.Popen(
-        [sys.executable, "-m", "dtccl.cli", "routes", "--json"],
+        [sys.executable, "-m", "dtccl_cli", "routes", "--json"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )

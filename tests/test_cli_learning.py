@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from dtccl.cli import EXIT_USER_ERROR, main
+from dtccl_cli import EXIT_USER_ERROR, main
 
 
 def test_dataset_info_summarises_a_build(tiny_dataset, capsys):

@@ -6,8 +6,8 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 
-from dtccl.cli import main
 from dtccl.world.serialization import load_scenario, save_scenario
+from dtccl_cli import main
 
 
 def test_scenarios_check_counts_the_cues_of_saved_scenes(tmp_path, capsys):

@@ -11,10 +11,10 @@ import pkgutil
 
 import pytest
 
-from dtccl import cli
 from dtccl.errors import DtcclError, UserFacingError
+from dtccl_cli import entry as cli
 
-PACKAGES = ("dtccl", "services", "edge_agent")
+PACKAGES = ("dtccl", "services", "edge_agent", "dtccl_cli")
 
 
 def _project_exceptions() -> list[type[BaseException]]:

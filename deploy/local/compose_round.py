@@ -147,7 +147,7 @@ class Round:
     def identities(self) -> None:
         """A throwaway fleet CA, the router's config for its roster, an identity per party
         and the release key pair: what deploy/README.md's "Run it" makes by hand."""
-        dtccl = [sys.executable, "-m", "dtccl.cli"]
+        dtccl = [sys.executable, "-m", "dtccl_cli"]
         ca, pki, keys = self.run_dir / "ca", self.run_dir / "pki", self.run_dir / "keys"
 
         def run(*args: str) -> None:

@@ -76,14 +76,13 @@ def check_ids(m: ClipMetadata) -> None:
     id rule (1-128 of ``A-Z a-z 0-9 . _ -``, starting with a letter or digit). Clip ids name
     files, Zenoh keys, URLs and HTTP headers downstream: no ``/``, no ``..`` prefix, nothing
     outside ASCII can reach them."""
-    from dtccl.protocol.keys import KeyExprError, check_id
+    from dtccl.ids import id_problem
 
-    try:
-        check_id(m.clip_id, "clip.metadata.clip_id")
-        if m.bus_id:  # offline clips (tests, hand-made scenes) may have no bus
-            check_id(m.bus_id, "clip.metadata.bus_id")
-    except KeyExprError as e:
-        raise ValueError(str(e)) from None
+    problem = id_problem(m.clip_id, "clip.metadata.clip_id")
+    if problem is None and m.bus_id:  # offline clips (tests, hand-made scenes) may have no bus
+        problem = id_problem(m.bus_id, "clip.metadata.bus_id")
+    if problem is not None:
+        raise ValueError(problem)
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from dtccl.geometry import FloatArray
-from dtccl.metrics.bus_rules import BUS_STOP_SERVICE, BusRuleThresholds, RuleInput, front_s
+from dtccl.metrics.bus_rule_inputs import BUS_STOP_SERVICE, BusRuleThresholds, RuleInput, front_s
 from dtccl.metrics.inputs import MetricInput, MetricResult
 from dtccl.world.scenario import EGO_V
 

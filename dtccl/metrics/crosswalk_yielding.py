@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dtccl.metrics.bus_rules import CROSSWALK_YIELDING, BusRuleThresholds, RuleInput, front_s
+from dtccl.metrics.bus_rule_inputs import CROSSWALK_YIELDING, BusRuleThresholds, RuleInput, front_s
 from dtccl.metrics.inputs import MetricInput, MetricResult
 from dtccl.world.scenario import AGENT_PEDESTRIAN
 

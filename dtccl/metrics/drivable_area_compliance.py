@@ -1,6 +1,6 @@
 """``drivable_area_compliance``: multiplier 0 / 1.
 
-0 if at any frame some footprint corner lies ``max_drivable_violation`` (0.3 m) or more outside
+0 if at any frame some footprint corner lies ``max_drivable_violation`` or more outside
 the drivable area (the union of lane, connector and junction polygons, distances from
 ``RoadMap.distance_outside_drivable``); 1 otherwise.
 """
@@ -17,7 +17,8 @@ from dtccl.metrics.map_context import EgoMapContext
 def drivable_area_compliance(
     inp: MetricInput, ctx: EgoMapContext, th: MetricThresholds = DEFAULT_THRESHOLDS
 ) -> MetricResult:
-    """1 unless a footprint corner is >= 0.3 m outside the drivable area at some frame."""
+    """1 unless a footprint corner is ``th.max_drivable_violation`` or more outside the drivable
+    area at some frame."""
     worst = ctx.corner_outside.max(axis=1)  # (T,)
     bad = np.nonzero(worst >= th.max_drivable_violation)[0]
     return MetricResult(

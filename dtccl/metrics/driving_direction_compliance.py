@@ -3,9 +3,9 @@
 Per-frame progress along the current lane: ``p_t = (c_t - c_{t-1}) . u_t`` where ``c`` is the
 footprint centre and ``u_t`` the unit heading of the current lane at the centre's foot point
 (``EgoMapContext.lane_heading``); ``p_0 = 0`` and ``p_t = 0`` where the ego is on no lane.
-Window sums ``P_t = sum(p_{t-n+1} .. p_t)`` with ``n = round(direction_window_s / dt)`` (10
-steps = 1 s; shorter at the start of the run). ``m = |min(0, min_t P_t)|``:
-``m < 2 m`` -> 1, ``m < 6 m`` -> 0.5, else 0.
+Window sums ``P_t = sum(p_{t-n+1} .. p_t)`` with ``n = round(direction_window_s / dt)``
+(shorter at the start of the run). ``m = |min(0, min_t P_t)|``: ``m < direction_compliance``
+-> 1, ``m < direction_violation`` -> 0.5, else 0.
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ def lane_progress(ctx: EgoMapContext) -> np.ndarray:
 def driving_direction_compliance(
     inp: MetricInput, ctx: EgoMapContext, th: MetricThresholds = DEFAULT_THRESHOLDS
 ) -> MetricResult:
-    """Score the worst 1 s of driving against the lane direction (see the module docstring)."""
+    """Score the worst ``direction_window_s`` of driving against the lane direction (see the
+    module docstring)."""
     p = lane_progress(ctx)
     n = max(1, round(th.direction_window_s / inp.dt))
     c = np.concatenate([[0.0], np.cumsum(p)])

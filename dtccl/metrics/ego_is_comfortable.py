@@ -14,14 +14,15 @@ longer than the run shrinks to the run):
 - ``yaw_accel``: second derivative (poly 3, window 5) of ``unwrap(yaw)``.
 
 Value 1 only if every frame satisfies all of
-``min_lon_accel < a_lon < max_lon_accel`` (-4.05, 2.40 m/s^2), ``|a_lat| < 4.89``,
-``|jerk| < 8.37``, ``|lon_jerk| < 4.13`` (m/s^3), ``|yaw_rate| < 0.95`` rad/s,
-``|yaw_accel| < 1.93`` rad/s^2; else 0. ``details["checks"]`` holds each sub-check.
+``min_lon_accel < a_lon < max_lon_accel``, ``|a_lat| < max_abs_lat_accel``,
+``|jerk| < max_abs_jerk``, ``|lon_jerk| < max_abs_lon_jerk``, ``|yaw_rate| < max_abs_yaw_rate``,
+``|yaw_accel| < max_abs_yaw_accel`` (``MetricThresholds``: nuPlan's bounds); else 0.
+``details["checks"]`` holds each sub-check.
 Invalid for runs of fewer than 4 frames (the yaw-acceleration cubic needs 4 samples).
 
-For a 12 m bus the centre sits 2.6 m ahead of the rear axle, so a yaw acceleration of
-1.93 rad/s^2 alone already means ``alpha d = 5.0 m/s^2`` lateral at the centre: the lateral
-bound binds before the yaw-acceleration bound does.
+For a 12 m bus the centre sits 2.6 m ahead of the rear axle, so a yaw acceleration at
+nuPlan's bound (1.93 rad/s^2) alone already means ``alpha d = 5.0 m/s^2`` lateral at the
+centre: the lateral bound binds before the yaw-acceleration bound does.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """``ego_is_making_progress``: multiplier 0 / 1.
 
-1 if ``ego_progress_along_expert_route``'s ratio (with its 2 m floor on both progresses, so
-that a standing expert never fails the ego) is >= ``min_progress_ratio`` (0.2), else 0.
+1 if ``ego_progress_along_expert_route``'s ratio (with its ``progress_floor`` on both progresses, so
+that a standing expert never fails the ego) is >= ``min_progress_ratio``, else 0.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from dtccl.metrics.map_context import EgoMapContext
 def ego_is_making_progress(
     inp: MetricInput, ctx: EgoMapContext, th: MetricThresholds = DEFAULT_THRESHOLDS
 ) -> MetricResult:
-    """1 if the progress ratio is at least 0.2."""
+    """1 if the progress ratio is at least ``th.min_progress_ratio``."""
     ratio = ego_progress_along_expert_route(inp, ctx, th)
     return MetricResult(
         EGO_IS_MAKING_PROGRESS,

@@ -3,12 +3,12 @@
 Ego and expert footprint centres are projected onto the expert's driven path (its footprint
 centres, extended straight at both ends; ``EgoMapContext.ego_progress`` /
 ``expert_progress``). With ``E = ego progress`` and ``X = expert progress`` at the last frame
-(metres from frame 0) and ``f = progress_floor`` (2 m, nuPlan's ``score_progress_threshold``):
+(metres from frame 0) and ``f = progress_floor`` (nuPlan's ``score_progress_threshold``):
 
     ratio = 0                                  if E < -f
     ratio = min(1, max(E, f) / max(X, f))      otherwise
 
-So an expert that hardly moves (X < 2 m) makes any ego with ``E >= -2 m`` score 1.
+So an expert that hardly moves (``X < f``) makes any ego with ``E >= -f`` score 1.
 """
 
 from __future__ import annotations

@@ -70,23 +70,24 @@ class MapIndex:
 
 
 # id(road_map) -> (weak reference to the map, its index). The weakref's callback drops the
-# entry when the map is collected, so an id is never reused for a stale index.
-_INDEX_CACHE: dict[int, tuple[weakref.ref, MapIndex]] = {}
+# entry when the map is collected, so an id is never reused for a stale index. Public so that
+# a test can see an entry go with its map.
+INDEX_CACHE: dict[int, tuple[weakref.ref, MapIndex]] = {}
 
 
 def map_index(road_map: RoadMap) -> MapIndex:
     """The (cached) ``MapIndex`` of ``road_map``; built on first use."""
     key = id(road_map)
-    hit = _INDEX_CACHE.get(key)
+    hit = INDEX_CACHE.get(key)
     if hit is not None and hit[0]() is road_map:
         return hit[1]
     index = MapIndex.build(road_map)
 
     def forget(_ref: object, k: int = key) -> None:  # when the map is collected
-        _INDEX_CACHE.pop(k, None)
+        INDEX_CACHE.pop(k, None)
 
     ref = weakref.ref(road_map, forget)
-    _INDEX_CACHE[key] = (ref, index)
+    INDEX_CACHE[key] = (ref, index)
     return index
 
 

@@ -5,7 +5,7 @@ test; touching is not a collision) at a frame where the agent is valid. Each tra
 at its first overlapping frame, whatever happens later. The collision type, decided at that
 frame, in this order:
 
-1. ``stopped_ego``: ego speed ``|v| <= stopped_speed`` (0.05 m/s);
+1. ``stopped_ego``: ego speed ``|v| <= stopped_speed``;
 2. ``stopped_track``: track speed ``|speed| <= stopped_speed``, or a static object;
 3. ``active_rear``: the track is behind the ego: the angle between the ego heading and the
    vector rear axle -> track centre is > ``behind_angle_deg`` (150 deg);

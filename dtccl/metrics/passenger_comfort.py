@@ -3,8 +3,8 @@ passengers (beside nuPlan's score, not in it: ``bus_rules``).
 
 The signals are ``ego_is_comfortable``'s (``comfort_signals``: the footprint centre's
 longitudinal acceleration and its jerk, Savitzky-Golay filtered as nuPlan filters them);
-the bounds are ``BusRuleThresholds.max_abs_lon_accel`` (1.47 m/s^2) and
-``max_abs_lon_jerk`` (2.94 m/s^3), each with its source there. Lateral acceleration is not
+the bounds are ``BusRuleThresholds.max_abs_lon_accel`` and
+``max_abs_lon_jerk``, each with its source there. Lateral acceleration is not
 checked: no cited bound for standing bus passengers yet. Value 1 only if both hold at every
 frame, else 0; ``details["fraction_within"]`` is the share of frames where both hold.
 Invalid for runs of fewer than 4 frames.
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dtccl.metrics.bus_rules import PASSENGER_COMFORT, BusRuleThresholds, RuleInput
+from dtccl.metrics.bus_rule_inputs import PASSENGER_COMFORT, BusRuleThresholds, RuleInput
 from dtccl.metrics.ego_is_comfortable import MIN_FRAMES, comfort_signals
 from dtccl.metrics.inputs import MetricInput, MetricResult
 

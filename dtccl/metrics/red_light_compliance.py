@@ -1,14 +1,14 @@
 """``red_light_compliance``: the bus does not cross a signalled stop line on red, nor on a
 yellow it could have stopped for (beside nuPlan's score, not in it: ``bus_rules``).
 
-The bus crosses the line at the frame ``f`` its front bumper gets ``line_tolerance`` (1.5 m)
+The bus crosses the line at the frame ``f`` its front bumper gets ``line_tolerance``
 past it (route arc lengths, ``front_s``): a bus that stopped with its bumper just over the line
 has not entered the junction (the expert stops within that; ``tests/world/test_templates.py``).
 On red:
 a violation. On yellow: the yellow's onset is the first frame of the yellow run that holds
 ``f`` (frame 0 if it was yellow from the start); stopping before the line from the onset
 would have taken ``v^2 / (2 d)`` (``d``: front to line at the onset); at most
-``dilemma_decel`` (3.0 m/s^2): the bus could have stopped, a violation; more: the dilemma
+``dilemma_decel``: the bus could have stopped, a violation; more: the dilemma
 zone, allowed. Value 1 with no violation, else 0; invalid when no signalled line lies ahead
 within reach (the front never gets within ``approach_margin`` m of one).
 """
@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dtccl.metrics.bus_rules import (
+from dtccl.metrics.bus_rule_inputs import (
     RED_LIGHT_COMPLIANCE,
     BusRuleThresholds,
     RuleInput,

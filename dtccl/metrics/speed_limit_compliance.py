@@ -5,8 +5,8 @@
 
     value = max(0, 1 - sum_t(overspeed_t) * dt / (max_overspeed * duration))
 
-with ``max_overspeed = 2.23 m/s`` and ``duration = (T - 1) * dt``. Invalid for a one-frame
-run (duration 0).
+with ``max_overspeed`` (``MetricThresholds``) and ``duration = (T - 1) * dt``. Invalid for a
+one-frame run (duration 0).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from dtccl.world.scenario import EGO_V
 def speed_limit_compliance(
     inp: MetricInput, ctx: EgoMapContext, th: MetricThresholds = DEFAULT_THRESHOLDS
 ) -> MetricResult:
-    """Time-integrated overspeed relative to 2.23 m/s over the whole run."""
+    """Time-integrated overspeed relative to ``th.max_overspeed`` over the whole run."""
     has_limit = np.isfinite(ctx.speed_limit)
     limit = np.where(has_limit, ctx.speed_limit, np.inf)
     over = np.maximum(0.0, np.abs(inp.ego_states[:, EGO_V]) - limit)  # (T,)

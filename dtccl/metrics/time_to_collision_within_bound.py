@@ -3,11 +3,11 @@
 At every frame ``t``:
 
 - ``TTC_t = 0`` if an at-fault collision starts at ``t`` (``no_ego_at_fault_collisions``);
-- else ``TTC_t = inf`` if the ego speed ``|v_t| <= ttc_stopped_speed`` (5e-3 m/s);
+- else ``TTC_t = inf`` if the ego speed ``|v_t| <= ttc_stopped_speed``;
 - else the ego footprint and each considered track box are moved at constant velocity (ego:
   ``v_t`` along its yaw, signed, so a reversing ego is projected backwards; track:
   ``speed`` along its yaw, 0 for static objects), boxes keeping their heading, at
-  ``k * ttc_step`` for ``k = 1 .. round(ttc_horizon / ttc_step)`` (0.1 .. 3.0 s);
+  ``k * ttc_step`` for ``k = 1 .. round(ttc_horizon / ttc_step)``;
   ``TTC_t`` = the first such time at which a projected pair overlaps (SAT, touching is not
   overlap), ``inf`` if none does.
 
@@ -16,7 +16,7 @@ overlap at or before ``t``), and either ahead (relative angle from the rear axle
 < ``ahead_angle_deg`` = 30 deg) or, when the ego is not within its lane(s) or is in an
 intersection, anywhere but behind (relative angle <= 150 deg).
 
-Value: 1 if ``TTC_t > ttc_least_min`` (0.95 s) at every frame, else 0.
+Value: 1 if ``TTC_t > ttc_least_min`` at every frame, else 0.
 """
 
 from __future__ import annotations
@@ -126,7 +126,8 @@ def time_to_collision(
 def time_to_collision_within_bound(
     inp: MetricInput, ctx: EgoMapContext, th: MetricThresholds = DEFAULT_THRESHOLDS
 ) -> MetricResult:
-    """1 if the constant-velocity TTC exceeds 0.95 s at every frame (module docstring)."""
+    """1 if the constant-velocity TTC exceeds ``th.ttc_least_min`` at every frame (module
+    docstring)."""
     ttc = time_to_collision(inp, ctx, th)
     low = np.nonzero(~(ttc > th.ttc_least_min))[0]
     return MetricResult(

@@ -73,6 +73,29 @@ class IDMParams:
                 f"({self.decel_limit})"
             )
 
+    def kernel_consts(self) -> FloatArray:
+        """The fields ``kernels.idm_advance`` reads, in its order (``root_ab2`` is
+        ``2 sqrt(a_max b_comf)``, computed as the reference does)."""
+        return np.array(
+            [
+                self.a_max,
+                self.b_comf,
+                self.headway,
+                self.min_gap,
+                self.decel_limit,
+                self.emergency_decel,
+                self.jerk_up,
+                self.jerk_down,
+                self.jerk_emergency,
+                self.stop_tau,
+                self.kinematic_margin,
+                self.kinematic_headway,
+                self.speed_preview,
+                2.0 * np.sqrt(self.a_max * self.b_comf),
+            ],
+            dtype=np.float64,
+        )
+
 
 def idm_acceleration(
     v: FloatArray,
@@ -407,7 +430,7 @@ class IDMRollout:
             empty_i if self.j_base is None else np.asarray(self.j_base, dtype=np.int64),
             self.o_s, self.o_ahead, self.o_v, self.o_on,
             bins, weights, self.fan, self.m_samples, 1.0 / self.ds, self.dt, self.front,
-            kernels.idm_consts(self.params), self.record_gaps,
+            self.params.kernel_consts(), self.record_gaps,
             out_s, out_v, out_a, out_gap, out_close,
         )  # fmt: skip
         self.hist_s.extend(out_s)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -97,14 +98,22 @@ class FutureAccessError(DtcclError, PermissionError):
     only the expert and the log replay may look ahead)."""
 
 
+class PlannerOutputError(DtcclError, ValueError):
+    """A planner returned trajectories of the wrong shape or with non-finite values."""
+
+
 class Planner(ABC):
     """Base class: ``compute_trajectories`` times and validates ``compute_planner_trajectories``."""
 
     name: ClassVar[str] = "planner"
     may_see_future: ClassVar[bool] = False
 
+    # The last calls' wall times: a bus's planner runs for days, so the record is bounded.
+    CALLS_TIMED: ClassVar[int] = 10_000
+
     def __init__(self) -> None:
-        self.call_seconds: list[float] = []  # wall time per batched call, for benchmarks
+        # Wall time per batched call, newest last, for benchmarks (``clear()`` before a run).
+        self.call_seconds: deque[float] = deque(maxlen=self.CALLS_TIMED)
 
     @abstractmethod
     def compute_planner_trajectories(self, inputs: PlannerInput) -> FloatArray:
@@ -118,9 +127,11 @@ class Planner(ABC):
         self.call_seconds.append(time.perf_counter() - start)
         want = (inputs.batch_size, TRAJECTORY_STEPS, 3)
         if traj.shape != want:
-            raise ValueError(f"planner {self.name!r} returned shape {traj.shape}, want {want}")
+            raise PlannerOutputError(
+                f"planner {self.name!r} returned shape {traj.shape}, want {want}"
+            )
         if not np.all(np.isfinite(traj)):
-            raise ValueError(f"planner {self.name!r} returned non-finite trajectory values")
+            raise PlannerOutputError(f"planner {self.name!r} returned non-finite trajectory values")
         return traj
 
     def compute_trajectory(self, inputs: PlannerInput) -> FloatArray:

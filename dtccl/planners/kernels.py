@@ -24,10 +24,11 @@ Where each is used (the numpy reference is the code next to the call):
 - ``project_points``, ``sample_fields``, ``nearest_columns``, ``project_poses``,
   ``uniform_interp_rows``: ``route_frame.RouteFrame`` projections, lookups, the nearest
   sample search, ``project_ego``; ``route_frame.uniform_interp_many``
-- ``lateral_blend_grid``, ``envelope_rows``, ``corner_margins``: ``expert._build_paths``
-- ``travel_rows``: ``expert.travel``; ``crossing_zones``: ``expert._build_obstacles``
+- ``lateral_blend_grid``, ``envelope_rows``, ``corner_margins``: ``expert.paths.build_paths``
+- ``travel_rows``: ``expert.helpers.travel``; ``crossing_zones``:
+  ``expert.obstacles.build_obstacles``
 - ``collision_bounds``, ``collision_broadphase``, ``box_broadphase``:
-  ``expert._collision_candidates`` and ``expert._collisions``
+  the candidates and the box test of ``expert.collisions``
 """
 
 from __future__ import annotations
@@ -77,7 +78,7 @@ def idm_advance(
       ``r // fan``
     - per step ``k`` (``K``): the bin ``bins[k]`` and the weight toward the next bin
       ``weights[k]`` (0: the bin's values as they are)
-    - ``consts``: the ``IDMParams`` in the order of ``idm_consts``
+    - ``consts``: the ``IDMParams`` in the order of ``IDMParams.kernel_consts``
     - outputs ``out_s, out_v, out_a (K, R)`` each step's new state, ``out_gap, out_close
       (K, R)`` the gap and closing speed (written where ``record_gaps``)
     """
@@ -214,31 +215,6 @@ def idm_advance(
             sigma[r] = sg
             v[r] = vv
             a_prev[r] = ap
-
-
-def idm_consts(params: object) -> np.ndarray:
-    """The ``IDMParams`` fields ``idm_advance`` reads, in its order (``root_ab2`` is
-    ``2 sqrt(a_max b_comf)``, computed as the reference does)."""
-    p = params
-    return np.array(
-        [
-            p.a_max,
-            p.b_comf,
-            p.headway,
-            p.min_gap,
-            p.decel_limit,
-            p.emergency_decel,
-            p.jerk_up,
-            p.jerk_down,
-            p.jerk_emergency,
-            p.stop_tau,
-            p.kinematic_margin,
-            p.kinematic_headway,
-            p.speed_preview,
-            2.0 * np.sqrt(p.a_max * p.b_comf),
-        ],
-        dtype=np.float64,
-    )
 
 
 @njit(cache=True, nogil=True)
@@ -510,7 +486,7 @@ def collision_broadphase(
     nk: int,
     reach_ego: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The first two broadphase tests of ``expert._collisions``, as its numpy code does
+    """The first two broadphase tests of ``expert.collisions.collisions``, as its numpy code does
     them: candidate ``q`` (row ``cb[q]``, centres ``axy (Qc, S, 2)``, radius ``r_a[q]``)
     against the circle of every path and sample (``ccx, ccy, reach_c (B, P, S)``) ->
     the pairs ``q0, p0, s0 (T,)`` (C order); then against a circle of radius ``reach_ego +
@@ -558,7 +534,7 @@ def collision_broadphase(
 def travel_rows(
     v0: np.ndarray, accel: np.ndarray, tau: np.ndarray, dist: np.ndarray, speed: np.ndarray
 ) -> None:
-    """``expert.travel`` of ``N`` movers ``v0, accel (N,)`` at the times ``tau (T,)`` into
+    """``expert.helpers.travel`` of ``N`` movers ``v0, accel (N,)`` at the times ``tau (T,)`` into
     ``dist, speed (N, T)``."""
     for i in range(v0.shape[0]):
         v = v0[i]
@@ -573,7 +549,7 @@ def travel_rows(
 @njit(cache=True, nogil=True)
 def envelope_rows(v_cap: np.ndarray, ds: float, decel: float, w: int, out: np.ndarray) -> None:
     """``idm.speed_envelope`` of each row of ``v_cap (R, M)`` (grid ``ds``, braking
-    ``decel``), then ``expert._forward_min`` over ``w`` samples (``w`` = 1: none) -> ``out
+    ``decel``), then ``expert.helpers.forward_min`` over ``w`` samples (``w`` = 1: none) -> ``out
     (R, M)``. For finite limits only: with a NaN the kernel's comparisons and the
     reference's give different values (as they did before the minimum by blocks)."""
     r_count, m = v_cap.shape
@@ -610,7 +586,7 @@ def corner_margins(
     excess: np.ndarray,
     shortfall: np.ndarray,
 ) -> None:
-    """``expert._build_paths``'s clearances of the footprint corners: offsets ``d (N, C)``
+    """``expert.paths.build_paths``'s clearances of the footprint corners: offsets ``d (N, C)``
     against the room ``left, right (N, C)`` -> the largest overreach ``excess (N,)`` and the
     largest shortfall ``shortfall (N,)`` of the margins ``need_l, need_r (N, C)``
     (finite values, as the reference's)."""
@@ -646,11 +622,11 @@ def collision_bounds(
     lon_gap: np.ndarray,
     bound: np.ndarray,
 ) -> None:
-    """``expert._collision_candidates``'s gaps: the agents' ``s, d, e_s, e_d (B, A, Mt)``
-    in their first ``n_bins`` bins (times ``taus``) against the ego's reach ``[s0 - rear -
-    2, s0 + front + v0 tau + half_accel tau^2 + 5]`` and the paths' offsets ``[d_lo, d_hi]``
-    (all ``(B,)``) -> ``lon_gap (B, A, n_bins)`` and the lower bound of the cost ``bound
-    (B, A)``."""
+    """The collision candidates' gaps (``expert.collisions``): the agents' ``s, d, e_s,
+    e_d (B, A, Mt)`` in their first ``n_bins`` bins (times ``taus``) against the ego's reach
+    ``[s0 - rear - 2, s0 + front + v0 tau + half_accel tau^2 + 5]`` and the paths' offsets
+    ``[d_lo, d_hi]`` (all ``(B,)``) -> ``lon_gap (B, A, n_bins)`` and the lower bound of the
+    cost ``bound (B, A)``."""
     hi = np.empty(n_bins)
     for b in range(s.shape[0]):
         lo = s0[b] - rear - 2.0
@@ -671,8 +647,9 @@ def collision_bounds(
 
 @njit(cache=True, nogil=True, inline="always")
 def _linear_positive(c: float, k: float) -> tuple[float, float]:
-    """``expert._linear_positive`` of one pair: ``[lo, hi]`` in ``[0, 1]`` where
-    ``c + k f > 0`` (scalars only: no arrays, so inlining costs no reference counting)."""
+    """The ``_linear_positive`` of ``expert.obstacles`` for one pair: ``[lo, hi]`` in
+    ``[0, 1]`` where ``c + k f > 0`` (scalars only: no arrays, so inlining costs no
+    reference counting)."""
     if abs(k) < 1e-12:
         return (0.0, 1.0) if c > 0 else (1.0, 0.0)
     root = min(max(-c / k, 0.0), 1.0)
@@ -697,7 +674,8 @@ def crossing_zones(
     s_entry: np.ndarray,
     e_entry: np.ndarray,
 ) -> None:
-    """``expert._build_obstacles``'s conflict zones of crossing agents (its numpy code, (d)):
+    """``expert.obstacles.build_obstacles``'s conflict zones of crossing agents (its numpy
+    code, (d)):
     agent ``q``'s offset from path ``p`` ``rel_d (Q, P, Mt)``, its half extents across and
     along ``e_d, es_q (Q, Mt)`` and arc length ``s_q (Q, Mt)`` at the bins ``taus``, moving
     linearly in between; inside the corridor where ``|rel_d| < e_d + half``. Writes per
@@ -767,7 +745,7 @@ def box_broadphase(
     ey: np.ndarray,
     near: np.ndarray,
 ) -> None:
-    """``expert._collisions``'s box-aligned test of ``U`` (sample, fraction) pairs: the
+    """``expert.collisions.collisions``'s box-aligned test of ``U`` (sample, fraction) pairs: the
     ego's heading ``hx, hy (U,)`` and rear axle ``ex0, ey0`` (flat, at ``fk (U,)``), its box
     centre ``cx, cy`` at the step and, ``ev[u] tau_t[tt[u]]`` ahead, ``ex, ey`` at the
     sample; ``near (U,)``: the agent's centre ``ax_t, ay_t`` (at ``tt``) is within its

@@ -100,12 +100,12 @@ def uniform_interp_many(
     n_lead = int(np.prod(lead, dtype=np.int64))
     g = (np.arange(n_lead, dtype=np.int64) * m).reshape(*lead, 1) + i
     g1 = g + 1
-    out = []
+    interpolated = []
     for v in values:
         flat = np.ascontiguousarray(v).reshape(-1)
         lo = flat[g]
-        out.append(lo + frac * (flat[g1] - lo))
-    return tuple(out)
+        interpolated.append(lo + frac * (flat[g1] - lo))
+    return tuple(interpolated)
 
 
 @dataclass(frozen=True)
@@ -745,7 +745,7 @@ class RouteFrame:
                 for x, dt in ((px, np.float64), (py, np.float64), (g0, np.int64))
             )
             s, d = np.empty(r.shape), np.empty(r.shape)
-            g = np.empty(r.shape, dtype=np.int64)
+            g: np.ndarray = np.empty(r.shape, dtype=np.int64)
             kernels.project_points(
                 *flat, np.asarray(r, dtype=np.int64), iterations, *self._kernel_tables, s, d, g
             )
@@ -850,7 +850,7 @@ class RouteFrame:
             grid_s, gx, gy = grid_s[rows], gx[rows], gy[rows]  # (Q, Ns)
         inside = (grid_s >= s_min[:, None]) & (grid_s <= s_max[:, None])
         count = inside.sum(-1)
-        if per_row:  # the windows of the rows that are queried
+        if per_row and rows is not None:  # the windows of the rows that are queried
             count = count[np.unique(rows)]
         cols = None
         if count.size and count.min() > 0:  # only the window's (contiguous) columns
@@ -859,9 +859,10 @@ class RouteFrame:
                 cols = np.minimum(
                     np.argmax(inside, -1)[:, None] + np.arange(width), grid_s.shape[1] - 1
                 )
-                grid_s, gx, gy, inside = (
-                    np.take_along_axis(x, cols, -1) for x in (grid_s, gx, gy, inside)
-                )
+                grid_s = np.take_along_axis(grid_s, cols, -1)
+                gx = np.take_along_axis(gx, cols, -1)
+                gy = np.take_along_axis(gy, cols, -1)
+                inside = np.take_along_axis(inside, cols, -1)
         base = gx * gx + gy * gy + np.where(inside, 0.0, 1e12)
         gx, gy = -2.0 * gx, -2.0 * gy  # (R, W)
         if per_row:  # per point now
@@ -889,8 +890,8 @@ class RouteFrame:
         else:
             # In chunks of rows whose temporaries stay in the cache. The outer products by
             # einsum (the same single products, without broadcasting's buffered copies).
-            per_row = max(int(np.prod(px.shape[1:], dtype=np.int64)) * gx.shape[-1], 1)
-            chunk = max(1, 65536 // per_row)
+            row_cells = max(int(np.prod(px.shape[1:], dtype=np.int64)) * gx.shape[-1], 1)
+            chunk = max(1, 65536 // row_cells)
             for i in range(0, px.shape[0], chunk):
                 sl = slice(i, i + chunk)
                 key = np.einsum("r...,rw->r...w", px[sl], gx[sl])

@@ -18,15 +18,11 @@ wildcard or reserved characters), so an id can never widen a subscription.
 
 from __future__ import annotations
 
-import re
-
 from dtccl.errors import DtcclError
+from dtccl.ids import id_problem
 
 FLEET = "dtccl/fleet"
 MODELS = "dtccl/models"
-
-ID_PATTERN = r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}"
-_ID = re.compile(ID_PATTERN)
 
 
 class KeyExprError(DtcclError, ValueError):
@@ -35,11 +31,9 @@ class KeyExprError(DtcclError, ValueError):
 
 def check_id(value: str, what: str) -> str:
     """``value`` if it is a valid id chunk, else ``KeyExprError`` naming ``what`` and the value."""
-    if not isinstance(value, str) or not _ID.fullmatch(value):
-        raise KeyExprError(
-            f"{what} {value!r} is not a valid id (1-128 of A-Z a-z 0-9 . _ -, "
-            "starting with a letter or digit)"
-        )
+    problem = id_problem(value, what)
+    if problem is not None:
+        raise KeyExprError(problem)
     return value
 
 

@@ -21,9 +21,10 @@ from typing import Annotated, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from dtccl.errors import DtcclError
+from dtccl.ids import ID_PATTERN
 from dtccl.protocol import PROTOCOL_VERSION
 from dtccl.protocol.keyring import SignedKeyList
-from dtccl.protocol.keys import ID_PATTERN, KeyExprError, check_id
+from dtccl.protocol.keys import KeyExprError, check_id
 from dtccl.protocol.manifest import SignedManifest, parse_version
 from dtccl.protocol.timestamp import SignedTimestamp
 

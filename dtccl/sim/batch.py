@@ -14,6 +14,7 @@ from functools import cached_property
 import numpy as np
 
 from dtccl.geometry import FloatArray
+from dtccl.sim.errors import SimulationError
 from dtccl.world.map_types import LIGHT_UNKNOWN
 from dtccl.world.scenario import AGENT_STATIC, PATH_STEP, Scenario
 
@@ -120,12 +121,12 @@ def _pad_edge(arrays: Sequence[np.ndarray], length: int) -> np.ndarray:
 def batch_scenarios(scenarios: Sequence[Scenario]) -> ScenarioBatch:
     """Pad and stack ``scenarios`` (all with the same frame count and history)."""
     if not scenarios:
-        raise ValueError("batch_scenarios needs at least one scenario")
+        raise SimulationError("batch_scenarios needs at least one scenario")
     t = scenarios[0].num_frames
     h = scenarios[0].history_steps
     for s in scenarios:
         if s.num_frames != t or s.history_steps != h:
-            raise ValueError(
+            raise SimulationError(
                 f"scenario {s.id!r} has {s.num_frames} frames / {s.history_steps} history; "
                 f"the batch has {t} / {h}"
             )

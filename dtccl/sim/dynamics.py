@@ -21,6 +21,7 @@ from typing import ClassVar
 import numpy as np
 
 from dtccl.geometry import FloatArray, wrap_angle
+from dtccl.sim.errors import SimulationError
 from dtccl.vehicle import BUS, VehicleParams
 from dtccl.world.scenario import EGO_A, EGO_STATE_DIM, EGO_STEER, EGO_V, EGO_X, EGO_Y, EGO_YAW
 
@@ -31,13 +32,13 @@ ACTION_DIM = 2
 def _check_dt(dt: float) -> float:
     dt = float(dt)
     if not np.isfinite(dt) or dt <= 0.0:
-        raise ValueError(f"dt must be a finite positive number of seconds, got {dt}")
+        raise SimulationError(f"dt must be a finite positive number of seconds, got {dt}")
     return dt
 
 
 def _check_finite(name: str, array: FloatArray) -> None:
     if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} holds non-finite values")
+        raise SimulationError(f"{name} holds non-finite values")
 
 
 class DynamicsModel(ABC):
@@ -82,9 +83,9 @@ class DynamicsModel(ABC):
         states = np.asarray(states, dtype=np.float64)
         actions = np.asarray(actions, dtype=np.float64)
         if states.ndim != 2 or states.shape[1] != self.state_dim:
-            raise ValueError(f"states has shape {states.shape}, want (B, {self.state_dim})")
+            raise SimulationError(f"states has shape {states.shape}, want (B, {self.state_dim})")
         if actions.shape != (states.shape[0], self.action_dim):
-            raise ValueError(
+            raise SimulationError(
                 f"actions has shape {actions.shape}, want ({states.shape[0]}, {self.action_dim})"
             )
         _check_finite("states", states)
@@ -100,7 +101,9 @@ class DynamicsModel(ABC):
         dt = _check_dt(dt)
         states = np.asarray(states, dtype=np.float64)
         if states.ndim != 3 or states.shape[2] != self.state_dim or states.shape[1] < 2:
-            raise ValueError(f"states has shape {states.shape}, want (B, T >= 2, {self.state_dim})")
+            raise SimulationError(
+                f"states has shape {states.shape}, want (B, T >= 2, {self.state_dim})"
+            )
         _check_finite("states", states)
         return self.compute_inverse(states, dt)
 
@@ -109,7 +112,7 @@ class DynamicsModel(ABC):
         actions = np.asarray(actions, dtype=np.float64)
         initial = np.asarray(initial, dtype=np.float64)
         if actions.ndim != 3 or actions.shape[0] != initial.shape[0]:
-            raise ValueError(
+            raise SimulationError(
                 f"actions has shape {actions.shape}, want ({initial.shape[0]}, T, "
                 f"{self.action_dim})"
             )
@@ -159,7 +162,7 @@ class KinematicBicycle(DynamicsModel):
 
     def __init__(self, params: VehicleParams = BUS, min_inverse_speed: float = 0.2) -> None:
         if min_inverse_speed < 0:
-            raise ValueError(f"min_inverse_speed must be >= 0, got {min_inverse_speed}")
+            raise SimulationError(f"min_inverse_speed must be >= 0, got {min_inverse_speed}")
         self.params = params
         self.min_inverse_speed = float(min_inverse_speed)
         self._low = np.array([-params.max_decel, -params.max_steer_rate])

@@ -13,8 +13,6 @@ and static objects are always open loop.
 
 from __future__ import annotations
 
-import os
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
@@ -25,47 +23,11 @@ from dtccl.planners.interface import Planner, PlannerInput
 from dtccl.sim.agents import IDMParams, Obstacles, idm_step, path_pose
 from dtccl.sim.batch import ScenarioBatch, batch_scenarios
 from dtccl.sim.dynamics import KinematicBicycle
+from dtccl.sim.errors import SimulationError
 from dtccl.sim.tracker import LQRTracker
 from dtccl.vehicle import BUS, VehicleParams, footprint_center
 from dtccl.world.map_types import LIGHT_UNKNOWN
 from dtccl.world.scenario import AGENT_BICYCLE, AGENT_VEHICLE, PATH_STEP, Scenario
-
-_ALLOCATOR_TUNED = False
-
-
-def keep_freed_memory() -> bool:
-    """Ask glibc's allocator to keep freed memory for reuse, once per process; True if it
-    took effect.
-
-    A batched step allocates and frees many temporaries of 0.1-30 MB (the expert's
-    ``(B, P, F, ...)`` tensors). By default glibc serves such sizes with ``mmap`` (or trims
-    the heap after them) and hands the pages back to the kernel on ``free``, so each call
-    page-faults them in afresh: about 10 % of a B = 256 rollout on the development VM (see
-    docs/BENCHMARKS.md). With a fixed mmap threshold of 32 MB and no trimming below 1 GiB
-    the pages are reused instead (the process keeps its peak heap).
-
-    This changes the malloc settings of the whole process, so nothing in the library calls
-    it unasked: programs opt in (``dtccl bench`` does; ``Simulator(tune_allocator=True)``
-    calls it before each rollout). No-op off Linux / glibc or with ``DTCCL_MALLOC_DEFAULT=1``
-    in the environment.
-    """
-    global _ALLOCATOR_TUNED
-    if _ALLOCATOR_TUNED:
-        return True
-    if not sys.platform.startswith("linux") or os.environ.get("DTCCL_MALLOC_DEFAULT") == "1":
-        return False
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6")
-        m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
-        ok = libc.mallopt(m_mmap_threshold, 32 << 20) == 1
-        ok &= libc.mallopt(m_trim_threshold, 1 << 30) == 1
-        ok &= libc.mallopt(m_top_pad, 64 << 20) == 1
-    except (OSError, AttributeError):
-        return False
-    _ALLOCATOR_TUNED = bool(ok)
-    return _ALLOCATOR_TUNED
 
 
 @dataclass(frozen=True)
@@ -126,7 +88,7 @@ def _project_on_paths(batch: ScenarioBatch, xy: FloatArray) -> FloatArray:
     Nearest path point, then refined along the local path direction, so a run restarted from
     a logged frame continues from the exact arc length rather than a 0.5 m grid point.
     """
-    i = _nearest_path_point(batch.path_xy, batch.path_len, xy)
+    i = nearest_path_point(batch.path_xy, batch.path_len, xy)
     last = np.maximum(batch.path_len - 1, 1)
     best_s = i * PATH_STEP
     best_d = np.full(i.shape, np.inf)
@@ -147,7 +109,7 @@ def _project_on_paths(batch: ScenarioBatch, xy: FloatArray) -> FloatArray:
     return np.maximum(s, 0.0)
 
 
-def _nearest_path_point(path_xy: FloatArray, path_len: np.ndarray, xy: FloatArray) -> np.ndarray:
+def nearest_path_point(path_xy: FloatArray, path_len: np.ndarray, xy: FloatArray) -> np.ndarray:
     """Index ``(B, A)`` of the path point nearest to each position (0 for empty paths).
 
     Squared distances over each path's own points only, agent by agent in chunks that stay
@@ -184,8 +146,6 @@ class Simulator:
     vehicle: VehicleParams = BUS
     idm: IDMParams = field(default_factory=IDMParams)
     ego_preview_s: tuple[float, ...] = (1.0, 2.0)  # s: predicted bus poses traffic yields to
-    # Opt in to ``keep_freed_memory()`` (process-wide malloc settings) before each rollout.
-    tune_allocator: bool = False
     dynamics: KinematicBicycle = field(init=False, repr=False, compare=False)
     tracker: LQRTracker = field(init=False, repr=False, compare=False)
 
@@ -205,7 +165,7 @@ class Simulator:
         batch = scenarios if isinstance(scenarios, ScenarioBatch) else batch_scenarios(scenarios)
         f = batch.history_steps if start_frame is None else start_frame
         if not 0 <= f < batch.num_frames - 1:
-            raise ValueError(f"start_frame {f} outside [0, {batch.num_frames - 1})")
+            raise SimulationError(f"start_frame {f} outside [0, {batch.num_frames - 1})")
         h = batch.history_steps
         lo = max(0, f - h)
         pad = h - (f - lo)  # frames before the log starts: repeat the first one, invalid
@@ -286,7 +246,7 @@ class Simulator:
     def step(self, state: SimState, trajectories: FloatArray) -> SimState:
         """Advance every scenario by one frame, the ego tracking ``trajectories (B, 80, 3)``."""
         if state.done:
-            raise ValueError(f"scenarios are over: frame {state.frame} is the last")
+            raise SimulationError(f"scenarios are over: frame {state.frame} is the last")
         b = state.batch
         dt = b.dt
         actions = self.tracker.track(state.ego, trajectories, dt)
@@ -399,8 +359,6 @@ class Simulator:
         desc: str = "closed loop",
     ) -> RolloutResult:
         """Run ``planner`` in closed loop from ``start_frame`` to the scenarios' last frame."""
-        if self.tune_allocator:
-            keep_freed_memory()
         state = self.reset(scenarios, reactive=reactive, start_frame=start_frame)
         start = state.frame
         ego, axy, ayaw, aspd, aval = (

@@ -70,6 +70,24 @@ def _equal(a: Any, b: Any) -> bool:
     return a == b and (type(a) is bool) == (type(b) is bool)
 
 
+def _equals(c: Any) -> Predicate:
+    return lambda x: _equal(x, c)
+
+
+def _one_of(values: tuple[Any, ...]) -> Predicate:
+    return lambda x: any(_equal(x, v) for v in values)
+
+
+def _length(ok: Callable[[int, Any], bool], n: Any) -> Predicate:
+    """A string's length against ``n`` (non-strings pass)."""
+    return lambda x: type(x) is not str or ok(len(x), n)
+
+
+def _bound(op: Callable[[Any, Any], bool], b: Any) -> Predicate:
+    """A number against the bound ``b`` (non-numbers pass)."""
+    return lambda x: type(x) not in (int, float) or op(x, b)
+
+
 class _Compiler:
     def __init__(self, defs: Mapping[str, Any]) -> None:
         self.defs = defs
@@ -132,9 +150,9 @@ class _Compiler:
     def _value_checks(self, s: Mapping[str, Any], names: list[str]) -> list[Predicate]:
         checks: list[Predicate] = []
         if "const" in s:
-            checks.append(lambda x, c=s["const"]: _equal(x, c))
+            checks.append(_equals(s["const"]))
         if "enum" in s:
-            checks.append(lambda x, e=tuple(s["enum"]): any(_equal(x, v) for v in e))
+            checks.append(_one_of(tuple(s["enum"])))
         if "integer" in names and "number" not in names:
             checks.append(lambda x: type(x) is not float or x.is_integer())
         if "pattern" in s:
@@ -142,7 +160,7 @@ class _Compiler:
             checks.append(lambda x: type(x) is not str or rx.search(x) is not None)
         for key, ok in (("minLength", operator.ge), ("maxLength", operator.le)):
             if key in s:
-                checks.append(lambda x, n=s[key], ok=ok: type(x) is not str or ok(len(x), n))
+                checks.append(_length(ok, s[key]))
         num_ops = {
             "minimum": operator.ge,
             "maximum": operator.le,
@@ -151,7 +169,7 @@ class _Compiler:
         }
         for key, op in num_ops.items():
             if key in s:
-                checks.append(lambda x, b=s[key], op=op: type(x) not in (int, float) or op(x, b))
+                checks.append(_bound(op, s[key]))
         if "items" in s or "minItems" in s or "maxItems" in s:
             checks.append(self._array_check(s))
         if "properties" in s or "required" in s or "additionalProperties" in s:

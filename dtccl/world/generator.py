@@ -33,7 +33,7 @@ from dtccl.geometry import FloatArray, wrap_angle
 from dtccl.planners.interface import Planner, PlannerInput
 from dtccl.sim.agents import path_pose
 from dtccl.vehicle import BUS, VehicleParams
-from dtccl.world.map_types import RoadMap
+from dtccl.world.map_types import RoadMap, TrafficLightLink
 from dtccl.world.route_types import HOTSPOT_KINDS, NOMINAL, BusRoute, RoutePlace, RouteReference
 from dtccl.world.scenario import (
     HISTORY_STEPS,
@@ -91,7 +91,7 @@ class GeneratorConfig:
 def route_world(route_name: str) -> tuple[RoadMap, BusRoute, RouteReference]:
     """(map, route, full reference) of a named route: the catalogue's, else the active user
     world's (``dtccl.world.user_world``), loaded once per process and world."""
-    from dtccl.world.user_world import world_token
+    from dtccl.world.world_index import world_token
 
     return _route_world(route_name, world_token())
 
@@ -145,9 +145,14 @@ class SkippedPlace:
 def skipped_places(route_name: str) -> tuple[SkippedPlace, ...]:
     """The places of ``route_name`` whose template cannot place its decisive cue
     (``templates.cue_problem``), computed once per process and world."""
-    from dtccl.world.user_world import world_token
+    from dtccl.world.world_index import world_token
 
     return _skipped_places(route_name, world_token())
+
+
+def forget_skipped_places() -> None:
+    """Drop what ``skipped_places`` computed (a test that swaps a route's world does)."""
+    _skipped_places.cache_clear()
 
 
 @lru_cache(maxsize=64)
@@ -241,6 +246,14 @@ def split_plan(
 # Scene -> provisional scenario
 
 
+def _signal(road_map: RoadMap, lane_id: str) -> TrafficLightLink:
+    """The signal of a lane the scenario tracks as signalled."""
+    link = road_map.lane(lane_id).traffic_light
+    if link is None:
+        raise RuntimeError(f"lane {lane_id}: tracked as signalled but has no traffic light")
+    return link
+
+
 def _choose_light_offsets(
     road_map: RoadMap,
     light_lanes: Sequence[str],
@@ -249,7 +262,7 @@ def _choose_light_offsets(
     rng: np.random.Generator,
 ) -> dict[str, float]:
     """Cycle offset (s) per light group: random, or the best one for the template's wishes."""
-    groups = sorted({road_map.lane(lid).traffic_light.group_id for lid in light_lanes})
+    groups = sorted({_signal(road_map, lid).group_id for lid in light_lanes})
     offsets = {g: float(rng.uniform(0.0, road_map.lights[g].cycle)) for g in groups}
     t = np.arange(config.num_frames) * config.dt
     for wish in wishes:
@@ -311,7 +324,7 @@ def assemble(
     times = np.arange(t) * config.dt
     light_states = np.zeros((len(light_lanes), t), dtype=np.int64)
     for row, lid in enumerate(light_lanes):
-        link = road_map.lane(lid).traffic_light
+        link = _signal(road_map, lid)
         light_states[row] = road_map.lights[link.group_id].link_states(
             times + offsets[link.group_id], link.index
         )
@@ -486,7 +499,7 @@ def generate_scenarios(
                 (road_map, route, reference), place, sim.vehicle, config, spec.start_s
             )
             scene = TEMPLATES[spec.kind](ctx, rng)  # CueUnavailable: a place without its cue
-            trim_agents(ctx, scene)
+            scene = trim_agents(ctx, scene)
             if scene.cue is None and not scene_holds_cue(spec.kind, scene):
                 raise RuntimeError(f"scenario {spec.id}: the template placed no cue agent")
             rng_state = rng.bit_generator.state  # the final scene gets the same light offsets
@@ -506,7 +519,7 @@ def generate_scenarios(
                 config.dt,
             )
             for (i, spec, ctx, _, rng_state), final in zip(pending, finals, strict=True):
-                trim_agents(ctx, final)
+                final = trim_agents(ctx, final)
                 if not scene_holds_cue(spec.kind, final):  # a template bug, never a scene
                     raise RuntimeError(f"scenario {spec.id}: its cue placed no cue agent")
                 rng = np.random.default_rng(spec.seed)
@@ -526,9 +539,9 @@ def generate_scenarios(
                 speed=result.agent_speed[b, :a],
                 valid=result.agent_valid[b, :a],
             )
-            final = replace(sc, ego_log=result.ego[b], agents=agents)
-            final.validate()
-            out.append(final)
+            finished = replace(sc, ego_log=result.ego[b], agents=agents)
+            finished.validate()
+            out.append(finished)
         if bar is not None:
             bar.update(len(chunk))
     if bar is not None:

@@ -83,11 +83,11 @@ def list_networks() -> list[str]:
 
 
 def network_spec(name: str) -> NetworkSpec:
-    """The shipped network ``name``, else the active user world's (``user_world``)."""
+    """The shipped network ``name``, else the active user world's (``world_index``)."""
     spec = NETWORKS.get(name)
     if spec is not None:
         return spec
-    from dtccl.world.user_world import active_world
+    from dtccl.world.world_index import active_world
 
     world = active_world()
     if world is not None and name in world.networks:
@@ -164,7 +164,7 @@ def load_network(name: str) -> RoadMap:
     if hit is not None:
         return hit
     base = load_base_network(name)
-    from dtccl.world.routes import network_overlays
+    from dtccl.world.route_catalogue import network_overlays
 
     edges, stops = network_overlays(name, base)
     road_map = base

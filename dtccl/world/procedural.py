@@ -34,6 +34,7 @@ Lane ids do not depend on ``seed``; lengths and lane width do (a few metres, a f
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -125,7 +126,7 @@ def procedural_corridor(seed: int = 0) -> RoadMap:
         "N2N_0": _straight((xc + h, e), (xc + h, f)),
         "N2S_0": _straight((xc - h, f), (xc - h, e)),
     }
-    roads = {lid: dict(road_id=lid.rsplit("_", 1)[0]) for lid in centers}
+    roads: dict[str, dict[str, Any]] = {lid: {"road_id": lid.rsplit("_", 1)[0]} for lid in centers}
     roads["W2E_0"].update(lane_index=0, left_neighbor="W2E_1")
     roads["W2E_1"].update(lane_index=1, right_neighbor="W2E_0")
     roads["W2W_0"].update(lane_index=0, left_neighbor="W2W_1")
@@ -146,8 +147,8 @@ def procedural_corridor(seed: int = 0) -> RoadMap:
     ]
     for k, (src, targets) in enumerate(approaches):
         for j, (dst, turn) in enumerate(zip(targets, ("straight", "left", "right"), strict=True)):
-            link = 3 * k + j
-            conn_specs.append((f":J1_{link}_0", src, dst, turn, "J1", link))
+            index = 3 * k + j
+            conn_specs.append((f":J1_{index}_0", src, dst, turn, "J1", index))
     conn_specs += [
         (":J2_0_0", "N1N_0", "N2N_0", "straight", "J2", 0),
         (":J2_1_0", "N2S_0", "N1S_0", "straight", "J2", 1),

@@ -320,5 +320,5 @@ def _route_stop_ids(road_map: RoadMap, route: BusRoute) -> list[str]:
     return [stop.id for stop, _, _ in route_bus_stops(road_map, route.lane_ids)]
 
 
-def _xy_at(ref, s: float) -> FloatArray:
-    return np.array([np.interp(s, ref.s, ref.xy[:, 0]), np.interp(s, ref.s, ref.xy[:, 1])])
+def _xy_at(ref, s: float) -> tuple[float, float]:
+    return float(np.interp(s, ref.s, ref.xy[:, 0])), float(np.interp(s, ref.s, ref.xy[:, 1]))

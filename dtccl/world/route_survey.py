@@ -34,6 +34,7 @@ import json
 import math
 import sys
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -363,7 +364,7 @@ def survey(road_map: RoadMap, spec: RouteSpec, graph: BusGraph | None = None) ->
     route fails ``check_bus_feasible``."""
     lane_ids, stop_ids = plan_route(road_map, spec, graph)
     ref = build_route_reference(road_map, lane_ids)
-    guardrails = []
+    guardrails: list[dict[str, Any]] = []
     if spec.declare_guardrails:
         stretches = find_guardrail_stretches(road_map, ref)
         stretches.sort(key=lambda ab: -(ab[1] - ab[0]))

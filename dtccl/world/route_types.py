@@ -9,6 +9,7 @@ scenario generator needs along it, so that neither has to query the map in a hot
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -142,3 +143,34 @@ class RouteReference:
             crosswalk_s=self.crosswalk_s[cw].reshape(-1, 2),
             bus_stop_s=self.bus_stop_s[bs].reshape(-1, 2),
         )
+
+
+def route_from_doc(doc: dict) -> BusRoute:
+    """A route from its JSON form (an entry of ``data/routes.json`` or of a user world)."""
+    places = tuple(
+        RoutePlace(p["kind"], p["name"], float(p["s"]), tuple(p.get("lane_ids", ())))
+        for p in doc.get("places", ())
+    )
+    return BusRoute(
+        name=doc["name"],
+        network=doc["network"],
+        lane_ids=tuple(doc["lane_ids"]),
+        stop_ids=tuple(doc.get("stop_ids", ())),
+        places=places,
+        description=doc.get("description", ""),
+    )
+
+
+def route_doc(route: BusRoute) -> dict[str, Any]:
+    """The JSON form of a route (as ``data/routes.json`` writes one)."""
+    return {
+        "name": route.name,
+        "network": route.network,
+        "description": route.description,
+        "lane_ids": list(route.lane_ids),
+        "stop_ids": list(route.stop_ids),
+        "places": [
+            {"kind": p.kind, "name": p.name, "s": round(p.s, 2), "lane_ids": list(p.lane_ids)}
+            for p in route.places
+        ],
+    }

@@ -1,17 +1,8 @@
-"""The bus-route catalogue and the route reference (arc-length sampling of a route).
+"""The route reference (arc-length sampling of a route), bus feasibility and the places along a
+route; the catalogue is ``route_catalogue``, a route's lanes on a map ``route_geometry``
+(their names are exported here too).
 
-Routes are frozen in ``dtccl/world/data/routes.json`` (written by
-``python -m dtccl.world.route_survey``): an explicit lane-id sequence per route (lane ->
-connector -> lane ..., each consecutive pair linked by ``successors``), the bus stops it
-serves, its hotspot ``places``, the bus-feasibility measures it passed with (informative) and
-the overlays it declares:
-
-- ``guardrails``: arc-length intervals of the route along which a guardrail stands
-  ``GUARDRAIL_OFFSET`` m beyond the right edge of the route's lane. They are our annotation
-  (OSM carries no guardrails here) for the ``slow_lead_guardrail`` hotspot;
-  ``dtccl.world.networks.load_network`` adds them to the map as ``RoadEdge(kind="guardrail")``.
-- ``bus_stops`` (top level): stops we annotate (on Braunschweig and Ingolstadt, which have
-  none, and on an Adlershof route that passes no DRT stop).
+What the catalogue holds (routes, guardrails, annotated stops): ``route_catalogue``.
 
 Bus feasibility (``check_bus_feasible``): a catalogue route must be drivable by the 12 m bus.
 Its reference bends no tighter than ``BUS_MIN_RADIUS`` (``route_min_radius``), its lanes are at
@@ -26,21 +17,30 @@ the route's network and caches the built reference on disk next to the map.
 from __future__ import annotations
 
 import heapq
-import itertools
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from functools import cache
-from pathlib import Path
 
 import numpy as np
 
-from dtccl.errors import UserFacingError
 from dtccl.geometry import FloatArray, polyline_lengths, wrap_angle
 from dtccl.vehicle import BUS, VehicleParams, footprint_corners
-from dtccl.world.map_build import map_memo, offset_polyline_mitred
-from dtccl.world.map_types import BusStop, RoadEdge, RoadMap
+from dtccl.world.map_build import map_memo
+from dtccl.world.map_types import RoadMap
+
+# Re-exported: ``dtccl.world.routes`` stays the one place to import a route name from.
+from dtccl.world.route_catalogue import ROUTES_FILE as ROUTES_FILE
+from dtccl.world.route_catalogue import Catalogue as Catalogue
+from dtccl.world.route_catalogue import GuardrailOverlay as GuardrailOverlay
+from dtccl.world.route_catalogue import UnknownRouteError as UnknownRouteError
+from dtccl.world.route_catalogue import catalogue, get_route
+from dtccl.world.route_catalogue import guardrail_overlays as guardrail_overlays
+from dtccl.world.route_catalogue import list_routes as list_routes
+from dtccl.world.route_catalogue import network_overlays as network_overlays
+from dtccl.world.route_geometry import GUARDRAIL_OFFSET as GUARDRAIL_OFFSET
+from dtccl.world.route_geometry import RouteError, check_route, route_bus_stops, route_polyline
+from dtccl.world.route_geometry import guardrail_edge as guardrail_edge
+from dtccl.world.route_geometry import route_length as route_length
 from dtccl.world.route_types import (
     BUS_STOP_DEPARTURE,
     CUT_IN,
@@ -53,13 +53,12 @@ from dtccl.world.route_types import (
     RoutePlace,
     RouteReference,
 )
+from dtccl.world.route_types import route_from_doc as route_from_doc
 
-ROUTES_FILE = Path(__file__).with_name("data") / "routes.json"
 REFERENCE_VERSION = 2  # bump when build_route_reference changes (cache key)
 SMOOTH_SIGMA = 1.5  # m, Gaussian smoothing of the reference line (see build_route_reference)
 CLEARANCE_CAP = 10.0  # m, clearances are capped here
 GUARDRAIL_TIE = 0.3  # m, a guardrail this close behind the drivable edge is the limit
-GUARDRAIL_OFFSET = 0.15  # m, declared guardrails stand this far beyond the lane's right edge
 PLACE_BEFORE = 40.0  # m of route a place needs before it
 PLACE_AFTER = 120.0  # m of route a place needs after it
 GUARDRAIL_MIN_LENGTH = 120.0  # m
@@ -78,205 +77,9 @@ SWEEP_SPACING = 1.0  # m between the rear-axle positions of the swept-footprint 
 SWEEP_END_MARGIN = 15.0  # m at each end of a route the swept check leaves out (network fringe)
 
 
-class UnknownRouteError(UserFacingError, ValueError):
-    """No route of that name is in the catalogue."""
-
-
-class RouteError(UserFacingError, ValueError):
-    """A lane sequence is not a drivable route on the map (unknown lane, broken link, ...)."""
-
-
 class BusFeasibilityError(RouteError):
     """A route the bus cannot drive: too tight a bend, too narrow a lane, or its swept
     footprint leaves the drivable area."""
-
-
-@dataclass(frozen=True)
-class GuardrailOverlay:
-    """A guardrail declared along route ``route`` between arc lengths ``s_start``..``s_end``."""
-
-    id: str
-    network: str
-    route: str
-    s_start: float
-    s_end: float
-    offset: float = GUARDRAIL_OFFSET
-
-
-@dataclass(frozen=True)
-class _Catalogue:
-    routes: dict[str, BusRoute]
-    guardrails: tuple[GuardrailOverlay, ...]
-    bus_stops: dict[str, tuple[BusStop, ...]]  # network -> annotated stops
-    sha256: str
-
-
-def route_from_doc(doc: dict) -> BusRoute:
-    """A route from its JSON form (an entry of ``data/routes.json`` or of a user world)."""
-    places = tuple(
-        RoutePlace(p["kind"], p["name"], float(p["s"]), tuple(p.get("lane_ids", ())))
-        for p in doc.get("places", ())
-    )
-    return BusRoute(
-        name=doc["name"],
-        network=doc["network"],
-        lane_ids=tuple(doc["lane_ids"]),
-        stop_ids=tuple(doc.get("stop_ids", ())),
-        places=places,
-        description=doc.get("description", ""),
-    )
-
-
-@cache
-def _catalogue() -> _Catalogue:
-    import hashlib
-
-    raw = ROUTES_FILE.read_bytes()
-    data = json.loads(raw)
-    routes: dict[str, BusRoute] = {}
-    guardrails: list[GuardrailOverlay] = []
-    for r in data["routes"]:
-        routes[r["name"]] = route_from_doc(r)
-        for g in r.get("guardrails", ()):
-            guardrails.append(
-                GuardrailOverlay(
-                    g["id"],
-                    r["network"],
-                    r["name"],
-                    float(g["s_start"]),
-                    float(g["s_end"]),
-                    float(g.get("offset", GUARDRAIL_OFFSET)),
-                )
-            )
-    stops: dict[str, list[BusStop]] = {}
-    for s in data.get("bus_stops", ()):
-        stop = BusStop(s["id"], s["name"], s["lane_id"], float(s["start_s"]), float(s["end_s"]))
-        stops.setdefault(s["network"], []).append(stop)
-    return _Catalogue(
-        routes=routes,
-        guardrails=tuple(guardrails),
-        bus_stops={k: tuple(v) for k, v in stops.items()},
-        sha256=hashlib.sha256(raw).hexdigest(),
-    )
-
-
-def list_routes() -> list[BusRoute]:
-    """Every route of the catalogue (real networks first, then the procedural corridor)."""
-    return list(_catalogue().routes.values())
-
-
-def get_route(name: str) -> BusRoute:
-    """The catalogue route ``name``; raises ``UnknownRouteError`` listing the valid names."""
-    routes = _catalogue().routes
-    if name in routes:
-        return routes[name]
-    from dtccl.world.user_world import active_world
-
-    world = active_world()
-    if world is not None and name in world.routes:
-        return world.routes[name]
-    names = [*routes, *(world.routes if world is not None else ())]
-    raise UnknownRouteError(f"unknown route {name!r}; valid names: {', '.join(names)}")
-
-
-def guardrail_overlays(network: str) -> tuple[GuardrailOverlay, ...]:
-    """The guardrails the catalogue declares on ``network``."""
-    return tuple(g for g in _catalogue().guardrails if g.network == network)
-
-
-def network_overlays(
-    network: str, road_map: RoadMap
-) -> tuple[tuple[RoadEdge, ...], tuple[BusStop, ...]]:
-    """(guardrail road edges, annotated bus stops) the catalogue adds to ``network``."""
-    cat = _catalogue()
-    known = {s.id for s in road_map.bus_stops}
-    stops = tuple(s for s in cat.bus_stops.get(network, ()) if s.id not in known)
-    edges = tuple(
-        guardrail_edge(road_map, cat.routes[g.route].lane_ids, g.s_start, g.s_end, g.id, g.offset)
-        for g in guardrail_overlays(network)
-    )
-    return edges, stops
-
-
-# --- route geometry ----------------------------------------------------------------------
-
-
-def check_route(road_map: RoadMap, lane_ids: Sequence[str]) -> None:
-    """Raise ``RouteError`` unless ``lane_ids`` are map lanes, each a successor of the last."""
-    if not lane_ids:
-        raise RouteError("a route needs at least one lane")
-    for lid in lane_ids:
-        if lid not in road_map.lanes:
-            raise RouteError(f"map {road_map.name!r} has no lane {lid!r}")
-    for a, b in itertools.pairwise(lane_ids):
-        if b not in road_map.lanes[a].successors:
-            raise RouteError(f"on map {road_map.name!r}, lane {b!r} does not follow {a!r}")
-
-
-def route_polyline(road_map: RoadMap, lane_ids: Sequence[str]) -> tuple[FloatArray, FloatArray]:
-    """The route's centerline ``(P, 2)`` and the arc length where each lane starts ``(L + 1,)``.
-
-    ``starts[i]`` is where ``lane_ids[i]`` begins and ``starts[-1]`` is the route length.
-    Lanes are joined end to start; a gap between two lanes, if any, is bridged by a straight
-    segment counted in the earlier lane.
-    """
-    pieces: list[FloatArray] = []
-    first_index: list[int] = []
-    count = 0
-    for lid in lane_ids:
-        c = road_map.lane(lid).centerline
-        if pieces and np.linalg.norm(c[0] - pieces[-1][-1]) < 1e-6:
-            first_index.append(count - 1)
-            c = c[1:]
-        else:
-            first_index.append(count)
-        pieces.append(c)
-        count += len(c)
-    poly = np.concatenate(pieces)
-    cum = polyline_lengths(poly)
-    return poly, np.append(cum[first_index], cum[-1])
-
-
-def route_length(road_map: RoadMap, route: BusRoute | Sequence[str]) -> float:
-    """Length (m) of ``route`` (a ``BusRoute`` or a lane-id sequence) on ``road_map``."""
-    lane_ids = route.lane_ids if isinstance(route, BusRoute) else route
-    return float(route_polyline(road_map, lane_ids)[1][-1])
-
-
-def route_bus_stops(
-    road_map: RoadMap, lane_ids: Sequence[str]
-) -> list[tuple[BusStop, float, float]]:
-    """Bus stops on the route's lanes as ``(stop, s_start, s_end)`` (route arc lengths), by s."""
-    _, starts = route_polyline(road_map, lane_ids)
-    index = {lid: i for i, lid in enumerate(lane_ids)}
-    out = []
-    for stop in road_map.bus_stops:
-        i = index.get(stop.lane_id)
-        if i is None:
-            continue
-        scale = (starts[i + 1] - starts[i]) / max(road_map.lanes[stop.lane_id].length, 1e-9)
-        out.append((stop, starts[i] + stop.start_s * scale, starts[i] + stop.end_s * scale))
-    return sorted(out, key=lambda t: t[1])
-
-
-def guardrail_edge(
-    road_map: RoadMap,
-    lane_ids: Sequence[str],
-    s_start: float,
-    s_end: float,
-    edge_id: str,
-    offset: float = GUARDRAIL_OFFSET,
-) -> RoadEdge:
-    """A guardrail ``offset`` m beyond the right edge of the route's lanes, ``s_start..s_end``."""
-    poly, starts = route_polyline(road_map, lane_ids)
-    cum = polyline_lengths(poly)
-    s = np.linspace(s_start, s_end, max(math.ceil((s_end - s_start) / 2.0), 1) + 1)
-    center = np.stack([np.interp(s, cum, poly[:, 0]), np.interp(s, cum, poly[:, 1])], 1)
-    idx = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(lane_ids) - 1)
-    half = np.array([road_map.lanes[lane_ids[i]].width / 2.0 for i in idx])
-    normals = offset_polyline_mitred(center, 1.0) - center  # (K, 2), left of travel
-    pts = center - normals * (half + offset)[:, None]
-    return RoadEdge(id=edge_id, points=pts, kind="guardrail")
 
 
 # --- route reference ---------------------------------------------------------------------
@@ -482,10 +285,8 @@ def route_reference(name: str, step: float = 0.5) -> RouteReference:
     if hit is not None:
         return hit
     # A world's route is keyed by its lanes too (the catalogue's by the catalogue's digest).
-    extra = () if name in _catalogue().routes else (list(route.lane_ids),)
-    key = cache_key(
-        REFERENCE_VERSION, network_key(route.network), _catalogue().sha256, step, *extra
-    )
+    extra = () if name in catalogue().routes else (list(route.lane_ids),)
+    key = cache_key(REFERENCE_VERSION, network_key(route.network), catalogue().sha256, step, *extra)
     ref = cached(
         "refs",
         f"{route.network}-{name}",

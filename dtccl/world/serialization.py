@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from functools import cache
 from importlib import resources
 from pathlib import Path
@@ -256,12 +256,17 @@ class _Reader:
     def array(self, path: str, dtype: type, *dims: _Dim) -> np.ndarray:
         """Field ``path`` as an array of ``dtype``, shape ``dims``; null -> NaN for floats."""
         value = self.get(path)
+        arr: np.ndarray | None
         try:
             arr = np.array(value, dtype=dtype)
         except (ValueError, TypeError):  # ragged lists
             arr = None
-        fits = arr is not None and arr.ndim == len(dims) and arr.size > 0
-        if fits and all(w in (None, n) for (w, _), n in zip(dims, arr.shape, strict=True)):
+        if (
+            arr is not None
+            and arr.ndim == len(dims)
+            and arr.size > 0
+            and all(w in (None, n) for (w, _), n in zip(dims, arr.shape, strict=True))
+        ):
             return arr
         shape = _resolve_shape(value, path, dims, self.source)  # raises on a mismatch
         if arr is not None and arr.size == 0:
@@ -288,7 +293,7 @@ class _Reader:
         """Names (schema-checked to be in ``table``) -> their int64 indices, shape ``dims``."""
         value = self.get(path)
         shape = _resolve_shape(value, path, dims, self.source)
-        flat = np.array(value, dtype=object).reshape(-1) if 0 not in shape else []
+        flat: Iterable[Any] = np.array(value, dtype=object).reshape(-1) if 0 not in shape else []
         lookup = {n: i for i, n in enumerate(table)}
         return np.array([lookup[n] for n in flat], dtype=np.int64).reshape(shape)
 

@@ -334,7 +334,8 @@ def _build(net, *, name: str, attribution: str, source: Path) -> RoadMap:
         if not signalled and not must_yield:
             continue
         straight = [c for c, d, _ in links if d == "s" and c in signalled]
-        light_conn = (straight or signalled or [None])[0]
+        candidates = straight or signalled
+        light_conn = candidates[0] if candidates else None
         ln = lanes[lid]
         stop_lines.append(
             StopLine(

@@ -45,7 +45,7 @@ def make_clips(out_dir: str | os.PathLike[str], *, buses: int, km: float, seed: 
         ExpertPlanner(),
         "blind@bench",
         config,
-        clip_sink(out_dir),
+        clip_sink(Path(out_dir)),
     )
     return [Path(p) for p in report.clips]
 

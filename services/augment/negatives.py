@@ -30,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from dtccl.geometry import FloatArray
 from dtccl.planners.interface import PlannerInput
@@ -197,13 +198,13 @@ def insertion_track(
     decel = draws.decel if draws.braking else 0.0
     t = dt * np.arange(-h, anchor.num_frames - h)  # frame times relative to now
 
-    def travelled(time: FloatArray) -> FloatArray:
-        time = np.asarray(time, dtype=np.float64)
+    def travelled(time: npt.ArrayLike) -> FloatArray:
+        tt = np.asarray(time, dtype=np.float64)
         if decel <= 0:
-            return v_a * time
+            return v_a * tt
         stop = v_a / decel
-        tb = np.clip(time, 0.0, stop)
-        return np.where(time <= 0, v_a * time, v_a * tb - 0.5 * decel * tb * tb)
+        tb = np.clip(tt, 0.0, stop)
+        return np.where(tt <= 0, v_a * tt, v_a * tb - 0.5 * decel * tb * tb)
 
     points, s, s_plan = _path(anchor, plan)
     front0 = vehicle.front_offset

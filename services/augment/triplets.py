@@ -150,7 +150,7 @@ def feature_shapes(config: FeatureConfig) -> dict[str, tuple[tuple[int, ...], np
     }
 
 
-TARGET_SHAPES = {
+TARGET_SHAPES: dict[str, tuple[tuple[int, ...], np.dtype]] = {
     TARGET_TRAJECTORY: ((TRAJECTORY_STEPS, 4), np.dtype(np.float32)),
     TARGET_REF: ((), np.dtype(np.int64)),
     TARGET_LON: ((), np.dtype(np.int64)),
@@ -370,9 +370,9 @@ def read_shard(path: str | os.PathLike[str]) -> TripletBatch:
     try:
         cfg = FeatureConfig.from_dict(json.loads(meta["feature_config"]))
         edges = tuple(float(x) for x in json.loads(meta["lon_bin_edges"]))
-        strings = {
-            k: tuple(json.loads(meta[k])) for k in ("clip_ids", "positive_ops", "negative_ops")
-        }
+        clip_ids, positive_ops, negative_ops = (
+            tuple(json.loads(meta[k])) for k in ("clip_ids", "positive_ops", "negative_ops")
+        )
         groups = {
             group: {key: tensors[f"{group}/{key}"] for key in keys}
             for group, keys in _groups()
@@ -384,8 +384,15 @@ def read_shard(path: str | os.PathLike[str]) -> TripletBatch:
             frames=tensors["frames"],
             negative_labeled=tensors.get("negative_labeled"),
             negative_distinct=tensors.get("negative_distinct"),
-            **groups,
-            **strings,
+            anchor=groups[ANCHOR],
+            positive=groups[POSITIVE],
+            negative=groups[NEGATIVE],
+            anchor_targets=groups["anchor_targets"],
+            positive_targets=groups["positive_targets"],
+            negative_targets=groups.get("negative_targets"),
+            clip_ids=clip_ids,
+            positive_ops=positive_ops,
+            negative_ops=negative_ops,
         )
     except (KeyError, ValueError, TypeError) as exc:
         raise ShardError(f"{source}: inconsistent shard: {exc}") from exc

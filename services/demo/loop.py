@@ -28,19 +28,18 @@ import json
 import os
 import shutil
 import signal
-import subprocess
 import sys
 import threading
 import time
 import urllib.request
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from dtccl.errors import DtcclError
 from services.demo.config import DemoConfig
+from services.demo.processes import REPO, Child, Terminated, Tree, sigterm_stops_the_round
 
-REPO = Path(__file__).resolve().parents[2]
 MODEL = "planner"  # the registry's model name and the one the buses run
 REQUEST_ID = "demo-round-1"
 OWNED = ("data", "buses", "keys", "logs", "heldout", "recorded", "summary.json", "dashboard.html")
@@ -85,107 +84,8 @@ def phases(timeline: dict[str, float], end_s: float) -> dict[str, float]:
     return out
 
 
-class Terminated(DtcclError):
-    """SIGTERM reached the demo: stop the round, and every child with it."""
-
-
-@contextlib.contextmanager
-def _sigterm_stops_the_round():
-    """Turn SIGTERM into ``Terminated`` while the round runs, so that the cleanup below stops
-    the children (a plain SIGTERM would end this process and leave them running)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield  # signal handlers belong to the main thread; a caller elsewhere keeps its own
-        return
-
-    def handler(signum: int, frame: object) -> None:
-        raise Terminated(f"terminated ({signal.Signals(signum).name})")
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def say(t0: float, msg: str) -> None:
     print(f"[demo {time.monotonic() - t0:6.1f}s] {msg}", file=sys.stderr, flush=True)
-
-
-@dataclass
-class Child:
-    name: str
-    proc: subprocess.Popen
-    log: Path
-    _out: Any = None
-    signalled: bool = False
-    killed: bool = False  # it had to be SIGKILLed: it did not end on SIGTERM
-
-    def terminate(self) -> None:
-        """SIGTERM once (a second one could land during the interpreter's shutdown, when
-        the default handler is back, and kill a child that was exiting cleanly)."""
-        if not self.signalled and self.proc.poll() is None:
-            self.signalled = True
-            with contextlib.suppress(ProcessLookupError):
-                self.proc.send_signal(signal.SIGTERM)
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def tail(self, n: int = 25) -> str:
-        with contextlib.suppress(OSError):
-            return "\n".join(self.log.read_text(errors="replace").splitlines()[-n:])
-        return ""
-
-    def stop(self, timeout_s: float = 20.0) -> int | None:
-        """SIGTERM (by this child's pid only), then SIGKILL after ``timeout_s``."""
-        if self.proc.poll() is None:
-            self.terminate()
-            try:
-                self.proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self.killed = True
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(timeout=10)
-        if self._out is not None:
-            self._out.close()
-            self._out = None
-        return self.proc.returncode
-
-
-@dataclass
-class Tree:
-    """The children, started in order and stopped in reverse."""
-
-    logs: Path
-    children: list[Child] = field(default_factory=list)
-
-    def start(self, name: str, args: list[str], env: dict[str, str]) -> Child:
-        log = self.logs / f"{name}.log"
-        out = open(log, "ab")  # noqa: SIM115 (closed in Child.stop)
-        proc = subprocess.Popen(
-            [sys.executable, *args],
-            cwd=REPO,
-            env=env,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-        )
-        child = Child(name, proc, log, out)
-        self.children.append(child)
-        return child
-
-    def stop_all(self, first: tuple[str, ...] = ()) -> dict[str, int | None]:
-        codes: dict[str, int | None] = {}
-        order = [c for c in self.children if c.name.startswith(first)] if first else []
-        order += [c for c in reversed(self.children) if c not in order]
-        # SIGTERM every bus at once (each finishes its scene), then the rest one by one
-        for c in order:
-            if c.name.startswith("bus-"):
-                c.terminate()
-        for c in order:
-            codes[c.name] = c.stop(timeout_s=60.0 if c.name.startswith("bus-") else 20.0)
-        return codes
 
 
 def _env(values: dict[str, Any]) -> dict[str, str]:
@@ -271,8 +171,8 @@ def run(config: DemoConfig) -> dict[str, Any]:
     for sub in ("logs", "buses", "heldout"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     tree = Tree(out / "logs")
-    state = _State(config, out, t0)
-    with _sigterm_stops_the_round():
+    state = DemoState(config, out, t0)
+    with sigterm_stops_the_round():
         try:
             state.setup(tree)
             state.run_round(tree)
@@ -294,7 +194,7 @@ def run(config: DemoConfig) -> dict[str, Any]:
     return summary
 
 
-class _State:
+class DemoState:
     """The orchestrator's handles and what it saw (one demo run)."""
 
     def __init__(self, config: DemoConfig, out: Path, t0: float) -> None:
@@ -352,7 +252,7 @@ class _State:
         from dtccl.protocol.keys import ALL_UPDATES
         from dtccl.protocol.manifest import generate_keypair
         from dtccl.protocol.router import InProcessRouter, free_port
-        from services.ingest.fleet import FleetMonitor
+        from services.fleet.monitor import FleetMonitor
         from services.pipeline.celery_app import create_celery
         from services.pipeline.config import PipelineSettings
         from services.pipeline.context import Context
@@ -519,9 +419,9 @@ class _State:
 
     def run_round(self, tree: Tree) -> None:
         from services.pipeline import queries
-        from services.pipeline.celery_app import TASK_TRAIN
         from services.pipeline.stages.augment import ready_clips
         from services.pipeline.stages.gate import gate_decision
+        from services.pipeline.task_names import TASK_TRAIN
         from services.registry import CHAMPION
 
         c, reg = self.config, self.ctx.registry

@@ -51,8 +51,8 @@ def _write(records, folder: Path) -> list[str]:
 def prepare(spec: dict[str, Any]) -> dict[str, Any]:
     from dtccl.planners.learned.planner import default_policy_path
     from services.augment.replay_filter import ReplayConfig
-    from services.trainer.continual import filter_clips
     from services.trainer.data import build_replay_data
+    from services.trainer.round import filter_clips
 
     # No "policy": the shipped base policy (what `bootstrap` makes the champion), so that a
     # spec written outside the image (deploy/local/compose_round.py) need not know its path.

@@ -15,7 +15,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from dtccl.protocol.identity import link_identity
     from dtccl.protocol.link import ZenohLink
-    from services.gate.app import GateAppSettings, create_app
+    from services.gate.app import create_app
+    from services.gate.config import GateAppSettings
     from services.http_server import serve
 
     settings = GateAppSettings()

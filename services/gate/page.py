@@ -10,9 +10,9 @@ from collections.abc import Iterable
 from datetime import datetime
 from html import escape
 
+from services.fleet.monitor import VersionTally
 from services.gate.rates import MEANINGFUL_KM, per_100km
 from services.gate.service import BusView, VersionRow
-from services.ingest.fleet import VersionTally
 from services.registry.records import PromotionEntry
 
 REFRESH_S = 5

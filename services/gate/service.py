@@ -18,7 +18,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from dtccl.protocol.messages import BusStatus
-from services.ingest.fleet import FleetMonitor, TallyPoint, VersionTally, running_version
+from services.fleet.monitor import FleetMonitor, TallyPoint, VersionTally, running_version
 from services.registry.records import PromotionEntry
 from services.registry.repository import Registry
 

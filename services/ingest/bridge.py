@@ -215,7 +215,7 @@ def serve(
     ``enqueue`` defaults to an ``EnqueueRecorder`` (the pipeline passes its Celery hook)."""
     from dtccl.protocol.identity import link_identity
     from dtccl.protocol.link import ZenohLink
-    from services.ingest.fleet import FleetMonitor
+    from services.fleet.monitor import FleetMonitor
     from services.ingest.intake import EnqueueRecorder
     from services.registry.migrate import upgrade_database
 

@@ -1,5 +1,5 @@
 """Clip intake: validate -> dedupe -> store -> registry row -> enqueue. No HTTP, no Zenoh:
-the REST route (``services.ingest.app``) and the Zenoh bridge call ``intake_clip`` alike and
+the REST route (``services.ingest.routes``) and the Zenoh bridge call ``intake_clip`` alike and
 map its ``IntakeError.kind`` to their own answers.
 
 Order, and why:

@@ -2,7 +2,7 @@
 
 Queues and tasks: ``replay`` (replay_filter(clip_id)), ``augment`` (augment(clip_id)),
 ``train`` (train(request_id)), ``gate`` (gate(version)); the same domain functions as the
-offline loop (``services.trainer.continual.run_update``), one stage per task.
+offline loop (``services.trainer.round.run_update``), one stage per task.
 
 - ``config.PipelineSettings``: typed settings (``DTCCL_*``)
 - ``celery_app.create_celery``: the app (broker, results, queues, acks_late, retries)

@@ -68,9 +68,9 @@ def reconcile(ctx, send, *, stale_after_s: float) -> dict[str, int]:
     running for longer than ``stale_after_s`` and candidates without a gate decision. Safe to
     run any time: every task is idempotent."""
     from services.pipeline import queries
-    from services.pipeline.celery_app import TASK_AUGMENT, TASK_GATE, TASK_REPLAY, TASK_TRAIN
     from services.pipeline.stages import is_held_out
     from services.pipeline.stages.gate import gate_decision
+    from services.pipeline.task_names import TASK_AUGMENT, TASK_GATE, TASK_REPLAY, TASK_TRAIN
     from services.registry import CANDIDATE, NotFoundError
 
     reg, s, sent = ctx.registry, ctx.settings, {"replay": 0, "augment": 0, "train": 0, "gate": 0}
@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
             p.add_argument("--zenoh", action="store_true", help="also take clips over Zenoh")
     args = parser.parse_args(argv)
 
-    from services.pipeline.celery_app import TASK_GATE, TASK_TRAIN
+    from services.pipeline.task_names import TASK_GATE, TASK_TRAIN
 
     app, settings = _app()
     if args.command == "bootstrap":

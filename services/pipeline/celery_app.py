@@ -28,16 +28,18 @@ from kombu import Queue
 
 from services.pipeline.config import PipelineSettings
 from services.pipeline.fs_broker import TRANSPORT_PATH as FS_TRANSPORT
-
-REPLAY, AUGMENT, TRAIN, GATE = "replay", "augment", "train", "gate"
-QUEUES = (REPLAY, AUGMENT, TRAIN, GATE)
-
-# Task names are part of the wire format (ingest sends them by name): keep them stable.
-TASK_REPLAY = "dtccl.pipeline.replay_filter"
-TASK_AUGMENT = "dtccl.pipeline.augment"
-TASK_TRAIN = "dtccl.pipeline.train"
-TASK_GATE = "dtccl.pipeline.gate"
-TASK_QUEUE = {TASK_REPLAY: REPLAY, TASK_AUGMENT: AUGMENT, TASK_TRAIN: TRAIN, TASK_GATE: GATE}
+from services.pipeline.task_names import (
+    AUGMENT,
+    GATE,
+    QUEUES,
+    REPLAY,
+    TASK_AUGMENT,
+    TASK_GATE,
+    TASK_QUEUE,
+    TASK_REPLAY,
+    TASK_TRAIN,
+    TRAIN,
+)
 
 
 def broker_transport_options(settings: PipelineSettings) -> dict[str, Any]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from celery import Celery
 
-from services.pipeline.celery_app import TASK_REPLAY
+from services.pipeline.task_names import TASK_REPLAY
 from services.registry import ClipEntry
 
 

@@ -15,9 +15,9 @@ from typing import Any
 
 from celery import Celery, Task
 
-from services.pipeline.celery_app import TASK_AUGMENT, TASK_GATE, TASK_REPLAY, TASK_TRAIN
 from services.pipeline.config import PipelineSettings
 from services.pipeline.stages import TRANSIENT
+from services.pipeline.task_names import TASK_AUGMENT, TASK_GATE, TASK_REPLAY, TASK_TRAIN
 
 log = logging.getLogger(__name__)
 

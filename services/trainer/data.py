@@ -1,8 +1,8 @@
 """The offline experiment's data: train clips, a validation split, a test split, replay buffer.
 
 Shared by the paper's table (``services.trainer.experiment``) and the continual loop
-(``services.trainer.loop``); it runs the platform's own functions: hotspot passes under the
-safety driver (``dtccl.fleet.passes``), the replay filter (``services.trainer.continual``),
+(``services.trainer.rounds``); it runs the platform's own functions: hotspot passes under the
+safety driver (``dtccl.fleet.passes``), the replay filter (``services.trainer.round``),
 the scene generator (``dtccl.world.generator``) and the pretraining data builder.
 
 ``prepare_experiment_data`` (deterministic in ``DataConfig.seed``; docs/EXPERIMENT_DATA.md):
@@ -47,8 +47,8 @@ from dtccl.errors import DtcclError
 from dtccl.fleet.passes import PassReport, drive_passes, pass_specs
 from dtccl.world.scenario import Scenario
 from services.gate.harness import DISENGAGEMENT, NOMINAL, EvalSets
-from services.trainer.continual import FilterResult, filter_clips
 from services.trainer.naming import Log, quiet
+from services.trainer.round import FilterResult, filter_clips
 from services.trainer.targeted import KindPasses, targeted_passes
 
 DATA_FILE = "data.json"  # the layout, the configuration, the kept clips' ids, the scenes

@@ -42,7 +42,7 @@ from services.trainer.data import (
 from services.trainer.finetune import FinetuneConfig, FinetuneError
 from services.trainer.naming import Log, quiet
 from services.trainer.stats import COLUMNS, mean_ci, relative_gain
-from services.trainer.variant_jobs import groups_of, run_groups
+from services.trainer.variant_jobs import RunRecord, groups_of, run_groups
 
 # ---------------------------------------------------------------------------------------------
 # Configuration
@@ -185,21 +185,6 @@ def quick_finetune() -> FinetuneConfig:
 # The paper's table
 
 
-@dataclass(frozen=True)
-class RunRecord:
-    """One (variant, seed): its test evaluation (and the selected checkpoint's validation
-    evaluation), or why it has none."""
-
-    variant: str
-    seed: int
-    evaluation: PolicyEvaluation | None
-    error: str | None = None
-    triplets: int = 0
-    finetune: dict[str, Any] | None = None
-    candidate: str | None = None
-    validation: PolicyEvaluation | None = None
-
-
 def build_distill_data(policy_dir: str | Path, work: Path, samples: int, seed: int) -> Path:
     """π_0's own closed-loop states on nominal scenes (the policy drives, DAgger's recorder
     keeps the features): what ``L_stab`` distils on, so that the update keeps π_0's answers
@@ -303,7 +288,7 @@ def _evaluation_cells(ev: PolicyEvaluation) -> dict[str, dict[str, list[Any]]]:
     """Per scene of each split, in set order: score (None where invalid), at-fault, takeovers."""
     import math
 
-    cells = {}
+    cells: dict[str, dict[str, list[Any]]] = {}
     for split in SPLITS:
         scores = ev.scores[split]
         cells[split] = {
@@ -493,7 +478,6 @@ __all__ = [
     "PRETRAINED",
     "PRIMARY_ABLATIONS",
     "PaperTableConfig",
-    "RunRecord",
     "Variant",
     "build_distill_data",
     "paper_table",

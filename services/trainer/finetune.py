@@ -20,7 +20,8 @@ disengagement row into each step's imitation term (a replay buffer); any method 
 ``L_stab`` (``w3``: by default on for the contrastive ones), which distils π_t on π_t's own
 closed-loop states (``distill_data_dirs``) or on the replayed samples, the student in eval
 mode. A ``selector`` picks the checkpoint (the gate's rules on a validation split).
-Optimiser and schedule are pretraining's (``pretrain.lr_factor``, AdamW, gradient clip).
+Optimiser, schedule and update step are pretraining's (``training``: AdamW, warm-up then
+cosine, gradient clip).
 Deterministic under ``seed``. A non-finite loss or gradient stops the run with
 ``FloatingPointError`` before anything is written: π_t stays the policy. Output::
 
@@ -44,218 +45,33 @@ from torch import Tensor
 
 from dtccl.atomic import write_json_atomic
 from dtccl.errors import DtcclError
-from dtccl.planners.learned import batch_keys as K
+from dtccl.planners.learned import batch_keys as bk
 from dtccl.planners.learned.checkpoint import checkpoint_sha256, load_checkpoint, save_checkpoint
-from dtccl.planners.learned.config import ConfigError
 from dtccl.planners.learned.dataset import DatasetError, LoadedDataset
 from dtccl.planners.learned.model import PlutoModel, grow_ego_query_residual
 from dtccl.planners.learned.tensors import to_tensors
 from services.augment.triplets import ShardError, TripletBatch, read_shard
-from services.trainer import losses
-from services.trainer.pretrain import adamw, lr_factor, union_datasets
+from services.trainer.finetune_config import CONTRAST_ON as CONTRAST_ON
+from services.trainer.finetune_config import ENCODER_MODULES, FinetuneConfig
+from services.trainer.finetune_config import METHOD_DEFAULTS as METHOD_DEFAULTS
+from services.trainer.finetune_config import METHODS as METHODS
+from services.trainer.step_loss import (
+    StepPlan,
+    contrastive_term,
+    grad_ratio,
+    joint_forward,
+    state_keep,
+    step_loss,
+    step_plan,
+)
+from services.trainer.training import adamw, optimizer_step, union_datasets, warmup_cosine
 
-METHODS = ("direct-il", "augmented-il", "dtccl", "dtccl-plus")
-CONTRAST_ON = ("ego", "plan")
 CANDIDATE_DIR = "candidate"
 METRICS_FILE = "metrics.json"
-
-# Options whose default depends on the method (None in ``FinetuneConfig``): the paper's
-# DTCCL contrasts the encoded ego token with one fixed negative and no action; DTCCL-plus
-# contrasts the decoded plan, with in-batch negatives, imitates the negatives' own actions,
-# warms the projection head up, sets w2 from the gradient norms and grows the ego → query
-# path into the policy (docs/LEARNING.md, "DTCCL-plus").
-METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
-    "paper": {
-        "contrast_on": "ego",
-        "in_batch_negatives": False,
-        "negative_imitation": False,
-        "g_warmup_steps": 0,
-        "w2_grad_ratio": False,
-        "grow_ego_path": False,
-    },
-    "dtccl-plus": {
-        "contrast_on": "plan",
-        "in_batch_negatives": True,
-        "negative_imitation": True,
-        "g_warmup_steps": 50,
-        "w2_grad_ratio": True,
-        "grow_ego_path": True,
-    },
-}
-# The encoder's modules (``PlutoModel``), trained at ``encoder_lr_factor`` × lr.
-ENCODER_MODULES = (
-    "ego_encoder", "agent_encoder", "map_encoder", "pose_embedding", "token_type",
-    "encoder_layers", "encoder_norm",
-)  # fmt: skip
-# Modules the contrastive and the imitation gradients cannot both reach (w2_grad_ratio
-# compares the two over the rest).
-_HEADS = ("projection", "trajectory_head", "score_head")
 
 
 class FinetuneError(DtcclError, ValueError):
     """The fine-tuning inputs are unusable (no / too few triplets, mismatched features ...)."""
-
-
-@dataclass(frozen=True)
-class FinetuneConfig:
-    """Fine-tuning configuration; validates itself (``ConfigError``).
-
-    ``steps`` and ``batch_size`` (triplets per step, capped at the number of triplets) are
-    the budget, the same for every method; ``max_epochs`` (None: no cap) caps it at that
-    many passes over the triplets, ``ceil(max_epochs · triplets / batch)`` steps, so that a
-    small round (a handful of clips) is not drilled hundreds of times over the same anchors;
-    ``replay_ratio``: replayed pretraining samples per imitated disengagement sample (the
-    same ratio for every method: direct-il imitates anchors, the others anchors and
-    positives, dtccl-plus also the labelled negatives); ``w3`` (any method; None: 1 for
-    the contrastive methods, 0 for the others): weight of ``L_stab``; ``stab_l2``: weight of
-    the L2 weight penalty inside ``L_stab``; ``min_triplets``: fewer triplets is an error.
-
-    Method-dependent options (None: ``METHOD_DEFAULTS``; ``option(name)`` resolves them):
-    ``contrast_on`` ("ego": the encoded ego token, the paper; "plan": the decoded queries
-    the heads read), ``in_batch_negatives``, ``negative_imitation`` (imitate each labelled
-    negative's expert plan), ``g_warmup_steps`` (steps training the projection head alone
-    before the update), ``w2_grad_ratio`` (w2 × ‖∇L_BC‖ / ‖∇L_CL‖ over the shared weights,
-    measured on the first batch), ``grow_ego_path`` (add the zero-initialised ego → query
-    path to a policy that lacks it). ``encoder_lr_factor``: the encoder's learning rate
-    relative to ``lr``; ``stab_eval_mode``: the student of ``L_stab`` runs in eval mode (no
-    state dropout), as the teacher; ``shared_state_dropout``: a triplet's three views share
-    one state-dropout draw; ``select_every``: with a selector (``finetune(selector=...)``),
-    judge a checkpoint every that many steps (and at the end) and keep the selector's best.
-    """
-
-    method: str = "dtccl"
-    w1: float = 1.0
-    w2: float = 1.0
-    w3: float | None = None  # None: 1 for the contrastive methods, 0 for the others
-    tau: float = 0.1
-    replay_ratio: float = 1.0
-    stab_l2: float = 0.0
-    steps: int = 200
-    batch_size: int = 32
-    max_epochs: float | None = None
-    lr: float = 1e-4
-    weight_decay: float = 1e-4
-    warmup_fraction: float = 0.05
-    min_lr: float = 1e-6
-    grad_clip: float = 5.0
-    seed: int = 0
-    min_triplets: int = 4
-    threads: int | None = None
-    contrast_on: str | None = None
-    in_batch_negatives: bool | None = None
-    negative_imitation: bool | None = None
-    g_warmup_steps: int | None = None
-    w2_grad_ratio: bool | None = None
-    grow_ego_path: bool | None = None
-    encoder_lr_factor: float = 1.0
-    stab_eval_mode: bool = True
-    shared_state_dropout: bool = True
-    select_every: int = 0
-
-    def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ConfigError(f"FinetuneConfig.method {self.method!r} not in {METHODS}")
-        for name in ("w1", "w2", "w3", "replay_ratio", "stab_l2", "weight_decay", "min_lr"):
-            v = self.option(name) if name == "w3" else getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
-                raise ConfigError(f"FinetuneConfig.{name} must be finite and >= 0, got {v!r}")
-        try:
-            losses.check_tau(self.tau)
-        except ValueError as exc:
-            raise ConfigError(f"FinetuneConfig: {exc}") from exc
-        for name in ("steps", "batch_size", "min_triplets"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and v >= 1):
-                raise ConfigError(f"FinetuneConfig.{name} must be an integer >= 1, got {v!r}")
-        if not (self.lr > 0 and self.grad_clip > 0 and math.isfinite(self.lr)):
-            raise ConfigError("FinetuneConfig: lr and grad_clip must be > 0")
-        if not 0.0 <= self.warmup_fraction < 1.0:
-            raise ConfigError("FinetuneConfig.warmup_fraction must be in [0, 1)")
-        if not (isinstance(self.seed, int) and self.seed >= 0):
-            raise ConfigError(f"FinetuneConfig.seed must be an integer >= 0, got {self.seed!r}")
-        if self.max_epochs is not None and not (
-            isinstance(self.max_epochs, int | float)
-            and math.isfinite(self.max_epochs)
-            and self.max_epochs > 0
-        ):
-            raise ConfigError(f"FinetuneConfig.max_epochs must be > 0, got {self.max_epochs!r}")
-        if self.threads is not None and self.threads < 1:
-            raise ConfigError("FinetuneConfig.threads must be >= 1 or None")
-        if self.contrast_on is not None and self.contrast_on not in CONTRAST_ON:
-            raise ConfigError(
-                f"FinetuneConfig.contrast_on {self.contrast_on!r} not in {CONTRAST_ON}"
-            )
-        if self.g_warmup_steps is not None and not (
-            isinstance(self.g_warmup_steps, int) and self.g_warmup_steps >= 0
-        ):
-            raise ConfigError(
-                "FinetuneConfig.g_warmup_steps must be an integer >= 0, got "
-                f"{self.g_warmup_steps!r}"
-            )
-        if not (math.isfinite(self.encoder_lr_factor) and 0 < self.encoder_lr_factor <= 1):
-            raise ConfigError(
-                f"FinetuneConfig.encoder_lr_factor must be in (0, 1], got {self.encoder_lr_factor}"
-            )
-        if not (isinstance(self.select_every, int) and self.select_every >= 0):
-            raise ConfigError(
-                f"FinetuneConfig.select_every must be an integer >= 0, got {self.select_every!r}"
-            )
-        if self.contrastive and self.w1 + self.w2 + self.stab_weight == 0:
-            raise ConfigError(f"FinetuneConfig: {self.method} needs w1, w2 or w3 > 0")
-        if self.stab_weight > 0 and self.replay_ratio == 0 and not self.stab_l2:
-            raise ConfigError(
-                "FinetuneConfig: w3 > 0 but L_stab has nothing to act on "
-                "(replay_ratio = 0 and stab_l2 = 0)"
-            )
-
-    @property
-    def contrastive(self) -> bool:
-        """A method with the contrastive term (``dtccl``, ``dtccl-plus``)."""
-        return self.method in ("dtccl", "dtccl-plus")
-
-    @property
-    def stab_weight(self) -> float:
-        """``w3`` resolved: the weight of ``L_stab`` in this run."""
-        return float(self.option("w3"))
-
-    def option(self, name: str) -> Any:
-        """A method-dependent option: its value, or the method's default when None."""
-        value = getattr(self, name)
-        if value is not None:
-            return value
-        if name == "w3":
-            return 1.0 if self.contrastive else 0.0
-        return METHOD_DEFAULTS["dtccl-plus" if self.method == "dtccl-plus" else "paper"][name]
-
-    def resolved(self) -> dict[str, Any]:
-        """Every field with the method-dependent options resolved (what a run used)."""
-        out = self.to_dict()
-        for name in (*METHOD_DEFAULTS["paper"], "w3"):
-            out[name] = self.option(name)
-        return out
-
-    @property
-    def uses_positives(self) -> bool:
-        return self.method != "direct-il"
-
-    @property
-    def uses_negatives(self) -> bool:
-        """The step needs the negatives' features (contrast or imitation)."""
-        return self.contrastive and (self.w2 > 0 or bool(self.option("negative_imitation")))
-
-    def steps_for(self, triplets: int) -> int:
-        """The steps a run on ``triplets`` triplets takes: ``steps``, capped by ``max_epochs``."""
-        if self.max_epochs is None:
-            return self.steps
-        per_step = min(self.batch_size, triplets)
-        return max(1, min(self.steps, math.ceil(self.max_epochs * triplets / per_step)))
-
-    def replay_per_step(self, imitated_per_step: float) -> int:
-        """Replayed samples per step for ``imitated_per_step`` imitated disengagement rows."""
-        return round(self.replay_ratio * imitated_per_step)
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)
@@ -316,17 +132,17 @@ def load_triplets(
 
 
 def _check_targets(name: str, features: Mapping, targets: Mapping, model: PlutoModel) -> None:
-    traj = targets[K.TARGET_TRAJECTORY]
+    traj = targets[bk.TARGET_TRAJECTORY]
     if not np.isfinite(traj).all():
         raise FinetuneError(f"finetune: {name} targets hold NaN / inf")
-    ref, lon = targets[K.TARGET_REF], targets[K.TARGET_LON]
+    ref, lon = targets[bk.TARGET_REF], targets[bk.TARGET_LON]
     if ((ref < 0) | (ref >= model.num_refs) | (lon < 0) | (lon >= model.num_modes)).any():
         raise FinetuneError(
             f"finetune: {name} target modes out of range (R = {model.num_refs}, "
             f"M = {model.num_modes}): triplets made for another policy?"
         )
     rows = np.arange(len(ref))
-    if not features[K.REF_MASK][rows, ref].all():
+    if not features[bk.REF_MASK][rows, ref].all():
         raise FinetuneError(f"finetune: {name} targets point at invalid reference lines")
 
 
@@ -369,224 +185,10 @@ def _rows(arrays: Mapping[str, np.ndarray], idx: np.ndarray, keys) -> dict[str, 
     return {k: arrays[k][idx] for k in keys}
 
 
-def _cat(parts: Sequence[Mapping[str, Tensor]], keys) -> dict[str, Tensor]:
-    return {k: torch.cat([p[k] for p in parts]) for k in keys}
-
-
-# ---------------------------------------------------------------------------------------------
-# One step
-
-# Rows of the joint forward pass of a step, in order (those the method uses).
-_ROLES = ("anchor", "positive", "negative", "replay")
-
-
-@dataclass(frozen=True)
-class _Plan:
-    """What a run's steps compute, resolved once from the config."""
-
-    use_pos: bool
-    use_neg: bool
-    contrast: bool  # the contrastive term is on (w2 > 0)
-    contrast_on: str
-    in_batch: bool
-    neg_imitation: bool
-    stab: bool
-
-
-def _plan(config: FinetuneConfig) -> _Plan:
-    return _Plan(
-        use_pos=config.uses_positives,
-        use_neg=config.uses_negatives,
-        contrast=config.contrastive and config.w2 > 0,
-        contrast_on=config.option("contrast_on"),
-        in_batch=bool(config.option("in_batch_negatives")),
-        neg_imitation=config.contrastive and bool(config.option("negative_imitation")),
-        stab=config.stab_weight > 0,
-    )
-
-
-def _flat_mode(targets: Mapping[str, Tensor], num_modes: int) -> Tensor:
-    return targets[K.TARGET_REF] * num_modes + targets[K.TARGET_LON]  # (N,)
-
-
-def _state_keep(n: int, roles: int, rate: float, generator: torch.Generator) -> Tensor:
-    """``(roles · n,) bool``: one state-dropout draw per triplet, shared by its views."""
-    keep = torch.rand(n, generator=generator) >= rate
-    return keep.repeat(roles)
-
-
-def _joint(
-    model: PlutoModel,
-    parts: Mapping[str, Mapping[str, Tensor]],
-    keep: Tensor | None,
-) -> tuple[dict[str, tuple[int, int]], dict[str, Tensor], Any, Any]:
-    """One forward pass over the step's rows: their bounds, features, encoding and modes."""
-    order = [r for r in _ROLES if r in parts]
-    sizes = [len(parts[r][K.EGO_STATE]) for r in order]
-    ends = np.cumsum(sizes)
-    bounds = {r: (int(e - n), int(e)) for r, n, e in zip(order, sizes, ends, strict=True)}
-    features = _cat([parts[r] for r in order], K.FEATURE_KEYS)
-    encoding = model.encode(features, keep)
-    modes = model.decode(features, encoding)
-    return bounds, features, encoding, modes
-
-
-def _imitation(
-    model: PlutoModel,
-    parts: Mapping[str, Mapping[str, Tensor]],
-    bounds: Mapping[str, tuple[int, int]],
-    features: Mapping[str, Tensor],
-    modes: Any,
-    plan: _Plan,
-) -> tuple[Tensor, dict[str, float]]:
-    """Imitation of the disengagement rows (anchors, positives, labelled negatives) and of
-    the replayed samples, weighted by their counts."""
-    rows, targets = [], []
-    for role in ("anchor", "positive") if plan.use_pos else ("anchor",):
-        lo, hi = bounds[role]
-        rows.append(torch.arange(lo, hi))
-        targets.append({k: parts[role][k] for k in K.TARGET_KEYS})
-    if plan.neg_imitation:
-        lo, _ = bounds["negative"]
-        labeled = parts["negative"]["labeled"]
-        idx = torch.nonzero(labeled, as_tuple=False)[:, 0]
-        rows.append(lo + idx)
-        targets.append({k: parts["negative"][k][idx] for k in K.TARGET_KEYS})
-    dis_rows = torch.cat(rows)
-    dis_batch = {
-        **{k: v[dis_rows] for k, v in features.items()},
-        **_cat(targets, K.TARGET_KEYS),
-    }
-    l_dis, t_dis = losses.bc_loss(model, dis_batch, losses.select_modes(modes, dis_rows))
-    terms = {"bc": t_dis["loss"], "bc_ade": t_dis["ade"], "imitated": float(len(dis_rows))}
-    loss, n_dis = l_dis, len(dis_rows)
-    if "replay" in parts:
-        r0, r1 = bounds["replay"]
-        replay_batch = {**{k: v[r0:r1] for k, v in features.items()}, **parts["replay"]}
-        l_rep, t_rep = losses.bc_loss(model, replay_batch, losses.slice_modes(modes, r0, r1))
-        terms["bc_replay"] = t_rep["loss"]
-        loss = (n_dis * l_dis + (r1 - r0) * l_rep) / (n_dis + r1 - r0)
-    terms["imitation"] = float(loss.detach())
-    return loss, terms
-
-
-def _contrastive(
-    model: PlutoModel,
-    parts: Mapping[str, Mapping[str, Tensor]],
-    bounds: Mapping[str, tuple[int, int]],
-    encoding: Any,
-    modes: Any,
-    plan: _Plan,
-    tau: float,
-) -> tuple[Tensor, dict[str, float]]:
-    """``L_CL``: the paper's triplet InfoNCE on the encoded ego token, or DTCCL-plus's
-    InfoNCE on the decoded plan with the anchor's own negative (where it asks for another
-    action) and in-batch negatives (other triplets' anchors and positives of another mode)."""
-    z = model.project(encoding.ego) if plan.contrast_on == "ego" else model.plan_embedding(modes)
-    za, zp, zn = (z[slice(*bounds[r])] for r in ("anchor", "positive", "negative"))
-    if not plan.in_batch and plan.contrast_on == "ego":
-        l_cl = losses.infonce_triplet(za, zp, zn, tau)
-        with torch.no_grad():
-            s_pos, s_neg = losses.triplet_similarities(za, zp, zn)
-        return l_cl, {
-            "cl": float(l_cl.detach()),
-            "cl_accuracy": float((s_pos > s_neg).float().mean()),
-            "sim_pos": float(s_pos.mean()),
-            "sim_neg": float(s_neg.mean()),
-        }
-    n = za.shape[0]
-    own = torch.eye(n, dtype=torch.bool) & parts["negative"]["distinct"][:, None]
-    blocks, cands = [own], [zn]
-    if plan.in_batch:
-        m = model.num_modes
-        mode_a = _flat_mode(parts["anchor"], m)
-        mode_p = _flat_mode(parts["positive"], m)
-        blocks += [losses.different_modes(mode_a, mode_a), losses.different_modes(mode_a, mode_p)]
-        cands += [za, zp]
-    l_cl, terms = losses.infonce_multi(za, zp, torch.cat(cands), torch.cat(blocks, dim=1), tau)
-    return l_cl, {"cl": float(l_cl.detach()), **terms}
-
-
-def _stability(
-    model: PlutoModel,
-    teacher: PlutoModel,
-    reference: Mapping[str, Tensor],
-    config: FinetuneConfig,
-    stab_rows: Mapping[str, Tensor] | None,
-) -> tuple[Tensor, dict[str, float]]:
-    """``L_stab`` on ``stab_rows`` (π_t's own states, or the replayed samples), the student
-    in eval mode when ``stab_eval_mode`` (the teacher always is)."""
-    batch = None if stab_rows is None else {k: stab_rows[k] for k in K.FEATURE_KEYS}
-    student_modes = None
-    if batch is not None and config.stab_eval_mode:
-        was_training = model.training
-        model.eval()
-        try:
-            student_modes = model.decode(batch, model.encode(batch))
-        finally:
-            model.train(was_training)
-    return losses.stability_loss(
-        model, teacher, batch, student_modes=student_modes, l2=config.stab_l2, reference=reference
-    )
-
-
-def _step_loss(
-    model: PlutoModel,
-    teacher: PlutoModel,
-    reference: Mapping[str, Tensor],
-    config: FinetuneConfig,
-    parts: dict[str, dict[str, Tensor]],
-    *,
-    plan: _Plan | None = None,
-    keep: Tensor | None = None,
-    w2: float | None = None,
-    pieces: bool = False,
-) -> tuple[Tensor, dict[str, float]]:
-    """The step's loss from its parts (``anchor``, ``positive``, ``negative``, ``replay``,
-    ``distill``), the first four encoded in one forward pass; ``w2``: the contrastive
-    weight in force (default ``config.w2``); ``pieces``: return ``(imitation, contrastive)``
-    as a pair in the first slot instead (for the gradient-norm ratio)."""
-    plan = plan or _plan(config)
-    joint = {r: parts[r] for r in _ROLES if r in parts}
-    bounds, features, encoding, modes = _joint(model, joint, keep)
-    l_imit, terms = _imitation(model, joint, bounds, features, modes, plan)
-    l_cl = None
-    if plan.contrast:
-        l_cl, t_cl = _contrastive(model, joint, bounds, encoding, modes, plan, config.tau)
-        terms.update(t_cl)
-    if pieces:
-        return (l_imit, l_cl), terms  # type: ignore[return-value]
-    loss = config.w1 * l_imit if config.contrastive else l_imit
-    if l_cl is not None:
-        loss = loss + (config.w2 if w2 is None else w2) * l_cl
-    if plan.stab:
-        stab_rows = parts.get("distill", parts.get("replay"))
-        l_stab, t_stab = _stability(model, teacher, reference, config, stab_rows)
-        loss = loss + config.stab_weight * l_stab
-        terms.update(t_stab)
-    return loss, terms
-
-
-def _grad_ratio(model: PlutoModel, l_imit: Tensor, l_cl: Tensor) -> tuple[float, float, float]:
-    """``‖∇L_BC‖ / ‖∇L_CL‖`` over the weights both reach (not the heads), and the norms."""
-    shared = [
-        p for n, p in model.named_parameters() if p.requires_grad and not n.startswith(_HEADS)
-    ]
-    g_imit = torch.autograd.grad(l_imit, shared, retain_graph=True, allow_unused=True)
-    g_cl = torch.autograd.grad(l_cl, shared, retain_graph=False, allow_unused=True)
-
-    def norm(grads: Sequence[Tensor | None]) -> float:
-        return float(torch.sqrt(sum((g.square().sum() for g in grads if g is not None),
-                                    torch.zeros(()))))  # fmt: skip
-
-    n_imit, n_cl = norm(g_imit), norm(g_cl)
-    return (n_imit / n_cl if n_cl > 0 else 1.0), n_imit, n_cl
-
-
 def _warm_up_projection(
     model: PlutoModel,
     batches: Callable[[], dict[str, dict[str, Tensor]]],
-    plan: _Plan,
+    plan: StepPlan,
     config: FinetuneConfig,
     steps: int,
 ) -> list[dict[str, float]]:
@@ -602,8 +204,8 @@ def _warm_up_projection(
             parts = batches()
             joint = {r: parts[r] for r in ("anchor", "positive", "negative")}
             with torch.no_grad():
-                bounds, _, encoding, modes = _joint(model, joint, None)
-            l_cl, terms = _contrastive(model, joint, bounds, encoding, modes, plan, config.tau)
+                bounds, _, encoding, modes = joint_forward(model, joint, None)
+            l_cl, terms = contrastive_term(model, joint, bounds, encoding, modes, plan, config.tau)
             opt.zero_grad(set_to_none=True)
             l_cl.backward()
             opt.step()
@@ -676,14 +278,15 @@ def _optimizer(model: PlutoModel, config: FinetuneConfig) -> torch.optim.Optimiz
     """AdamW (pretraining's), the encoder at ``encoder_lr_factor`` × lr."""
     if config.encoder_lr_factor == 1.0:
         return adamw(model, config.lr, config.weight_decay)
-    enc, rest = [], []
+    enc: list[torch.nn.Parameter] = []
+    rest: list[torch.nn.Parameter] = []
     for name, p in model.named_parameters():
         (enc if name.split(".")[0] in ENCODER_MODULES else rest).append(p)
     groups = [
         {"params": enc, "lr": config.lr * config.encoder_lr_factor},
         {"params": rest, "lr": config.lr},
     ]
-    return torch.optim.AdamW(groups, lr=config.lr, weight_decay=config.weight_decay, fused=True)
+    return adamw(groups, config.lr, config.weight_decay)
 
 
 def _finetune(
@@ -703,7 +306,7 @@ def _finetune(
     teacher, _, _, _ = load_checkpoint(policy_dir, map_location=device)
     teacher.eval().requires_grad_(False)
     reference = {n: p.detach().clone() for n, p in model.named_parameters()}
-    plan = _plan(config)
+    plan = step_plan(config)
 
     triplets = load_triplets(triplet_shards, feature_config, model_config.lon_bin_edges)
     n_trip = len(triplets)
@@ -716,12 +319,14 @@ def _finetune(
     if plan.use_pos:
         _check_targets("positive", triplets.positive, triplets.positive_targets, model)
     labeled = np.asarray(triplets.negative_labeled)
+    negative_targets = triplets.negative_targets
+    assert negative_targets is not None  # TripletBatch fills in absent labels
     if plan.neg_imitation and labeled.any():
         rows = np.flatnonzero(labeled)
         _check_targets(
             "negative",
             {k: v[rows] for k, v in triplets.negative.items()},
-            {k: v[rows] for k, v in triplets.negative_targets.items()},
+            {k: v[rows] for k, v in negative_targets.items()},
             model,
         )
     per_step = min(config.batch_size, n_trip)
@@ -742,7 +347,7 @@ def _finetune(
         "anchor": to_tensors({**triplets.anchor, **triplets.anchor_targets}, device),
         "positive": to_tensors({**triplets.positive, **triplets.positive_targets}, device),
         "negative": {
-            **to_tensors({**triplets.negative, **triplets.negative_targets}, device),
+            **to_tensors({**triplets.negative, **negative_targets}, device),
             "labeled": torch.as_tensor(labeled, device=device),
             "distinct": torch.as_tensor(np.asarray(triplets.negative_distinct), device=device),
         },
@@ -751,30 +356,35 @@ def _finetune(
               *(("negative",) if plan.use_neg else ()))  # fmt: skip
     rng = np.random.default_rng([config.seed, 11])
     trip_cycle = _Cycler(n_trip, rng)
-    replay_cycle = _Cycler(replay.num_samples, rng) if replay is not None else None
-    distill_cycle = _Cycler(distill.num_samples, rng) if distill is not None else None
+    # (arrays, their cycler) of the replayed and the distilled samples, where used.
+    replay_draw = (replay.arrays, _Cycler(replay.num_samples, rng)) if replay is not None else None
+    distill_draw = (
+        (distill.arrays, _Cycler(distill.num_samples, rng)) if distill is not None else None
+    )
     generator = torch.Generator().manual_seed(config.seed)
     n_distill = max(n_replay, per_step)
 
     def next_parts(roles: Sequence[str] = wanted) -> dict[str, dict[str, Tensor]]:
         idx = torch.from_numpy(trip_cycle.take(per_step)).to(device)
         parts = {role: {k: v[idx] for k, v in trip_t[role].items()} for role in roles}
-        if replay_cycle is not None and "replay" not in roles:
-            ridx = replay_cycle.take(n_replay)
-            keys = (*K.FEATURE_KEYS, *K.TARGET_KEYS)
-            parts["replay"] = to_tensors(_rows(replay.arrays, ridx, keys), device)
-        if distill_cycle is not None:
-            didx = distill_cycle.take(n_distill)
-            parts["distill"] = to_tensors(_rows(distill.arrays, didx, K.FEATURE_KEYS), device)
+        if replay_draw is not None and "replay" not in roles:
+            arrays, cycle = replay_draw
+            keys = (*bk.FEATURE_KEYS, *bk.TARGET_KEYS)
+            parts["replay"] = to_tensors(_rows(arrays, cycle.take(n_replay), keys), device)
+        if distill_draw is not None:
+            arrays, cycle = distill_draw
+            parts["distill"] = to_tensors(
+                _rows(arrays, cycle.take(n_distill), bk.FEATURE_KEYS), device
+            )
         return parts
 
     def keep_for(parts: Mapping[str, Mapping[str, Tensor]]) -> Tensor | None:
         rate = feature_config.state_dropout
         if not (config.shared_state_dropout and rate > 0):
             return None
-        keep = _state_keep(per_step, len(wanted), rate, generator)
+        keep = state_keep(per_step, len(wanted), rate, generator)
         if "replay" in parts:
-            n = len(parts["replay"][K.EGO_STATE])
+            n = len(parts["replay"][bk.EGO_STATE])
             keep = torch.cat([keep, torch.rand(n, generator=generator) >= rate])
         return keep.to(device)
 
@@ -791,20 +401,16 @@ def _finetune(
     model.train()
     if plan.contrast and config.option("w2_grad_ratio"):
         parts = next_parts()
-        (l_imit, l_cl), _ = _step_loss(
+        (l_imit, l_cl), _ = step_loss(
             model, teacher, reference, config, parts, plan=plan, keep=keep_for(parts), pieces=True
         )
-        ratio, n_imit, n_cl = _grad_ratio(model, l_imit, l_cl)
+        ratio, n_imit, n_cl = grad_ratio(model, l_imit, l_cl)
         w2 = config.w2 * min(max(ratio, 1e-2), 1e2)
         w2_info = {"ratio": ratio, "grad_imitation": n_imit, "grad_contrastive": n_cl, "w2": w2}
 
     optimizer = _optimizer(model, config)
     steps = config.steps_for(n_trip)
-    warmup = int(config.warmup_fraction * steps)
-    min_ratio = config.min_lr / config.lr
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: lr_factor(s, steps, warmup, min_ratio)
-    )
+    scheduler = warmup_cosine(optimizer, steps, config.warmup_fraction, config.lr, config.min_lr)
     history: list[dict[str, Any]] = []
     selections: list[dict[str, Any]] = []
     best: tuple[tuple[bool, float], int, dict[str, Tensor]] | None = None
@@ -812,7 +418,7 @@ def _finetune(
     for step in range(steps):
         parts = next_parts()
         try:
-            loss, terms = _step_loss(
+            loss, terms = step_loss(
                 model, teacher, reference, config, parts, plan=plan, keep=keep_for(parts), w2=w2
             )
         except FloatingPointError as exc:
@@ -827,15 +433,15 @@ def _finetune(
                 f"finetune step {step}: loss is {value} (non-finite terms {bad}); stopped, "
                 f"no checkpoint written ({policy_dir} stays the policy)"
             )
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip))
-        if not math.isfinite(grad_norm):
-            raise FloatingPointError(
-                f"finetune step {step}: gradient norm is {grad_norm}; stopped, no checkpoint "
-                f"written ({policy_dir} stays the policy)"
+        try:
+            grad_norm = float(
+                optimizer_step(model, optimizer, loss, config.grad_clip, check_finite=True)
             )
-        optimizer.step()
+        except FloatingPointError as exc:
+            raise FloatingPointError(
+                f"finetune step {step}: {exc}; stopped, no checkpoint written ({policy_dir} "
+                "stays the policy)"
+            ) from exc
         history.append(
             {"step": step + 1, "loss": value, **terms, "grad_norm": grad_norm,
              "lr": scheduler.get_last_lr()[0]}

@@ -31,17 +31,14 @@ import numpy as np
 import torch
 
 from dtccl.atomic import torch_save_atomic, write_json_atomic
-from dtccl.planners.learned import batch_keys as K
+from dtccl.planners.learned import batch_keys as bk
 from dtccl.planners.learned.checkpoint import load_checkpoint, save_checkpoint
 from dtccl.planners.learned.config import ConfigError, ModelConfig
-from dtccl.planners.learned.dataset import (
-    DatasetError,
-    LoadedDataset,
-    load_dataset,
-)
+from dtccl.planners.learned.dataset import LoadedDataset
 from dtccl.planners.learned.model import PlutoModel
 from dtccl.planners.learned.plots import plot_training_curves
 from dtccl.planners.learned.tensors import to_tensors
+from services.trainer.training import adamw, optimizer_step, union_datasets, warmup_cosine
 
 STATE_FILE = "train_state.pt"
 METRICS_FILE = "metrics.json"
@@ -78,43 +75,11 @@ class PretrainConfig:
         return dataclasses.asdict(self)
 
 
-def lr_factor(step: int, total: int, warmup: int, min_ratio: float) -> float:
-    """Linear warm-up to 1, then cosine down to ``min_ratio`` at ``total``."""
-    if warmup and step < warmup:
-        return (step + 1) / warmup
-    progress = min(1.0, (step - warmup) / max(1, total - warmup))
-    return min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
-
-
 def _subsample(data: LoadedDataset, n: int | None, seed: int) -> LoadedDataset:
     if n is None or n >= data.num_samples:
         return data
     idx = np.sort(np.random.default_rng([seed, 7]).choice(data.num_samples, n, replace=False))
     return dataclasses.replace(data, arrays={k: v[idx] for k, v in data.arrays.items()})
-
-
-def union_datasets(dirs: list[Path], split: str) -> LoadedDataset:
-    """The ``split`` of every directory, concatenated; a directory too small to have a
-    validation shard contributes to training only (at least one must have one)."""
-    parts, used = [], []
-    for d in dirs:
-        try:
-            parts.append(load_dataset(d, split))
-            used.append(d)
-        except DatasetError as exc:
-            if split != "val" or "no val shards" not in str(exc):
-                raise
-    if not parts:
-        raise DatasetError(f"{dirs[0]}: none of {len(dirs)} dataset(s) has {split} shards")
-    dirs = used
-    for d, p in zip(dirs[1:], parts[1:], strict=True):
-        if p.feature_config != parts[0].feature_config or p.lon_bin_edges != parts[0].lon_bin_edges:
-            raise ConfigError(f"{d}: built with other features than {dirs[0]}")
-    if len(parts) == 1:
-        return parts[0]
-    keys = set.intersection(*(set(p.arrays) for p in parts))
-    arrays = {k: np.concatenate([p.arrays[k] for p in parts]) for k in keys}
-    return dataclasses.replace(parts[0], arrays=arrays)
 
 
 @torch.no_grad()
@@ -126,18 +91,12 @@ def validate(model: PlutoModel, data: LoadedDataset, batch_size: int, device) ->
     n = 0
     for batch in data.batches(max(batch_size, 256), rng=None):
         _, terms = model(to_tensors(batch, device))
-        m = len(batch[K.TARGET_TRAJECTORY])
+        m = len(batch[bk.TARGET_TRAJECTORY])
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + float(v) * m
         n += m
     model.train(was_training)
     return {k: v / n for k, v in sums.items()}
-
-
-def adamw(model: torch.nn.Module, lr: float, weight_decay: float) -> torch.optim.AdamW:
-    """AdamW over every parameter (pretraining and fine-tuning share it)."""
-    # The fused kernel (CPU and CUDA) saves ~1.5 ms per step here; same update rule.
-    return torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay, fused=True)
 
 
 def pretrain(
@@ -212,11 +171,7 @@ def _train(
     optimizer = adamw(model, config.lr, config.weight_decay)
     steps_per_epoch = math.ceil(train.num_samples / config.batch_size)
     total = steps_per_epoch * config.epochs
-    warmup = int(config.warmup_fraction * total)
-    min_ratio = config.min_lr / config.lr
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda step: lr_factor(step, total, warmup, min_ratio)
-    )
+    scheduler = warmup_cosine(optimizer, total, config.warmup_fraction, config.lr, config.min_lr)
     if state is not None:
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
@@ -246,12 +201,9 @@ def _train(
             )
         for batch in batches:
             loss, terms = model(to_tensors(batch, device))
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-            optimizer.step()
+            optimizer_step(model, optimizer, loss, config.grad_clip)
             scheduler.step()
-            m = len(batch[K.TARGET_TRAJECTORY])
+            m = len(batch[bk.TARGET_TRAJECTORY])
             for k, v in terms.items():
                 sums[k] = sums.get(k, 0.0) + float(v) * m
             seen += m

@@ -291,7 +291,7 @@ def plot_scores(doc: Mapping[str, Any], out_png: Path) -> Path:
         ax.bar(x + off, means, 0.4, yerr=errs, capsize=3, color=color, label=f"{split} set")
     for xi, n in zip(x, names, strict=True):
         if doc["table"][n][DISENGAGEMENT]["score"]["mean"] is None:
-            ax.text(xi, 2, "no candidate", rotation=90, ha="center", va="bottom", fontsize=7)
+            ax.text(float(xi), 2, "no candidate", rotation=90, ha="center", va="bottom", fontsize=7)
     ax.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("score (×100)")
     ax.set_ylim(0, 100)
@@ -448,7 +448,7 @@ def draw_before_after(scene, runs: tuple[Watched, Watched], out_png: Path) -> Pa
     frame = scene.num_frames - 1
     if first is not None:
         frame = min(scene.history_steps + round(first / scene.dt) + 5, frame)
-    tiles = []
+    tiles: list[Path] = []
     for label, run in zip(("before: pre-trained", "after: DTCCL"), runs, strict=True):
         r, a = run.result, scene.agents.num_agents
         driver = (

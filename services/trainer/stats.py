@@ -45,16 +45,16 @@ def mean_ci(values: Sequence[float | None], level: float = 0.95) -> dict[str, ob
     return {"mean": mean, "ci95": [mean - half, mean + half], "n": n, "values": xs}
 
 
-def fmt_x100(cell: dict[str, object]) -> str:
+def fmt_x100(cell: Mapping[str, Any]) -> str:
     """A table cell ×100: ``"56.3 ± 2.1"`` (half-width of the 95 % interval) or ``"56.3"``."""
     mean = cell.get("mean")
     if mean is None:
         return "-"
     ci = cell.get("ci95")
     if not ci:
-        return f"{100 * float(mean):.1f}"  # type: ignore[arg-type]
-    lo, hi = ci  # type: ignore[misc]
-    return f"{100 * float(mean):.1f} ± {100 * (hi - lo) / 2:.1f}"  # type: ignore[arg-type]
+        return f"{100 * float(mean):.1f}"
+    lo, hi = ci
+    return f"{100 * float(mean):.1f} ± {100 * (hi - lo) / 2:.1f}"
 
 
 def relative_gain(new: float | None, old: float | None) -> float | None:

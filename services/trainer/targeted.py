@@ -87,7 +87,7 @@ def targeted_passes(
     from dtccl.planners.expert import ExpertPlanner
     from dtccl.planners.learned.planner import LearnedPlanner
     from dtccl.world.generator import split_specs
-    from services.trainer.continual import filter_clips
+    from services.trainer.round import filter_clips
 
     if min_kept < 0 or max_passes < 0 or round_size < 1:
         raise ValueError(

@@ -19,10 +19,28 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the workers import the harness when they evaluate, not at start
+    from services.gate.harness import PolicyEvaluation
 
 # Set in each worker process by ``_init_worker``: ``policy_dir`` and its ``data``.
 _WORKER: dict[str, Any] = {}
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """One (variant, seed): its test evaluation (and the selected checkpoint's validation
+    evaluation), or why it has none."""
+
+    variant: str
+    seed: int
+    evaluation: PolicyEvaluation | None
+    error: str | None = None
+    triplets: int = 0
+    finetune: dict[str, Any] | None = None
+    candidate: str | None = None
+    validation: PolicyEvaluation | None = None
 
 
 @dataclass(frozen=True)
@@ -106,7 +124,7 @@ def build_shards(
     """The group's triplet shards (``draws`` augmentations of the train clips) and its
     anchors per draw (draws share the frames, so the largest draw's count)."""
     from services.augment.triplets import write_shard
-    from services.trainer.continual import build_triplets
+    from services.trainer.round import build_triplets
 
     shards, n_trip = [], 0
     for k in range(draws):
@@ -143,7 +161,6 @@ def run_variant(
     split: its ``RunRecord`` and per-step loss terms (None: no candidate)."""
     from dtccl.planners.learned.planner import LearnedPlanner
     from services.gate.harness import DISENGAGEMENT, NOMINAL, evaluate_policy
-    from services.trainer.experiment import RunRecord
     from services.trainer.finetune import FinetuneError, finetune
     from services.trainer.naming import slug
 

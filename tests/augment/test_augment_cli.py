@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from dtccl.cli import main
+from dtccl_cli import main
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:

@@ -97,14 +97,14 @@ def test_one_bad_clip_does_not_take_the_others_down(fleet_clips, monkeypatch) ->
     # An error nobody foresaw inside the batched run: retried clip by clip, isolated.
     from services.augment import pipeline
 
-    real = pipeline._observe_anchors
+    real = pipeline.observe_anchors
 
     def flaky(items, cfg):
         if any(it.clip_id == good.metadata.clip_id for it in items):
             raise RuntimeError("boom")
         return real(items, cfg)
 
-    monkeypatch.setattr(pipeline, "_observe_anchors", flaky)
+    monkeypatch.setattr(pipeline, "observe_anchors", flaky)
     result = augment_clips([good, other])
     assert str(result.clips[0].verdict) == "unusable: internal error: RuntimeError: boom"
     assert result.clips[1].verdict.usable and len(result.batch) == len(result.clips[1].triplets)

@@ -135,7 +135,7 @@ def test_cli_clips_replay_gives_a_verdict_per_file(failure_paths, tmp_path) -> N
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not a clip")
     proc = subprocess.run(
-        [sys.executable, "-m", "dtccl.cli", "clips", "replay", failure_paths[0], str(junk)]
+        [sys.executable, "-m", "dtccl_cli", "clips", "replay", failure_paths[0], str(junk)]
         + ["--runs", "2", "--json"],
         capture_output=True,
         text=True,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from dtccl.cli import EXIT_USER_ERROR, main
+from dtccl_cli import EXIT_USER_ERROR, main
 
 
 def test_inspect_json_is_one_document(clip_file, clip_record, capsys):

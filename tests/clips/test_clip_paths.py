@@ -8,8 +8,8 @@ import json
 import pytest
 from clip_files import with_clip_id
 
-from dtccl.cli import main
 from dtccl.paths import UnsafeNameError, child_path
+from dtccl_cli import main
 
 
 @pytest.mark.parametrize("bad", ["", ".", "..", "../x", "a/b", "a\\b", "/etc/passwd", "a\x00b"])

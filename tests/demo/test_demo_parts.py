@@ -34,13 +34,13 @@ def test_pipeline_values_name_the_held_out_folder_and_the_key(tmp_path):
 
 
 def test_gate_reads_clip_files_of_the_held_out_folders(tmp_path):
-    from services.pipeline.stages.gate import _holdout_files
+    from services.pipeline.stages.gate import holdout_files
 
     (tmp_path / "a").mkdir()
     (tmp_path / "a" / "x.mcap").write_bytes(b"")
     (tmp_path / "a" / "notes.txt").write_text("")
-    assert [p.name for p in _holdout_files([str(tmp_path / "a")])] == ["x.mcap"]
-    assert _holdout_files([]) == []
+    assert [p.name for p in holdout_files([str(tmp_path / "a")])] == ["x.mcap"]
+    assert holdout_files([]) == []
 
 
 def test_hotspots_only_source_cycles_the_route_places():
@@ -80,13 +80,13 @@ def test_a_waiting_stage_says_so_and_the_limit_names_what_it_waited_for(tmp_path
     said: list[str] = []
     monkeypatch.setattr(loop, "say", lambda t0, msg: said.append(msg))
     tree = loop.Tree(tmp_path / "logs")
-    state = loop._State(small(tmp_path, max_minutes=None), tmp_path, 1000.0)
+    state = loop.DemoState(small(tmp_path, max_minutes=None), tmp_path, 1000.0)
     state.stage = "clips"
     for _ in range(100):  # 100 checks over 100 simulated hours: never stopped
         clock[0] += 3600.0
         state.check(tree, "8 kept, augmented clips (have 4)")
     assert said and all("still waiting for 8 kept" in m for m in said)
-    limited = loop._State(small(tmp_path, max_minutes=5.0), tmp_path, clock[0])
+    limited = loop.DemoState(small(tmp_path, max_minutes=5.0), tmp_path, clock[0])
     limited.stage = "train"
     clock[0] += 4 * 60.0
     limited.check(tree, "the training run")

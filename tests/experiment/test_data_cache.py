@@ -177,7 +177,7 @@ def test_a_small_round_trains_on_a_seeded_sample_of_the_train_clips():
 
 
 def test_the_cli_refuses_a_work_dir_of_the_old_layout(tmp_path, capsys):
-    from dtccl.cli import main
+    from dtccl_cli import main
 
     work = tmp_path / "work"
     work.mkdir()

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from dtccl.cli import main
+from dtccl_cli import main
 from services.trainer.experiment import variants
 
 PNG = b"\x89PNG\r\n\x1a\n"

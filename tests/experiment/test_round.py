@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from dtccl.planners.learned.checkpoint import checkpoint_sha256
-from services.trainer.continual import RoundConfig, build_triplets, filter_clips, run_update
 from services.trainer.finetune import FinetuneConfig
+from services.trainer.round import RoundConfig, build_triplets, filter_clips, run_update
 
 FAST = {"steps": 2, "batch_size": 8, "min_triplets": 1}
 

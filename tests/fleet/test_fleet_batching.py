@@ -101,7 +101,7 @@ def test_bench_fleet_splits_the_time_by_part() -> None:
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "dtccl.cli", *args], capture_output=True, text=True, timeout=300
+        [sys.executable, "-m", "dtccl_cli", *args], capture_output=True, text=True, timeout=300
     )
 
 

@@ -109,7 +109,7 @@ def test_discretionary_takeovers_make_blips_and_untriggered_events(corridor_scen
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "dtccl.cli", *args], capture_output=True, text=True, timeout=600
+        [sys.executable, "-m", "dtccl_cli", *args], capture_output=True, text=True, timeout=600
     )
 
 

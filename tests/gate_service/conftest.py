@@ -31,7 +31,7 @@ class World:
 def world(tmp_path):
     from dtccl.protocol.keys import alive_key
     from dtccl.protocol.link import MemoryHub
-    from services.ingest.fleet import FleetMonitor
+    from services.fleet.monitor import FleetMonitor
     from services.registry import Registry, upgrade_database
 
     url = f"sqlite:///{tmp_path / 'registry.db'}"

@@ -6,9 +6,9 @@ from __future__ import annotations
 import pytest
 from scipy.stats import poisson
 
+from services.fleet.monitor import VersionTally
 from services.gate.page import PLOT_URL, embed_plot, render_page
 from services.gate.rates import MEANINGFUL_KM, describe, per_100km, poisson_interval
-from services.ingest.fleet import VersionTally
 
 
 @pytest.mark.parametrize("k", [0, 1, 3, 14, 100])

@@ -14,9 +14,10 @@ from link_testing import wait_for, write_clips
 from dtccl.clips.reader import read_clip
 from dtccl.fleet.mining import find_disengagements
 from dtccl.protocol.link import ZenohLink
-from services.gate.app import GateAppSettings, create_app
+from services.fleet.monitor import FleetMonitor
+from services.gate.app import create_app
+from services.gate.config import GateAppSettings
 from services.ingest.bridge import ClipBridge
-from services.ingest.fleet import FleetMonitor
 
 pytestmark = pytest.mark.timeout(90)
 

@@ -6,7 +6,8 @@ from __future__ import annotations
 import pytest
 from fastapi.testclient import TestClient
 
-from services.gate.app import GateAppSettings, create_app
+from services.gate.app import create_app
+from services.gate.config import GateAppSettings
 
 pytestmark = pytest.mark.timeout(60)
 

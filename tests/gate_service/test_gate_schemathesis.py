@@ -6,7 +6,8 @@ from __future__ import annotations
 import pytest
 from schemathesis_setup import check_app
 
-from services.gate.app import GateAppSettings, create_app
+from services.gate.app import create_app
+from services.gate.config import GateAppSettings
 
 pytestmark = pytest.mark.timeout(300)
 

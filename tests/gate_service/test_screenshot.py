@@ -24,7 +24,7 @@ FIGURE = Path(__file__).resolve().parents[2] / "docs" / "figures" / "dashboard.p
 
 def _history(world) -> None:
     """A day of statuses from three buses: v1 drives the morning, v2 takes over at noon."""
-    from services.ingest.fleet import FleetMonitor, TallyPoint
+    from services.fleet.monitor import FleetMonitor, TallyPoint
 
     m: FleetMonitor = world.monitor
     start = time.time() - 24 * 3600
@@ -44,7 +44,8 @@ def served(world, tmp_path):
     import uvicorn
 
     from dtccl.protocol.router import free_port
-    from services.gate.app import GateAppSettings, create_app
+    from services.gate.app import create_app
+    from services.gate.config import GateAppSettings
 
     _history(world)
     app = create_app(GateAppSettings(data_dir=tmp_path), registry=world.registry,

@@ -10,7 +10,7 @@ pytestmark = pytest.mark.timeout(120)
 
 
 def test_bench_ingest_cli_prints_one_json_document(clip_files, capsys) -> None:
-    from dtccl.cli import main
+    from dtccl_cli import main
 
     (path,) = clip_files("bus-07", 1)
     argv = ["bench", "ingest", "--json", "--per-bus", "2", "--repeats", "1",

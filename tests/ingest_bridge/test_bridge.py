@@ -12,8 +12,8 @@ from link_testing import sha, wait_for
 from dtccl.protocol.keys import acks_of, alive_key, clip_key, status_key
 from dtccl.protocol.link import ZenohLink
 from dtccl.protocol.messages import CLIP_ENCODING, BusStatus, ClipAck, ClipHeader, decode, encode
+from services.fleet.monitor import FleetMonitor
 from services.ingest.bridge import ClipBridge
-from services.ingest.fleet import FleetMonitor
 
 pytestmark = pytest.mark.timeout(60)
 

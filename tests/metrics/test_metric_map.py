@@ -22,7 +22,7 @@ from metric_scenes import (
 from dtccl.metrics import build_context, map_index
 from dtccl.metrics.drivable_area_compliance import drivable_area_compliance
 from dtccl.metrics.driving_direction_compliance import driving_direction_compliance
-from dtccl.metrics.map_context import _INDEX_CACHE
+from dtccl.metrics.map_context import INDEX_CACHE
 from dtccl.metrics.speed_limit_compliance import speed_limit_compliance
 from dtccl.world.map_types import Junction, RoadMap
 
@@ -70,10 +70,10 @@ def test_map_index_is_cached_per_map_and_released():
     m = two_lane_road()
     assert map_index(m) is map_index(m)
     key = id(m)
-    assert key in _INDEX_CACHE
+    assert key in INDEX_CACHE
     del m
     gc.collect()
-    assert key not in _INDEX_CACHE
+    assert key not in INDEX_CACHE
 
 
 # --- drivable_area_compliance -----------------------------------------------------------

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dtccl.cli import main
+from dtccl_cli import main
 from services.gate.publish import ZenohReleasePublisher
 from services.pipeline.config import PipelineSettings
 from services.pipeline.publish import NullPublisher, SignedReleasePublisher, publisher_from_settings

@@ -202,7 +202,7 @@ def test_two_deliveries_of_one_request_at_once_give_one_version(pipeline, monkey
     import services.pipeline.stages.train as stage
 
     ctx, reg, name = pipeline.ctx, pipeline.ctx.registry, pipeline.settings.model_name
-    real = stage._finetune
+    real = stage.run_finetune
     inner: list = []
 
     def finetune_with_a_second_delivery(*args, **kwargs):
@@ -211,7 +211,7 @@ def test_two_deliveries_of_one_request_at_once_give_one_version(pipeline, monkey
             inner[0] = stage.train(ctx, "req-twice")
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(stage, "_finetune", finetune_with_a_second_delivery)
+    monkeypatch.setattr(stage, "run_finetune", finetune_with_a_second_delivery)
     outer = stage.train(ctx, "req-twice")
     assert inner[0].ok and outer.ok and outer.reused
     assert outer.data["version"] == inner[0].data["version"]

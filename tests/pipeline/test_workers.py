@@ -80,7 +80,8 @@ def test_the_chain_on_redis_and_postgresql_as_compose_runs_it(
     that database shows the decision the worker made."""
     from fastapi.testclient import TestClient
 
-    from services.gate.app import GateAppSettings, create_app
+    from services.gate.app import create_app
+    from services.gate.config import GateAppSettings
     from services.gate.service import version_rows
 
     p = make_pipeline(

@@ -590,6 +590,6 @@ def test_route_frame_cache_notices_changed_references():
     np.testing.assert_array_equal(_plan(inp).poses, first)  # from the cache
     inp.ref_xy[..., 1] += 0.5  # in place: the cached frame is stale now
     got = _plan(inp).poses
-    expert._FRAME_CACHE.clear()
+    expert.clear_frame_cache()
     np.testing.assert_array_equal(got, _plan(inp).poses)  # as built afresh
     assert np.abs(got - first).max() > 0.1

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import minimum_filter1d
 
-from dtccl.planners.expert import _forward_min
+from dtccl.planners.expert import forward_min
 from dtccl.planners.route_frame import RouteFrame
 
 
@@ -171,4 +171,4 @@ def test_nearest_segments_is_the_segment_of_the_nearest_sample(row_windows):
 def test_forward_min_is_scipys_minimum_filter(w, n):
     x = np.random.default_rng(n * w).normal(size=(3, 2, n))
     ref = minimum_filter1d(x, size=w, axis=-1, origin=-(w // 2), mode="nearest")
-    np.testing.assert_array_equal(_forward_min(x, w), ref)
+    np.testing.assert_array_equal(forward_min(x, w), ref)

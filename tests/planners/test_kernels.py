@@ -16,7 +16,7 @@ from planner_scenes import Agent, Scene, stack
 from test_expert_route_frame import _frame
 
 import dtccl.planners.compiled as compiled
-from dtccl.planners.expert import _forward_min, plan_expert, travel
+from dtccl.planners.expert import forward_min, plan_expert, travel
 from dtccl.planners.idm import IDMParams, IDMRollout, speed_envelope
 from dtccl.planners.route_frame import uniform_interp_many
 from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
@@ -120,7 +120,7 @@ def test_speed_envelope_and_forward_min_match_numpy(m, w):
     out = np.empty_like(v_cap)
     kernels.envelope_rows(v_cap, 1.0, 1.5, w, out)
     env = speed_envelope(v_cap, 1.0, 1.5)
-    ref = _forward_min(env, w) if w > 1 else env
+    ref = forward_min(env, w) if w > 1 else env
     _same(out, ref)
 
 
@@ -201,7 +201,7 @@ def test_expert_plans_match_numpy(monkeypatch):
     def run() -> list:
         from dtccl.planners import expert
 
-        expert._FRAME_CACHE.clear()  # no frame (and its tables) from the other run
+        expert.clear_frame_cache()  # no frame (and its tables) from the other run
         plan = plan_expert(inp)
         return [getattr(plan, name) for name in fields] + [
             plan.terms[k] for k in sorted(plan.terms)

@@ -11,13 +11,8 @@ from torch import nn
 
 from dtccl.planners.learned import batch_keys as bk
 from dtccl.planners.learned.config import ConfigError, FeatureConfig, ModelConfig
-from dtccl.planners.learned.model import (
-    INVALID_SCORE,
-    PlanOutput,
-    PlutoModel,
-    _frenet_to_ego,
-    _reference_geometry,
-)
+from dtccl.planners.learned.frenet import frenet_to_ego, reference_geometry
+from dtccl.planners.learned.model import INVALID_SCORE, PlanOutput, PlutoModel
 from dtccl.planners.learned.policy_bench import (
     inference_latency,
     inference_throughput,
@@ -265,11 +260,11 @@ def test_frenet_on_a_circular_arc_matches_the_analytic_point(radius: float) -> N
     arc = spacing * torch.arange(80, dtype=torch.float64) - back  # arc length from the axle
     theta = arc / radius
     xy = torch.stack([radius * theta.sin(), radius * (1 - theta.cos())], dim=-1)
-    table, s0 = _reference_geometry(_line(xy, theta))
+    table, s0 = reference_geometry(_line(xy, theta))
     assert float(s0) == pytest.approx(back, abs=1e-3)  # chords vs arc
     s = torch.linspace(-5.0, 60.0, 131, dtype=torch.float64) + back  # s on the line
     lateral = torch.linspace(-3.25, 3.25, 131, dtype=torch.float64)
-    out = _frenet_to_ego(table, s, lateral, _identity_heading(131).double())
+    out = frenet_to_ego(table, s, lateral, _identity_heading(131).double())
     phi = (s - back) / radius
     expected = torch.stack(
         [
@@ -297,11 +292,11 @@ def test_padded_reference_points_give_finite_output_and_gradients() -> None:
     traj = model.eval().plan(batch).all_trajectories
     assert torch.isfinite(traj).all()
     # Beyond its end, a line extrapolates along its last non-degenerate segment.
-    table, _ = _reference_geometry(pts[1, 0])
+    table, _ = reference_geometry(pts[1, 0])
     end, prev = pts[1, 0, 11, 0:2], pts[1, 0, 10, 0:2]
     direction = (end - prev) / torch.linalg.vector_norm(end - prev)
     far = table[-1, 2] + torch.tensor([0.0, 7.0, 30.0])  # arc length of the end, then beyond
-    out = _frenet_to_ego(table, far, torch.zeros(3), _identity_heading(3))
+    out = frenet_to_ego(table, far, torch.zeros(3), _identity_heading(3))
     expected = end + torch.tensor([0.0, 7.0, 30.0])[:, None] * direction
     torch.testing.assert_close(out[:, 0:2], expected, atol=1e-3, rtol=0)
 

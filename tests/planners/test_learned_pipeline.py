@@ -17,7 +17,7 @@ import torch
 from learning_setup import TINY, TRAIN
 
 from dtccl.atomic import write_json_atomic
-from dtccl.planners.learned import batch_keys as K
+from dtccl.planners.learned import batch_keys as bk
 from dtccl.planners.learned.checkpoint import CheckpointError, load_checkpoint
 from dtccl.planners.learned.dataset import (
     MANIFEST,
@@ -29,7 +29,8 @@ from dtccl.planners.learned.dataset import (
     sample_frames,
 )
 from dtccl.planners.learned.planner import LearnedPlanner
-from services.trainer.pretrain import PretrainConfig, lr_factor, pretrain
+from services.trainer.pretrain import PretrainConfig, pretrain
+from services.trainer.training import lr_factor
 
 
 def test_sample_frames_leave_full_history_and_future():
@@ -56,19 +57,19 @@ def test_dataset_has_the_planned_mix_shards_and_splits(tiny_dataset):
     assert not set(names[f]["scenarios"][0] for f in names if names[f]["split"] == "val") & set(
         names[f]["scenarios"][0] for f in names if names[f]["split"] == "train"
     )
-    for key in (*K.FEATURE_KEYS, *K.TARGET_KEYS):
+    for key in (*bk.FEATURE_KEYS, *bk.TARGET_KEYS):
         assert len(train.arrays[key]) == train.num_samples
-    assert np.all(np.isfinite(train.arrays[K.TARGET_TRAJECTORY]))
+    assert np.all(np.isfinite(train.arrays[bk.TARGET_TRAJECTORY]))
 
 
 def test_targets_match_the_expert_log_seen_from_the_bus(tiny_dataset):
     """The stored target is the logged drive that followed, in the ego frame."""
     data = load_dataset(tiny_dataset[0], "all")
-    traj = data.arrays[K.TARGET_TRAJECTORY]
+    traj = data.arrays[bk.TARGET_TRAJECTORY]
     # The bus drives forward: the target's x grows, and its heading stays a unit vector.
     assert np.all(traj[:, -1, 0] >= traj[:, 0, 0] - 0.5)
     assert np.allclose(np.hypot(traj[..., 2], traj[..., 3]), 1.0, atol=1e-3)
-    lon = data.arrays[K.TARGET_LON]
+    lon = data.arrays[bk.TARGET_LON]
     dist = np.sum(np.linalg.norm(np.diff(traj[..., :2], axis=1), axis=-1), 1)
     dist += np.linalg.norm(traj[:, 0, :2], axis=-1)
     assert np.array_equal(lon, np.digitize(dist, data.lon_bin_edges))
@@ -123,7 +124,7 @@ def test_dataset_is_deterministic_under_its_seed(tmp_path):
     small = DatasetConfig(**{**TINY.to_dict(), "samples": 16, "val_every": 2})
     a = load_dataset(build_dataset(tmp_path / "a", small) and tmp_path / "a", "all")
     b = load_dataset(build_dataset(tmp_path / "b", small) and tmp_path / "b", "all")
-    for key in (*K.FEATURE_KEYS, *K.TARGET_KEYS):
+    for key in (*bk.FEATURE_KEYS, *bk.TARGET_KEYS):
         assert np.array_equal(a.arrays[key], b.arrays[key]), key
 
 
@@ -175,7 +176,7 @@ def test_pretrain_refuses_a_used_directory_and_nan_data(tiny_dataset, tiny_run, 
     for shard in bad.glob("shard-*.npz"):
         with np.load(shard) as z:
             arrays = {k: z[k] for k in z.files}
-        arrays[K.TARGET_TRAJECTORY][:] = np.nan
+        arrays[bk.TARGET_TRAJECTORY][:] = np.nan
         np.savez(shard, **arrays)
     with pytest.raises(FloatingPointError):
         pretrain(bad, tmp_path / "run", TRAIN)
@@ -211,7 +212,7 @@ def test_dagger_labels_the_policys_own_states_with_the_expert_plan(tiny_run, tmp
     assert summary["samples"] == summary["scenarios"] * len(frames)
     assert manifest["policy_sha256"] == checkpoint_sha256(policy)
     data = load_dataset(tmp_path / "dag", "all")
-    assert np.all(np.isfinite(data.arrays[K.TARGET_TRAJECTORY]))
+    assert np.all(np.isfinite(data.arrays[bk.TARGET_TRAJECTORY]))
     assert set(np.unique(data.arrays["frame"])) == set(frames.tolist())
     # The same directory with another labelling policy is refused.
     other = tmp_path / "other"

@@ -8,7 +8,7 @@ import pytest
 from cli_setup import run_cli
 from link_testing import BASE_POLICY, sha
 
-from dtccl.cli import main
+from dtccl_cli import main
 
 
 def test_generate_sign_and_verify(tmp_path, capsys) -> None:
@@ -149,7 +149,7 @@ def test_the_split_process_experiment_measures_both_sides() -> None:
     ],
 )  # fmt: skip
 def test_the_console_entry_skips_finalization_only_after_zenoh(tmp_path, argv, opens_zenoh):
-    """``dtccl.cli:run`` (the ``dtccl`` script) leaves a command that opened a Zenoh session
+    """``dtccl_cli.entry:run`` (the ``dtccl`` script) leaves a command that opened a Zenoh session
     through ``exit_after_close``: no interpreter finalization (an ``atexit`` hook does not
     run), yet the exit code and the whole JSON document (stdout is a pipe: block-buffered)
     come out. Any other command exits the usual way, its ``atexit`` hooks run."""
@@ -161,7 +161,7 @@ def test_the_console_entry_skips_finalization_only_after_zenoh(tmp_path, argv, o
     code = (
         "import atexit, sys\n"
         "atexit.register(lambda: print('finalized', file=sys.stderr))\n"
-        "from dtccl.cli import run\n"
+        "from dtccl_cli import run\n"
         f"sys.argv = ['dtccl', *{argv!r}]\n"
         "run()\n"
     )

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from dtccl.cli import main
-from dtccl.cli_identity import router_config_text
 from dtccl.protocol.acl import access_control
 from dtccl.protocol.identity import common_name, read_roster
+from dtccl_cli import main
+from dtccl_cli.identity import router_config_text
 
 ROOT = Path(__file__).resolve().parents[2]
 

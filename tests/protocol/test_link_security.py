@@ -81,7 +81,7 @@ def test_only_fleet_identities_get_a_link(pki, secure_router) -> None:
 def test_a_bus_acts_only_as_itself_and_only_ingest_receives_clips(
     pki, secure_router, tmp_path, caplog
 ) -> None:
-    from services.ingest.fleet import FleetMonitor
+    from services.fleet.monitor import FleetMonitor
 
     r = secure_router
     ingest, gate = pki.link(r, "ingest"), pki.link(r, "gate")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -105,15 +107,38 @@ def test_a_learned_planner_may_not_see_the_future(sim, corridor_scenarios):
     assert sim.planner_input(state).future is None
 
 
+def test_the_interface_checks_outputs_and_keeps_a_bounded_record_of_calls(corridor_scenarios):
+    from dtccl.planners.interface import Planner, PlannerOutputError
+
+    class Still(Planner):
+        CALLS_TIMED = 3
+
+        def __init__(self, steps: int = 80) -> None:
+            super().__init__()
+            self.steps = steps
+
+        def compute_planner_trajectories(self, inputs):
+            return np.zeros((inputs.batch_size, self.steps, 3))
+
+    sim = Simulator()
+    inputs = sim.planner_input(sim.reset(corridor_scenarios[:2]))
+    planner = Still()
+    for _ in range(5):
+        assert planner.compute_trajectories(inputs).shape == (2, 80, 3)
+    assert len(planner.call_seconds) == 3  # the last three calls, not all of them
+    with pytest.raises(PlannerOutputError, match=r"returned shape \(2, 79, 3\), want \(2, 80, 3\)"):
+        Still(steps=79).compute_trajectories(inputs)
+
+
 def test_nearest_path_point_is_the_brute_force_one():
-    from dtccl.sim.simulator import _nearest_path_point
+    from dtccl.sim.simulator import nearest_path_point
 
     rng = np.random.default_rng(2)
     b, a, p = 3, 5, 40
     path_xy = np.cumsum(rng.normal(size=(b, a, p, 2)), axis=2)
     path_len = rng.integers(0, p + 1, (b, a))
     xy = rng.normal(scale=5.0, size=(b, a, 2))
-    got = _nearest_path_point(path_xy, path_len, xy)
+    got = nearest_path_point(path_xy, path_len, xy)
     d = np.linalg.norm(path_xy - xy[:, :, None], axis=-1)
     d = np.where(np.arange(p) < path_len[..., None], d, np.inf)
     np.testing.assert_array_equal(got, np.argmin(d, axis=-1))
@@ -136,22 +161,26 @@ def test_batch_paths_are_padded_on_first_use(corridor_scenarios):
 
 
 def test_allocator_tuning_is_idempotent():
-    from dtccl.sim.simulator import keep_freed_memory
+    from dtccl.allocator import keep_freed_memory
 
     first = keep_freed_memory()
     assert keep_freed_memory() == first  # once per process; the same answer after
 
 
-def test_allocator_tuning_is_opt_in(corridor_scenarios, monkeypatch):
-    """A library rollout leaves the process's malloc settings alone unless asked."""
-    import dtccl.sim.simulator as simulator
+def test_the_library_never_tunes_the_allocator(corridor_scenarios, monkeypatch):
+    """A rollout leaves the process's malloc settings alone (no libc loaded to call
+    ``mallopt``): only a program opts in, with ``dtccl.allocator.keep_freed_memory``."""
+    import ctypes
 
-    calls = []
-    monkeypatch.setattr(simulator, "keep_freed_memory", lambda: calls.append(1) or True)
+    import dtccl.allocator as allocator
+
+    loaded = []
+    monkeypatch.setattr(allocator, "_ALLOCATOR_TUNED", False)
+    monkeypatch.setattr(ctypes, "CDLL", lambda name, *a, **k: loaded.append(name))
     start = corridor_scenarios[0].num_frames - 3
     Simulator().rollout(ExpertPlanner(), corridor_scenarios[:1], start_frame=start)
-    assert not calls
-    Simulator(tune_allocator=True).rollout(
-        ExpertPlanner(), corridor_scenarios[:1], start_frame=start
-    )
-    assert calls
+    assert loaded == []
+    if sys.platform.startswith("linux"):  # the recorder sees a program's opt-in
+        monkeypatch.delenv("DTCCL_MALLOC_DEFAULT", raising=False)
+        allocator.keep_freed_memory()
+        assert loaded == ["libc.so.6"]

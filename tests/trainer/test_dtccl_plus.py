@@ -7,20 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from dtccl.planners.learned import batch_keys as K
+from dtccl.planners.learned import batch_keys as bk
 from dtccl.planners.learned.checkpoint import checkpoint_sha256, load_checkpoint
 from dtccl.planners.learned.model import grow_ego_query_residual
 from dtccl.planners.learned.tensors import to_tensors
 from services.trainer import losses
-from services.trainer.finetune import (
-    FinetuneConfig,
-    FinetuneError,
-    Selection,
-    _contrastive,
-    _joint,
-    _plan,
-    finetune,
-)
+from services.trainer.finetune import FinetuneConfig, FinetuneError, Selection, finetune
+from services.trainer.step_loss import contrastive_term, joint_forward, step_plan
 
 FAST = dict(steps=4, batch_size=6, replay_ratio=1.0, lr=1e-3, seed=2, threads=1)
 
@@ -59,11 +52,11 @@ def test_plan_contrast_reaches_the_decoder_the_ego_contrast_does_not(policy_dir,
     grads = {}
     for method, contrast_on in (("dtccl", "ego"), ("dtccl-plus", "plan")):
         cfg = FinetuneConfig(method=method, contrast_on=contrast_on, **FAST)
-        plan = _plan(cfg)
+        plan = step_plan(cfg)
         model.zero_grad(set_to_none=True)
-        bounds, _, encoding, modes = _joint(model, parts, None)
+        bounds, _, encoding, modes = joint_forward(model, parts, None)
         modes.queries.retain_grad()
-        l_cl, _ = _contrastive(model, parts, bounds, encoding, modes, plan, cfg.tau)
+        l_cl, _ = contrastive_term(model, parts, bounds, encoding, modes, plan, cfg.tau)
         l_cl.backward()
         decoder = [p.grad for p in model.decoder_layers.parameters()]
         grads[contrast_on] = (
@@ -155,17 +148,17 @@ def test_selector_picks_the_checkpoint(policy_dir, triplet_shard, tiny_dataset, 
 def test_eval_mode_student_is_zero_at_step_zero(policy_dir, triplet_shard, tiny_dataset):
     """With the student in eval mode (as the teacher), L_stab of π_t against itself is 0."""
     from dtccl.planners.learned.dataset import load_dataset
-    from services.trainer.finetune import _stability
+    from services.trainer.step_loss import stability_term
 
     model, *_ = load_checkpoint(policy_dir)
     teacher, *_ = load_checkpoint(policy_dir)
     teacher.eval()
     data = load_dataset(tiny_dataset[0], "train")
-    rows = to_tensors({k: data.arrays[k][:8] for k in K.FEATURE_KEYS}, "cpu")
+    rows = to_tensors({k: data.arrays[k][:8] for k in bk.FEATURE_KEYS}, "cpu")
     reference = {n: p.detach().clone() for n, p in teacher.named_parameters()}
     model.train()
     cfg = FinetuneConfig(method="direct-il", w3=1.0)
-    loss, _ = _stability(model, teacher, reference, cfg, rows)
+    loss, _ = stability_term(model, teacher, reference, cfg, rows)
     assert abs(float(loss)) < 1e-6  # KL of equal distributions: 0 up to float rounding
     assert model.training  # back in training mode for the rest of the step
     loss.backward()  # the eval-mode forward still carries the gradient
@@ -191,4 +184,4 @@ def test_version_one_shards_read_as_unlabelled(triplet_shard, tmp_path):
     save_file(tensors, str(old), metadata=meta)
     batch = read_shard(old)
     assert not batch.negative_labeled.any() and batch.negative_distinct.all()
-    assert np.array_equal(batch.anchor[K.EGO_STATE], triplet_shard[1].anchor[K.EGO_STATE])
+    assert np.array_equal(batch.anchor[bk.EGO_STATE], triplet_shard[1].anchor[bk.EGO_STATE])

@@ -172,7 +172,7 @@ def test_config_validates(kw):
 
 
 def test_cli_finetune(policy_dir, triplet_shard, tiny_dataset, tmp_path, capsys):
-    from dtccl.cli import main
+    from dtccl_cli import main
 
     out = tmp_path / "ft"
     argv = ["finetune", "--policy", str(policy_dir), "--triplets", str(triplet_shard[0]),

@@ -12,6 +12,7 @@ import pytest
 
 import dtccl.world.generator as generator
 import dtccl.world.templates as templates
+import dtccl.world.templates.route as template_route
 from dtccl.geometry import densify_polyline, polyline_lengths
 from dtccl.vehicle import BUS
 from dtccl.world.cue_check import check_cue, cue_summary
@@ -71,9 +72,9 @@ def coarse_routes(coarse, monkeypatch):
         return coarse if name == COARSE else real(name)
 
     monkeypatch.setattr(generator, "route_world", world)
-    generator._skipped_places.cache_clear()
+    generator.forget_skipped_places()
     yield coarse
-    generator._skipped_places.cache_clear()
+    generator.forget_skipped_places()
 
 
 def _ctx(world, place: RoutePlace) -> SceneContext:
@@ -98,7 +99,7 @@ def test_lane_offset_finds_the_neighbour_between_two_far_vertices(coarse, monkey
     got = templates.lane_offset(ctx, place.lane_ids, place.s, place.s + 150.0)
     assert got == pytest.approx(lane_w, abs=0.02)  # the left neighbour, one lane over
     # Projecting the vertices alone (the old helper) finds nothing: the cue was dropped.
-    monkeypatch.setattr(templates, "LANE_OFFSET_STEP", 1e9)
+    monkeypatch.setattr(template_route, "LANE_OFFSET_STEP", 1e9)
     assert templates.lane_offset(ctx, place.lane_ids, place.s, place.s + 150.0) is None
 
 
@@ -149,7 +150,7 @@ def coarse_scenes(coarse):
         return generate_scenarios(specs)
     finally:
         generator.route_world = saved
-        generator._skipped_places.cache_clear()
+        generator.forget_skipped_places()
 
 
 def test_cut_in_and_overtaker_are_in_every_coarse_scene(coarse, coarse_scenes):

@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 from cli_setup import run_cli
 
-from dtccl.cli import EXIT_USER_ERROR
 from dtccl.world.networks import sumo_game_dir
 from dtccl.world.user_world import WORLD_ENV
+from dtccl_cli import EXIT_USER_ERROR
 
 TINY_OSM = """<?xml version="1.0" encoding="UTF-8"?>
 <osm version="0.6" generator="hand">

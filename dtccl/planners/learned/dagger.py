@@ -24,8 +24,8 @@ from dtccl.planners.learned.config import FeatureConfig, ModelConfig
 from dtccl.planners.learned.dataset import (
     DatasetConfig,
     DatasetError,
-    _manifest_header,
     chunk_specs,
+    manifest_header,
     plan_specs,
     run_shards,
     write_shard,
@@ -124,7 +124,7 @@ def build_dagger_dataset(
     frames = dagger_frames(gen.num_frames, gen.history_steps, config.frame_stride)
     specs = plan_specs(config, len(frames))
     chunks = chunk_specs(specs, config)
-    header = _manifest_header(config, feature_config, model_config, len(chunks))
+    header = manifest_header(config, feature_config, model_config, len(chunks))
     header["labels"] = "expert plan at states visited by the policy (DAgger)"
     header["policy_sha256"] = checkpoint_sha256(policy)
     return run_shards(

@@ -32,21 +32,21 @@ import numpy as np
 from dtccl import TRAJECTORY_STEPS
 from dtccl.atomic import atomic_file, write_json_atomic
 from dtccl.errors import UserFacingError
-from dtccl.planners.learned import batch_keys as K
+from dtccl.planners.learned import batch_keys as bk
 from dtccl.planners.learned.config import ConfigError, FeatureConfig, ModelConfig
 from dtccl.world.route_types import NOMINAL, SCENARIO_KINDS
 
 MANIFEST = "dataset.json"
 FORMAT_VERSION = 1
 # Stored as float16 (halves the set; positions stay within ~5 cm inside the 100 m radius).
-_HALF_KEYS = (K.AGENT_FEATURES, K.MAP_POINTS, K.REF_POINTS)
+_HALF_KEYS = (bk.AGENT_FEATURES, bk.MAP_POINTS, bk.REF_POINTS)
 _SMALL_INT_KEYS = (
-    K.AGENT_KIND,
-    K.MAP_TYPE,
-    K.MAP_ON_ROUTE,
-    K.MAP_LIGHT,
-    K.TARGET_REF,
-    K.TARGET_LON,
+    bk.AGENT_KIND,
+    bk.MAP_TYPE,
+    bk.MAP_ON_ROUTE,
+    bk.MAP_LIGHT,
+    bk.TARGET_REF,
+    bk.TARGET_LON,
 )
 
 
@@ -156,9 +156,10 @@ def _write_shard(path: Path, arrays: dict[str, np.ndarray]) -> None:
         np.savez(f, **arrays)  # type: ignore[arg-type]  # numpy's stub: a kwarg may be allow_pickle
 
 
-def _manifest_header(
+def manifest_header(
     config: DatasetConfig, feature_config: FeatureConfig, model_config: ModelConfig, n: int
 ) -> dict:
+    """The manifest's fields that say how ``n`` shards were made (builders: build and DAgger)."""
     header = {
         "format_version": FORMAT_VERSION,
         "dataset": config.to_dict(),
@@ -188,7 +189,7 @@ def build_dataset(
     frames = sample_frames(gen.num_frames, gen.history_steps, config.frame_stride)
     specs = plan_specs(config, len(frames))
     chunks = chunk_specs(specs, config)
-    header = _manifest_header(config, feature_config, model_config, len(chunks))
+    header = manifest_header(config, feature_config, model_config, len(chunks))
     return run_shards(
         Path(out),
         header,
@@ -224,7 +225,7 @@ def run_shards(
     manifest_path = out / MANIFEST
     shards: dict[str, dict] = {}
     if manifest_path.exists():
-        old = _read_manifest(out)
+        old = read_manifest(out)
         if {k: old.get(k) for k in header} != header:
             raise DatasetError(
                 f"{manifest_path}: built with another configuration; use a new directory"
@@ -312,7 +313,8 @@ def _build_shard(job: tuple) -> dict:
     return write_shard(out, i, config, scenarios, arrays, frames)
 
 
-def _read_manifest(directory: Path) -> dict:
+def read_manifest(directory: Path) -> dict:
+    """A built dataset's manifest; ``DatasetError`` naming the file if absent or unreadable."""
     path = directory / MANIFEST
     if not path.exists():
         raise DatasetError(f"{path}: no dataset manifest (run `dtccl dataset build` first)")
@@ -350,7 +352,7 @@ class LoadedDataset:
 
     @property
     def num_samples(self) -> int:
-        return len(self.arrays[K.TARGET_TRAJECTORY])
+        return len(self.arrays[bk.TARGET_TRAJECTORY])
 
     def batches(
         self, batch_size: int, rng: np.random.Generator | None, drop_last: bool = False
@@ -361,13 +363,13 @@ class LoadedDataset:
         stop = n - (n % batch_size) if drop_last else n
         for i in range(0, stop, batch_size):
             idx = np.sort(order[i : i + batch_size])  # sorted gathers are cache friendly
-            yield {k: self.arrays[k][idx] for k in (*K.FEATURE_KEYS, *K.TARGET_KEYS, "kind")}
+            yield {k: self.arrays[k][idx] for k in (*bk.FEATURE_KEYS, *bk.TARGET_KEYS, "kind")}
 
 
 def load_dataset(directory: str | Path, split: str, *, verify: bool = False) -> LoadedDataset:
     """Load the ``train`` or ``val`` shards of a built dataset into memory."""
     directory = Path(directory)
-    manifest = _read_manifest(directory)
+    manifest = read_manifest(directory)
     if split not in ("train", "val", "all"):
         raise DatasetError(f"unknown split {split!r}; use train, val or all")
     shards = [s for s in manifest["shards"] if split == "all" or s["split"] == split]
@@ -385,7 +387,7 @@ def load_dataset(directory: str | Path, split: str, *, verify: bool = False) -> 
                 parts.append({k: z[k] for k in z.files})
         except (OSError, ValueError, zipfile.BadZipFile) as exc:
             raise DatasetError(f"{path}: cannot read shard ({exc})") from exc
-        missing = [k for k in (*K.FEATURE_KEYS, *K.TARGET_KEYS) if k not in parts[-1]]
+        missing = [k for k in (*bk.FEATURE_KEYS, *bk.TARGET_KEYS) if k not in parts[-1]]
         if missing:
             raise DatasetError(f"{path}: shard lacks {missing}")
     arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

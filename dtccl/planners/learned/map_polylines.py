@@ -175,9 +175,9 @@ def build_map_polylines(
         add(block, kind, float(lane.speed_limit), i)
 
     if road_map.crosswalks:
-        from dtccl.world.templates import _crosswalk_axes  # memoised per map, shared
+        from dtccl.world.templates import crosswalk_axes  # memoised per map, shared
 
-        _, ends, half_width = _crosswalk_axes(road_map)
+        _, ends, half_width = crosswalk_axes(road_map)
         for (a, b), hw in zip(ends, half_width, strict=True):
             axis = np.stack([a, b])
             seg = b - a

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from dtccl.planners.learned import batch_keys as K
+from dtccl.planners.learned import batch_keys as bk
 
-INT_KEYS = (K.AGENT_KIND, K.MAP_TYPE, K.MAP_ON_ROUTE, K.MAP_LIGHT, K.TARGET_REF, K.TARGET_LON)
-BOOL_KEYS = (K.AGENT_MASK, K.MAP_MASK, K.REF_MASK)
+INT_KEYS = (bk.AGENT_KIND, bk.MAP_TYPE, bk.MAP_ON_ROUTE, bk.MAP_LIGHT, bk.TARGET_REF, bk.TARGET_LON)
+BOOL_KEYS = (bk.AGENT_MASK, bk.MAP_MASK, bk.REF_MASK)
 
 
 def to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
@@ -19,7 +19,7 @@ def to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, 
             t = torch.from_numpy(np.ascontiguousarray(v, dtype=np.int64))
         elif k in BOOL_KEYS:
             t = torch.from_numpy(np.ascontiguousarray(v, dtype=bool))
-        elif k in K.FEATURE_KEYS or k in K.TARGET_KEYS:
+        elif k in bk.FEATURE_KEYS or k in bk.TARGET_KEYS:
             t = torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32))
         else:
             continue

@@ -20,7 +20,7 @@ log = logging.getLogger(__name__)
 def augment(ctx: Context, clip_id: str) -> StageResult:
     """Triplets of a kept, not held-out clip (once: a second call returns the stored set)."""
     from services.augment.triplets import write_shard
-    from services.trainer.continual import build_triplets
+    from services.trainer.round import build_triplets
 
     s = ctx.settings
     try:

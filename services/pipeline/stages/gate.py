@@ -91,7 +91,7 @@ def _eval_sets(ctx: Context, candidate: ModelVersionEntry):
             continue
         scenes.append(record.scenario)
         ids.append(clip_id)
-    for path in _holdout_files(s.holdout_clip_dirs):  # clip files held out elsewhere
+    for path in holdout_files(s.holdout_clip_dirs):  # clip files held out elsewhere
         from dtccl.clips.reader import read_clip
 
         try:
@@ -104,7 +104,7 @@ def _eval_sets(ctx: Context, candidate: ModelVersionEntry):
     return EvalSets(tuple(scenes), tuple(nominal), tuple(ids)), ids
 
 
-def _holdout_files(folders: list[str]) -> list:
+def holdout_files(folders: list[str]) -> list:
     from pathlib import Path
 
     return sorted(f for d in folders for f in Path(d).glob("*.mcap"))

@@ -28,7 +28,7 @@ def read_clip_object(ctx: Context, key: str):
 def replay_filter(ctx: Context, clip_id: str) -> StageResult:
     """Record the clip's verdict (once: a second call returns the stored one)."""
     from services.augment.replay_filter import KEPT, ReplayConfig, unusable
-    from services.trainer.continual import filter_clips
+    from services.trainer.round import filter_clips
 
     try:
         clip = ctx.registry.get_clip(clip_id)

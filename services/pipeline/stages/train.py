@@ -79,7 +79,7 @@ def _train(ctx: Context, request_id: str, clip_ids: list[str]) -> StageResult:
         return _fail(ctx, run, "no kept, augmented clips to train on")
     work = s.work_dir() / f"run-{run.id}"
     try:
-        result = _finetune(ctx, champion, union.object_sha256, work, config)
+        result = run_finetune(ctx, champion, union.object_sha256, work, config)
     except TRANSIENT:
         raise
     except Exception as exc:  # FinetuneError (too few triplets), FloatingPointError, ...
@@ -111,7 +111,9 @@ def _train(ctx: Context, request_id: str, clip_ids: list[str]) -> StageResult:
     return _done(version, run, reused=False)
 
 
-def _finetune(ctx: Context, champion: ModelVersionEntry, shard_key: str, work: Path, config):
+def run_finetune(ctx: Context, champion: ModelVersionEntry, shard_key: str, work: Path, config):
+    """Fine-tune the champion on the union shard ``shard_key`` in ``work`` (the task's long
+    step: a test delivers the task a second time while it runs)."""
     from services.trainer.finetune import finetune
 
     policy = ctx.resolver.materialize(champion)

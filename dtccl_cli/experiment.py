@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from dtccl_cli.common import UserError, emit
+
 
 def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
@@ -69,7 +71,6 @@ def _threads(args: argparse.Namespace) -> None:
 
 
 def cmd_paper_table(args: argparse.Namespace) -> int:
-    from dtccl.cli import UserError, _emit
     from services.trainer.experiment import PaperTableConfig, paper_table
     from services.trainer.finetune import FinetuneError
     from services.trainer.report import markdown
@@ -104,13 +105,12 @@ def cmd_paper_table(args: argparse.Namespace) -> int:
     except (ValueError, FinetuneError) as exc:
         raise UserError(str(exc)) from exc
     text = markdown(doc) + f"\n\nwritten to {args.out} in {doc['seconds']:.0f} s"
-    _emit(args, doc, text)
+    emit(args, doc, text)
     return 0
 
 
 def cmd_continual(args: argparse.Namespace) -> int:
-    from dtccl.cli import UserError, _emit
-    from services.trainer.loop import ContinualConfig, continual, continual_text, quick_continual
+    from services.trainer.rounds import ContinualConfig, continual, continual_text, quick_continual
 
     _threads(args)
     try:
@@ -126,7 +126,7 @@ def cmd_continual(args: argparse.Namespace) -> int:
                         command=" ".join(sys.argv))  # fmt: skip
     except ValueError as exc:
         raise UserError(str(exc)) from exc
-    _emit(args, doc, continual_text(doc))
+    emit(args, doc, continual_text(doc))
     return 0
 
 
@@ -160,7 +160,8 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
     p.add_argument("--json", action="store_true")
 
 
-def add_experiment_parsers(sub) -> None:
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """``experiment paper-table | continual``."""
     p = sub.add_parser("experiment", help="the offline experiment (docs/RESULTS.md)")
     esub = p.add_subparsers(dest="experiment_command", required=True)
     e = esub.add_parser("paper-table", help="the paper's table: methods, ablations, forgetting")

@@ -1,5 +1,4 @@
-"""``dtccl keys``, ``dtccl release`` and ``dtccl bench link``: the signing side of releases
-and the fleet link's benchmark (docs/PROTOCOL.md). Registered by ``dtccl.cli.build_parser``.
+"""``dtccl keys`` and ``dtccl release``: the signing side of releases (docs/PROTOCOL.md).
 
 - ``dtccl keys generate --out DIR [--name NAME]``: an ed25519 key pair (a release key, or
   with ``--name root`` the offline root key whose public half the buses pin)
@@ -21,27 +20,13 @@ within one second).
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
+from dtccl_cli.common import UserError, emit
+
 DEFAULT_VEHICLE_CLASS = "ebus-12m"
-
-
-def _print(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
-    if getattr(args, "json", False):
-        json.dump(doc, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        print(text)
-
-
-def _user_error(msg: str) -> Exception:
-    from dtccl.cli import UserError
-
-    return UserError(msg)
 
 
 def cmd_keys_generate(args: argparse.Namespace) -> int:
@@ -50,10 +35,10 @@ def cmd_keys_generate(args: argparse.Namespace) -> int:
     try:
         private, public = generate_keypair(args.out, args.name)
     except ValueError as exc:
-        raise _user_error(str(exc)) from None
+        raise UserError(str(exc)) from None
     kid = key_id(load_public_key(public))
     doc = {"private_key": str(private), "public_key": str(public), "key_id": kid}
-    _print(args, doc, f"wrote {private} (keep secret) and {public}; key id {kid}")
+    emit(args, doc, f"wrote {private} (keep secret) and {public}; key id {kid}")
     return 0
 
 
@@ -79,7 +64,7 @@ def cmd_keys_rotate(args: argparse.Namespace) -> int:
         root = load_private_key(args.root)
         added = [(path, load_public_key(path)) for path in args.add]
     except KeyFileError as exc:
-        raise _user_error(str(exc)) from None
+        raise UserError(str(exc)) from None
     root_id = key_id(root.public_key())
     keys: dict[str, Any] = {}
     version = 1
@@ -88,35 +73,31 @@ def cmd_keys_rotate(args: argparse.Namespace) -> int:
             signed = parse_key_list(Path(args.list).read_bytes())
             current = verify_key_list(signed, {root_id: root.public_key()})
         except OSError as exc:
-            raise _user_error(f"{args.list}: cannot read: {exc.strerror}") from None
+            raise UserError(f"{args.list}: cannot read: {exc.strerror}") from None
         except KeyListRejected as exc:
             if exc.reason == "unknown_root_key":
-                raise _user_error(
+                raise UserError(
                     f"{args.list}: signed by root key {signed.key_id}, not by {args.root} "
                     f"({root_id})"
                 ) from None
-            raise _user_error(f"{args.list}: {exc.detail}") from None
+            raise UserError(f"{args.list}: {exc.detail}") from None
         keys = {k.key_id: k.public() for k in current.keys}
         version = current.version + 1
     elif args.revoke:
-        raise _user_error("--revoke needs --list (the list to revoke from)")
+        raise UserError("--revoke needs --list (the list to revoke from)")
     for kid in args.revoke:
         if kid not in keys:
-            raise _user_error(
-                f"--revoke {kid}: not in list {version - 1} (it has {', '.join(keys)})"
-            )
+            raise UserError(f"--revoke {kid}: not in list {version - 1} (it has {', '.join(keys)})")
         del keys[kid]
     for path, public in added:
         kid = key_id(public)
         if kid == root_id:
-            raise _user_error(f"--add {path}: that is the root key; a release key must differ")
+            raise UserError(f"--add {path}: that is the root key; a release key must differ")
         if kid in keys:
-            raise _user_error(f"--add {path}: key {kid} is already in the list")
+            raise UserError(f"--add {path}: key {kid} is already in the list")
         keys[kid] = public
     if not keys:
-        raise _user_error(
-            "the new list would be empty: every release would be refused (--add a key)"
-        )
+        raise UserError("the new list would be empty: every release would be refused (--add a key)")
     new = sign_key_list(keys.values(), root, version=version, now=utc_now())
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -131,7 +112,7 @@ def cmd_keys_rotate(args: argparse.Namespace) -> int:
         "revoked": list(args.revoke),
         "root_key_id": root_id,
     }
-    _print(args, doc, f"wrote {out}: release-key list {version}, keys {', '.join(ids)}")
+    emit(args, doc, f"wrote {out}: release-key list {version}, keys {', '.join(ids)}")
     return 0
 
 
@@ -147,24 +128,24 @@ def _verify_trusted(args: argparse.Namespace) -> dict[str, Any]:
     from dtccl.protocol.manifest import KeyFileError, load_trusted_keys
 
     if bool(args.trusted) == bool(args.keys):
-        raise _user_error("give --trusted PUB, or --keys LIST.json with --root ROOT.pub")
+        raise UserError("give --trusted PUB, or --keys LIST.json with --root ROOT.pub")
     if args.keys and not args.root:
-        raise _user_error("--keys needs --root (the root public key that signed the list)")
+        raise UserError("--keys needs --root (the root public key that signed the list)")
     try:
         if args.trusted:
             trusted = load_trusted_keys(args.trusted)
             if not trusted:
-                raise _user_error("no public key found in --trusted")
+                raise UserError("no public key found in --trusted")
             return trusted
         root = load_trusted_keys(args.root)
         signed = parse_key_list(Path(args.keys).read_bytes())
         return trusted_release_keys(verify_key_list(signed, root))
     except KeyFileError as exc:
-        raise _user_error(str(exc)) from None
+        raise UserError(str(exc)) from None
     except OSError as exc:
-        raise _user_error(f"{args.keys}: cannot read: {exc.strerror}") from None
+        raise UserError(f"{args.keys}: cannot read: {exc.strerror}") from None
     except KeyListRejected as exc:
-        raise _user_error(f"{args.keys}: refused: {exc}") from None
+        raise UserError(f"{args.keys}: refused: {exc}") from None
 
 
 def cmd_release_sign(args: argparse.Namespace) -> int:
@@ -187,9 +168,9 @@ def cmd_release_sign(args: argparse.Namespace) -> int:
         key = load_private_key(args.key)
         artifact = pack_checkpoint(model_dir)
     except (KeyFileError, ArtifactError) as exc:
-        raise _user_error(str(exc)) from None
+        raise UserError(str(exc)) from None
     if args.expires_days <= 0:
-        raise _user_error(f"--expires-days must be > 0, got {args.expires_days}")
+        raise UserError(f"--expires-days must be > 0, got {args.expires_days}")
     created = utc_now()
     try:
         manifest = Manifest(
@@ -203,7 +184,7 @@ def cmd_release_sign(args: argparse.Namespace) -> int:
         )
     except ValidationError as exc:
         first = exc.errors()[0]
-        raise _user_error(f"manifest {'.'.join(map(str, first['loc']))}: {first['msg']}") from None
+        raise UserError(f"manifest {'.'.join(map(str, first['loc']))}: {first['msg']}") from None
     check_artifact(artifact, manifest)
     signed = sign_manifest(manifest, key)
     out = Path(args.out)
@@ -218,7 +199,7 @@ def cmd_release_sign(args: argparse.Namespace) -> int:
         **signed.manifest.model_dump(mode="json"),
         "key_id": signed.key_id,
     }
-    _print(
+    emit(
         args,
         doc,
         f"wrote {artifact_path} ({len(artifact)} B) and {manifest_path}: {name} {args.version}, "
@@ -243,7 +224,7 @@ def cmd_release_verify(args: argparse.Namespace) -> int:
         signed = SignedManifest.model_validate_json(Path(args.manifest).read_bytes())
     except ValidationError as exc:
         problem = exc.errors()[0]["msg"]
-        raise _user_error(f"{args.manifest}: not a signed manifest: {problem}") from None
+        raise UserError(f"{args.manifest}: not a signed manifest: {problem}") from None
     trusted = _verify_trusted(args)
     m = signed.manifest
     installed = Installed(m.model, args.installed_version, args.installed_counter)
@@ -267,36 +248,15 @@ def cmd_release_verify(args: argparse.Namespace) -> int:
             check_artifact(Path(args.artifact).read_bytes(), m)
     except ReleaseRejected as exc:
         doc.update(accepted=False, reason=exc.reason.value, detail=exc.detail)
-        _print(args, doc, f"refused: {exc}")
+        emit(args, doc, f"refused: {exc}")
         return 1
     doc.update(accepted=True, artifact_checked=bool(args.artifact), key_id=signed.key_id)
-    _print(args, doc, f"accepted: {m.model} {m.version} (release {m.release_counter})")
+    emit(args, doc, f"accepted: {m.model} {m.version} (release {m.release_counter})")
     return 0
 
 
-def bench_link_doc(args: argparse.Namespace) -> dict[str, Any]:
-    """``dtccl bench link``: see ``edge_agent.bench``."""
-    from edge_agent.bench import bench_link
-
-    try:
-        return bench_link(
-            buses=args.buses,
-            per_bus=args.per_bus,
-            payload_bytes=round(args.payload_kb * 1000),
-            clip_file=args.clip_file,
-            max_in_flight=args.max_in_flight,
-            workers=args.receiver_workers,
-            repeats=args.repeats,
-            seed=args.seed,
-            spool_dir=args.spool_dir,
-            tls=getattr(args, "link_tls", False),
-        )
-    except ValueError as exc:
-        raise _user_error(str(exc)) from None
-
-
-def add_link_parsers(sub: argparse._SubParsersAction) -> None:
-    """Register ``keys`` and ``release``, and the link bench's options on ``bench``."""
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """``keys generate | rotate`` and ``release sign | verify``."""
     p = sub.add_parser("keys", help="release signing keys")
     ks = p.add_subparsers(dest="keys_cmd", required=True)
     g = ks.add_parser("generate", help="write an ed25519 key pair NAME.key / NAME.pub")
@@ -338,30 +298,3 @@ def add_link_parsers(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--max-bytes", type=int, default=256 << 20)
     v.add_argument("--json", action="store_true")
     v.set_defaults(func=cmd_release_verify)
-
-    bench = sub.choices.get("bench")
-    if bench is not None:
-        taken = set(bench._option_string_actions)  # another room may add options later
-        b = bench.add_argument_group("link")
-        for flag, kw in (
-            ("--buses", {"type": int, "default": 4, "help": "link: buses (client sessions)"}),
-            ("--per-bus", {"type": int, "default": 25, "help": "link: clips per bus"}),
-            ("--payload-kb", {"type": float, "default": 650.0, "help": "link: clip size, kB"}),
-            ("--clip-file", {"default": None, "help": "link: send this clip file instead"}),
-            ("--max-in-flight", {"type": int, "default": 16, "help": "link: unacked per bus"}),
-            ("--receiver-workers", {"type": int, "default": 2, "help": "link: hash threads"}),
-            ("--repeats", {"type": int, "default": 3, "help": "link: runs; median shown"}),
-            ("--spool-dir", {"default": None, "help": "link: the buses' spools (default: temp)"}),
-            (
-                "--link-tls",
-                {
-                    "action": "store_true",
-                    "help": "link: mutual TLS + the fleet's ACL (a throwaway CA)",
-                },
-            ),
-        ):
-            if flag not in taken:
-                b.add_argument(flag, **kw)
-
-
-__all__ = ["add_link_parsers", "bench_link_doc"]

@@ -6,94 +6,21 @@ Writes (new versions, promotions) go through ``Registry`` from the pipeline, not
 
 from __future__ import annotations
 
-from datetime import datetime
-from typing import Annotated, Any
+from typing import Annotated
 
-from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request
-from pydantic import BaseModel, ConfigDict
+from fastapi import APIRouter, HTTPException, Path, Query
 
+from services.registry.deps import NOT_FOUND, Limit, ModelName, Offset, RegistryDep
 from services.registry.errors import NotFoundError
-from services.registry.repository import MAX_PAGE, Registry
-
-
-class _Out(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
-
-
-class ModelVersionOut(_Out):
-    id: int
-    model_name: str
-    version: int
-    parent_version: int | None
-    parent_model_name: str | None
-    training_run_id: int | None
-    artifact_sha256: str
-    config: dict[str, Any]
-    metrics: dict[str, Any]
-    description: str
-    created_at: datetime
-    clip_ids: list[str]
-    aliases: list[str]
-
-
-class ModelVersionDetail(ModelVersionOut):
-    lineage: list[int]  # version numbers from this one back to the root (ancestors' ids)
-
-
-class VersionPage(BaseModel):
-    items: list[ModelVersionOut]
-    total: int
-    limit: int
-    offset: int
-
-
-class ModelOut(BaseModel):
-    name: str
-    aliases: dict[str, int]  # alias -> version
-
-
-class PromotionOut(_Out):
-    id: int
-    at: datetime
-    model_name: str
-    alias: str
-    from_version: int | None
-    to_version: int | None
-    actor: str
-    reason: str
-    decision: dict[str, Any]
-
-
-class PromotionPage(BaseModel):
-    items: list[PromotionOut]
-    total: int
-    limit: int
-    offset: int
-
-
-class BusOut(_Out):
-    id: str
-    description: str
-    disabled: bool
-    created_at: datetime
-    running_version: str | None
-    last_seen_at: datetime | None
-
-
-class ErrorOut(BaseModel):
-    detail: str
-
-
-def _registry(request: Request) -> Registry:
-    registry: Registry = request.app.state.registry
-    return registry
-
-
-RegistryDep = Annotated[Registry, Depends(_registry)]
-ModelName = Annotated[str, Path(max_length=100)]
-Limit = Annotated[int, Query(ge=1, le=MAX_PAGE)]
-Offset = Annotated[int, Query(ge=0, le=2**62)]
-NOT_FOUND: dict[int | str, dict[str, Any]] = {404: {"model": ErrorOut}}
+from services.registry.schemas import (
+    BusOut,
+    ModelOut,
+    ModelVersionDetail,
+    ModelVersionOut,
+    PromotionOut,
+    PromotionPage,
+    VersionPage,
+)
 
 registry_router = APIRouter(tags=["registry"])
 

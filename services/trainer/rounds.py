@@ -1,4 +1,4 @@
-"""The continual loop offline: rounds t = 0..R-1 of drive → clips → filter → augment →
+"""The continual loop offline, round after round: t = 0..R-1 of drive → clips → filter → augment →
 update → gate, keeping π_{t+1} or retaining π_t.
 
 Each round the simulated fleet drives with the deployed π_t: ``buses`` buses × ``km`` of
@@ -21,7 +21,6 @@ from typing import Any
 from dtccl.clips.record import ClipRecord
 from services.gate.harness import DISENGAGEMENT, NOMINAL, EvalSets, evaluate_policy
 from services.gate.rules import GateConfig
-from services.trainer.continual import RoundConfig, run_update
 from services.trainer.data import (
     DataConfig,
     build_replay_data,
@@ -31,6 +30,7 @@ from services.trainer.data import (
 )
 from services.trainer.finetune import FinetuneConfig
 from services.trainer.naming import Log, quiet
+from services.trainer.round import RoundConfig, run_update
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,5 @@
+"""``python -m dtccl_cli``: the ``dtccl`` command."""
+
+from dtccl_cli.entry import run
+
+run()
