@@ -17,7 +17,7 @@ from dtccl_cli.parser import build_parser
 @contextlib.contextmanager
 def _world_selected(world: str | None) -> Iterator[None]:
     """``--world DIR`` as ``$DTCCL_WORLD`` while the command runs: one switch for every
-    lookup of a network or route (``dtccl.world.user_world``) and for worker processes."""
+    lookup of a network or route (``dtccl.world.world_index``) and for worker processes."""
     import os
 
     from dtccl.world.user_world import WORLD_ENV
@@ -49,6 +49,8 @@ USER_ERROR_TYPES: tuple[type[BaseException], ...] = (
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command ``argv`` names; its exit status (``EXIT_USER_ERROR`` for a user error,
+    reported in one line; any other exception is a bug and keeps its traceback)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     # The command line is a process of its own: let its rollouts reuse freed memory
