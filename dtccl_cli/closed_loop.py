@@ -172,8 +172,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from dtccl.evaluation import evaluate_planner
 
     args.planner = "learned"
+    planner = _make_planner("learned", args.policy)  # a policy that does not load: before any work
     scenarios = scenarios_of(args)
-    report, extra = _run_closed_loop(_make_planner("learned", args.policy), scenarios, args)
+    report, extra = _run_closed_loop(planner, scenarios, args)
     extra.update(_policy_info(args.policy))
     text_parts = []
     if args.compare_expert:
