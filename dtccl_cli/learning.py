@@ -261,32 +261,33 @@ def _add_finetune_parser(sub) -> None:
     p.set_defaults(func=cmd_finetune)
 
 
+def _add_dataset_args(
+    d: argparse.ArgumentParser, *, samples: int, seed: int, frame_stride: int
+) -> None:
+    """The options ``_dataset_config`` reads (and ``--workers``, ``--json``), with the
+    defaults of the command that takes them."""
+    d.add_argument("--samples", type=int, default=samples)
+    d.add_argument("--hotspot-fraction", type=float, default=0.04)
+    d.add_argument("--seed", type=int, default=seed)
+    d.add_argument("--frame-stride", type=int, default=frame_stride)
+    d.add_argument("--shard-scenarios", type=int, default=64, help="scenarios per shard")
+    d.add_argument("--route", action="append", help="only these routes (repeatable)")
+    d.add_argument("--workers", type=int, default=1, help="processes building shards")
+    d.add_argument("--json", action="store_true")
+
+
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """``dataset build | dagger | info``, ``pretrain``, ``augment`` and ``finetune``."""
     p = sub.add_parser("dataset", help="the imitation dataset")
     dsub = p.add_subparsers(dest="dataset_command", required=True)
     d = dsub.add_parser("build", help="drive the expert over the routes, write sharded samples")
     d.add_argument("--out", required=True)
-    d.add_argument("--samples", type=int, default=100_000)
-    d.add_argument("--hotspot-fraction", type=float, default=0.04)
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--frame-stride", type=int, default=2)
-    d.add_argument("--shard-scenarios", type=int, default=64, help="scenarios per shard")
-    d.add_argument("--route", action="append", help="only these routes (repeatable)")
-    d.add_argument("--workers", type=int, default=1, help="processes building shards")
-    d.add_argument("--json", action="store_true")
+    _add_dataset_args(d, samples=100_000, seed=0, frame_stride=2)
     d.set_defaults(func=cmd_dataset_build)
     d = dsub.add_parser("dagger", help="expert labels on the states a policy visits (DAgger)")
     d.add_argument("--out", required=True)
     d.add_argument("--policy", default=None, help="checkpoint dir (default: the base policy)")
-    d.add_argument("--samples", type=int, default=30_000)
-    d.add_argument("--hotspot-fraction", type=float, default=0.04)
-    d.add_argument("--seed", type=int, default=1)
-    d.add_argument("--frame-stride", type=int, default=3)
-    d.add_argument("--shard-scenarios", type=int, default=64, help="scenarios per shard")
-    d.add_argument("--route", action="append", help="only these routes (repeatable)")
-    d.add_argument("--workers", type=int, default=1, help="processes building shards")
-    d.add_argument("--json", action="store_true")
+    _add_dataset_args(d, samples=30_000, seed=1, frame_stride=3)
     d.set_defaults(func=cmd_dataset_dagger)
     d = dsub.add_parser("info", help="summarise a built dataset")
     d.add_argument("dir")
