@@ -1,6 +1,6 @@
 """What every benchmark figure is stored with: the machine it was measured on. The benchmarks
 themselves live beside what they measure (``dtccl.sim_bench``, ``dtccl.fleet.bench``,
-``dtccl.planners.learned.bench``, ``edge_agent.bench``, ...); docs/BENCHMARKS.md."""
+``dtccl.imitation.bench``, ``edge_agent.bench``, ...); docs/BENCHMARKS.md."""
 
 from __future__ import annotations
 

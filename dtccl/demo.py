@@ -13,21 +13,21 @@ import json
 import sys
 from pathlib import Path
 
-from dtccl.world.route_types import NOMINAL
+from dtccl.world.routes.types import NOMINAL
 
 
 def run_demo(out: Path, *, scenarios: int = 6, seed: int = 0, route: str | None = None) -> dict:
     from dtccl.evaluation import evaluate_planner
+    from dtccl.generation.generator import generate_scenarios, split_specs
     from dtccl.planners.expert import ExpertPlanner
-    from dtccl.planners.interface import Planner
     from dtccl.planners.learned.planner import LearnedPlanner, default_policy_path
     from dtccl.planners.learned.plots import plot_score_by_kind
     from dtccl.render import render_scenario
+    from dtccl.sim.planner_interface import Planner
     from dtccl.tables import metric_table_text
-    from dtccl.world.generator import generate_scenarios, split_specs
-    from dtccl.world.networks import load_network
-    from dtccl.world.render_map import render_route
-    from dtccl.world.routes import get_route, list_routes
+    from dtccl.world.catalogue.networks import load_network
+    from dtccl.world.catalogue.routes import get_route, list_routes
+    from dtccl.world.render import render_route
 
     out.mkdir(parents=True, exist_ok=True)
     chosen = (

@@ -10,10 +10,10 @@ from dataclasses import dataclass
 
 from dtccl.metrics.inputs import MetricInput, MetricResult
 from dtccl.metrics.score import ScenarioScore, aggregate, evaluate_run
-from dtccl.planners.interface import Planner
+from dtccl.sim.planner_interface import Planner
 from dtccl.sim.simulator import RolloutResult, Simulator
-from dtccl.world.map_types import RoadMap
-from dtccl.world.scenario import Scenario
+from dtccl.world.map.types import RoadMap
+from dtccl.world.scenes.types import Scenario
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,7 @@ def evaluate_planner(
 ) -> EvaluationReport:
     """Closed-loop runs of ``planner`` on ``scenarios`` from "now" to the end, scored."""
     from dtccl.metrics.bus_rules import scenario_bus_rules
-    from dtccl.world.networks import load_network
+    from dtccl.world.catalogue.networks import load_network
 
     sim = simulator or Simulator()
     maps = {name: load_network(name) for name in sorted({s.network for s in scenarios})}

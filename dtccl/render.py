@@ -1,7 +1,7 @@
 """Top-down pictures of scenarios and closed-loop runs: PNG, animated GIF, grids.
 
 A picture is a window (``window`` m wide, 120 by default) around the bus, centred a little
-ahead of it: the map (``dtccl.world.render_map.draw_map``, or a plain fallback), the route,
+ahead of it: the map (``dtccl.world.render.draw_map``, or a plain fallback), the route,
 the tracked traffic lights in their colour at the frame (the first metres of each connector,
 a dot at its start), the agents as oriented boxes coloured by kind with fading 2 s trails,
 the 12 m bus footprint, the path it drove (solid), the expert's logged path (dashed), the
@@ -29,8 +29,8 @@ import numpy as np
 from dtccl.atomic import atomic_file
 from dtccl.geometry import FloatArray, box_corners, polyline_lengths
 from dtccl.vehicle import BUS, VehicleParams, footprint_corners
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_UNKNOWN, LIGHT_YELLOW, RoadMap
-from dtccl.world.scenario import (
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_RED, LIGHT_UNKNOWN, LIGHT_YELLOW, RoadMap
+from dtccl.world.scenes.types import (
     AGENT_BICYCLE,
     AGENT_KIND_NAMES,
     AGENT_PEDESTRIAN,
@@ -94,7 +94,7 @@ def render_scenario(
     - ``agent_states``: ``(xy (A, F, 2), yaw (A, F), valid (A, F))`` of a reactive run, aligned
       with ``ego_states``; the log is used before "now" and when not given
     - ``metrics``: name -> value, shown in a box (floats with 3 decimals)
-    - ``draw_map_fn``: the map layer (default ``dtccl.world.render_map.draw_map``, or a plain
+    - ``draw_map_fn``: the map layer (default ``dtccl.world.render.draw_map``, or a plain
       built-in drawing if that cannot be imported)
     """
     fig, canvas = _figure(size_px, size_px)
@@ -672,7 +672,7 @@ def map_drawer(draw_map_fn: DrawMapFn | None) -> DrawMapFn:
     if draw_map_fn is not None:
         return draw_map_fn
     try:
-        from dtccl.world.render_map import draw_map
+        from dtccl.world.render import draw_map
     except ImportError:
         return draw_map_simple
     return draw_map

@@ -28,9 +28,9 @@ def bench_sim(*, scenarios: int = 256, single: int = 8, seed: int = 0, rounds: i
     every round's.
     """
     from dtccl.allocator import keep_freed_memory
+    from dtccl.generation.generator import generate_scenarios, split_specs
     from dtccl.planners.expert import ExpertPlanner
     from dtccl.sim.simulator import Simulator
-    from dtccl.world.generator import generate_scenarios, split_specs
 
     if rounds < 1:
         raise ValueError(f"rounds must be >= 1, got {rounds}")

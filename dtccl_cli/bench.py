@@ -23,7 +23,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             scenarios=args.scenarios, single=args.single, seed=args.seed, rounds=args.rounds
         )
     elif args.target == "policy":
-        from dtccl.planners.learned.bench import bench_policy
+        from dtccl.imitation.bench import bench_policy
 
         doc = bench_policy(args.policy, scenarios=args.scenarios, seed=args.seed)
     elif args.target == "augment":
@@ -59,7 +59,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def _bench_fleet_doc(args: argparse.Namespace) -> dict:
     """``bench fleet``: bus-km per hour at each ``--buses`` size (docs/BENCHMARKS.md)."""
     from dtccl.fleet.bench import bench_fleet
-    from dtccl.world.routes import get_route
+    from dtccl.world.catalogue.routes import get_route
 
     try:
         sizes = [int(x) for x in (args.buses or "1,16,64,256").split(",") if x.strip()]

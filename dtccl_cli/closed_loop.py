@@ -64,7 +64,7 @@ def _render_violations(report, out_dir: Path) -> dict[str, str]:
     from dtccl.evaluation import rollout_index
     from dtccl.metrics.bus_rules import BUS_RULE_NAMES
     from dtccl.render import render_scenario
-    from dtccl.world.networks import load_network
+    from dtccl.world.catalogue.networks import load_network
 
     out_dir.mkdir(parents=True, exist_ok=True)
     written: dict[str, str] = {}
@@ -97,7 +97,7 @@ def _render_violations(report, out_dir: Path) -> dict[str, str]:
 def _render(report, out_dir: Path, gifs: int = 3) -> list[str]:
     from dtccl.evaluation import rollout_index
     from dtccl.render import render_gif, render_scenario
-    from dtccl.world.networks import load_network
+    from dtccl.world.catalogue.networks import load_network
 
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
@@ -215,8 +215,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_metrics(args: argparse.Namespace) -> int:
     from dtccl.metrics.inputs import MetricInput
     from dtccl.metrics.score import evaluate_run
-    from dtccl.world.networks import load_network
-    from dtccl.world.serialization import load_scenario, load_trajectory
+    from dtccl.world.catalogue.networks import load_network
+    from dtccl.world.scenes.serialization import load_scenario, load_trajectory
 
     scenario = load_scenario(args.scenario)
     # With the scenario given, the loader checks id, dt and frame count against it.

@@ -17,10 +17,10 @@ from dtccl_cli.parser import build_parser
 @contextlib.contextmanager
 def _world_selected(world: str | None) -> Iterator[None]:
     """``--world DIR`` as ``$DTCCL_WORLD`` while the command runs: one switch for every
-    lookup of a network or route (``dtccl.world.world_index``) and for worker processes."""
+    lookup of a network or route (``dtccl.world.catalogue.user_world``) and for worker processes."""
     import os
 
-    from dtccl.world.user_world import WORLD_ENV
+    from dtccl.world.catalogue.user_world import WORLD_ENV
 
     if not world:
         yield

@@ -15,7 +15,7 @@ from dtccl_cli.identity import add_identity_parsers
 def cmd_fleet_drive(args: argparse.Namespace) -> int:
     from dtccl.fleet.fleet import FleetConfig, clip_sink, drive_fleet, policy_version
     from dtccl.planners.expert import ExpertPlanner
-    from dtccl.world.routes import get_route
+    from dtccl.world.catalogue.routes import get_route
 
     if args.buses < 1:
         raise UserError(f"--buses must be >= 1, got {args.buses}")

@@ -15,8 +15,8 @@ from dtccl_cli.common import UserError, emit
 
 
 def _dataset_config(args: argparse.Namespace):
-    from dtccl.planners.learned.dataset import DatasetConfig
-    from dtccl.world.routes import get_route
+    from dtccl.imitation.dataset import DatasetConfig
+    from dtccl.world.catalogue.routes import get_route
 
     for name in args.route or ():
         get_route(name)  # unknown route -> a clear error before any work
@@ -31,7 +31,7 @@ def _dataset_config(args: argparse.Namespace):
 
 
 def _emit_dataset(args: argparse.Namespace, manifest: dict, t0: float, **extra: Any) -> int:
-    from dtccl.planners.learned.dataset import dataset_summary
+    from dtccl.imitation.dataset import dataset_summary
 
     doc = {
         "out": args.out,
@@ -44,7 +44,7 @@ def _emit_dataset(args: argparse.Namespace, manifest: dict, t0: float, **extra: 
 
 
 def cmd_dataset_build(args: argparse.Namespace) -> int:
-    from dtccl.planners.learned.dataset import build_dataset
+    from dtccl.imitation.dataset import build_dataset
 
     config = _dataset_config(args)
     t0 = time.perf_counter()
@@ -53,7 +53,7 @@ def cmd_dataset_build(args: argparse.Namespace) -> int:
 
 
 def cmd_dataset_dagger(args: argparse.Namespace) -> int:
-    from dtccl.planners.learned.dagger import build_dagger_dataset
+    from dtccl.imitation.dagger import build_dagger_dataset
     from dtccl.planners.learned.planner import default_policy_path
 
     config = _dataset_config(args)
@@ -64,7 +64,7 @@ def cmd_dataset_dagger(args: argparse.Namespace) -> int:
 
 
 def cmd_dataset_info(args: argparse.Namespace) -> int:
-    from dtccl.planners.learned.dataset import dataset_summary, read_manifest
+    from dtccl.imitation.dataset import dataset_summary, read_manifest
 
     doc = {"dir": args.dir, **dataset_summary(read_manifest(Path(args.dir)))}
     emit(args, doc, "\n".join(f"{k}: {v}" for k, v in doc.items()))

@@ -22,7 +22,7 @@ def add_scenario_args(p: argparse.ArgumentParser, default_n: int = 16) -> None:
 
 
 def scenarios_of(args: argparse.Namespace):
-    from dtccl.world.generator import generate_scenarios
+    from dtccl.generation.generator import generate_scenarios
 
     return generate_scenarios(list(split_plan_of(args).specs), progress=True)
 
@@ -30,9 +30,9 @@ def scenarios_of(args: argparse.Namespace):
 def split_plan_of(args: argparse.Namespace):
     """The split the scenario options name (``--split/--scenarios/--seed/--route``), with the
     hotspot places it left out for want of their cue."""
-    from dtccl.world.generator import split_plan
-    from dtccl.world.route_types import HOTSPOT_KINDS, NOMINAL
-    from dtccl.world.routes import get_route
+    from dtccl.generation.generator import split_plan
+    from dtccl.world.catalogue.routes import get_route
+    from dtccl.world.routes.types import HOTSPOT_KINDS, NOMINAL
 
     splits = (NOMINAL, "hotspot", *HOTSPOT_KINDS)
     if args.split not in splits:
@@ -56,8 +56,8 @@ def skipped_doc(plan) -> list[dict]:
 
 
 def cmd_scenarios_generate(args: argparse.Namespace) -> int:
-    from dtccl.world.generator import generate_scenarios
-    from dtccl.world.serialization import save_scenario, save_trajectory
+    from dtccl.generation.generator import generate_scenarios
+    from dtccl.world.scenes.serialization import save_scenario, save_trajectory
 
     plan = split_plan_of(args)
     scenarios = generate_scenarios(list(plan.specs), progress=True)
@@ -82,14 +82,14 @@ def cmd_scenarios_generate(args: argparse.Namespace) -> int:
 
 
 def cmd_scenarios_check(args: argparse.Namespace) -> int:
-    """Per kind, how many scenes hold their decisive cue (``dtccl.world.cue_check``): the
+    """Per kind, how many scenes hold their decisive cue (``dtccl.generation.cue_check``): the
     scenario files given, or the split the options name, generated here."""
-    from dtccl.world.cue_check import check_cue, cue_summary
-    from dtccl.world.generator import generate_scenarios, route_world
+    from dtccl.generation.cue_check import check_cue, cue_summary
+    from dtccl.generation.generator import generate_scenarios, route_world
 
     skipped: list[dict] = []
     if args.files:
-        from dtccl.world.serialization import load_scenario
+        from dtccl.world.scenes.serialization import load_scenario
 
         scenarios = [load_scenario(f) for f in args.files]
     else:

@@ -1,5 +1,5 @@
 """``dtccl routes``, ``dtccl world import``, ``dtccl render-route``: the bus routes, and a
-user's world of imported networks and added routes (dtccl.world.user_world, docs/WORLD.md)."""
+user's world of imported networks and added routes (dtccl.world.catalogue.add, docs/WORLD.md)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,10 @@ from dtccl_cli.common import UserError, add_world_arg, emit
 
 
 def cmd_routes(args: argparse.Namespace) -> int:
-    from dtccl.world.networks import load_network
-    from dtccl.world.routes import list_routes, route_length
-    from dtccl.world.user_world import active_world
+    from dtccl.world.catalogue.networks import load_network
+    from dtccl.world.catalogue.routes import list_routes
+    from dtccl.world.catalogue.user_world import active_world
+    from dtccl.world.routes.geometry import route_length
 
     world = active_world()
     mine = list(world.routes.values()) if world is not None else []
@@ -46,9 +47,9 @@ def cmd_routes(args: argparse.Namespace) -> int:
 
 
 def cmd_render_route(args: argparse.Namespace) -> int:
-    from dtccl.world.networks import load_network
-    from dtccl.world.render_map import render_route
-    from dtccl.world.routes import get_route
+    from dtccl.world.catalogue.networks import load_network
+    from dtccl.world.catalogue.routes import get_route
+    from dtccl.world.render import render_route
 
     route = get_route(args.name)
     out = Path(args.out)
@@ -59,7 +60,7 @@ def cmd_render_route(args: argparse.Namespace) -> int:
 
 
 def _world_dir(args: argparse.Namespace):
-    from dtccl.world.user_world import WORLD_ENV, world_root
+    from dtccl.world.catalogue.user_world import WORLD_ENV, world_root
 
     root = world_root(getattr(args, "world", None))
     if root is None:
@@ -75,7 +76,7 @@ def cmd_world_import(args: argparse.Namespace) -> int:
     import tempfile
     from pathlib import Path
 
-    from dtccl.world.user_world import add_network
+    from dtccl.world.catalogue.add import add_network
 
     root = _world_dir(args)
     src = Path(args.file)
@@ -89,7 +90,7 @@ def cmd_world_import(args: argparse.Namespace) -> int:
     lines = None
     with tempfile.TemporaryDirectory() as tmp:
         if src.name.endswith((".osm", ".osm.xml", ".osm.gz", ".osm.xml.gz")):
-            from dtccl.world.osm_convert import convert_osm
+            from dtccl.world.map.osm_convert import convert_osm
 
             converted = convert_osm(src, Path(tmp), name)
             net, stops, lines = converted.net, (*stops, converted.stops), converted.lines
@@ -104,8 +105,8 @@ def cmd_world_import(args: argparse.Namespace) -> int:
 
 def _line_lanes(args: argparse.Namespace, road_map) -> tuple[list[str], str]:
     """The lanes of the route the options describe (--line / --edges / --stops), and how."""
-    from dtccl.world.line_import import lanes_for_edges, lanes_for_stops, read_line
-    from dtccl.world.user_world import active_world
+    from dtccl.world.catalogue.user_world import active_world
+    from dtccl.world.routes.line_import import lanes_for_edges, lanes_for_stops, read_line
 
     given = [x for x in ("line", "edges", "stops") if getattr(args, x)]
     if len(given) != 1:
@@ -144,9 +145,10 @@ def _segments_doc(segments) -> list[dict]:
 def cmd_routes_add(args: argparse.Namespace) -> int:
     """Add a bus route to the world: from a line, edges or stops; refused (nothing written)
     unless the 12 m bus can drive every segment."""
-    from dtccl.world.line_import import make_route, route_segments
-    from dtccl.world.networks import load_network
-    from dtccl.world.user_world import add_route, check_name
+    from dtccl.world.catalogue.add import add_route
+    from dtccl.world.catalogue.networks import load_network
+    from dtccl.world.catalogue.user_world import check_name
+    from dtccl.world.routes.line_import import make_route, route_segments
 
     root = _world_dir(args)
     check_name("route", args.name)
@@ -176,9 +178,9 @@ def cmd_routes_add(args: argparse.Namespace) -> int:
 def cmd_routes_check(args: argparse.Namespace) -> int:
     """Per segment of a route (a stored one by name, or the one the options describe):
     can the 12 m bus drive it, and if not, why and where. Exit 1 if one cannot."""
-    from dtccl.world.line_import import route_segments
-    from dtccl.world.networks import load_network
-    from dtccl.world.routes import get_route
+    from dtccl.world.catalogue.networks import load_network
+    from dtccl.world.catalogue.routes import get_route
+    from dtccl.world.routes.line_import import route_segments
 
     if args.name:
         route = get_route(args.name)

@@ -14,13 +14,13 @@ from typing import Any
 
 import numpy as np
 
-from dtccl.planners.interface import Planner
+from dtccl.sim.planner_interface import Planner
 
 
 @lru_cache(maxsize=4)
 def _smoke_input(route: str) -> Any:
+    from dtccl.generation.generator import generate_scenarios, split_specs
     from dtccl.sim.simulator import Simulator
-    from dtccl.world.generator import generate_scenarios, split_specs
 
     (scenario,) = generate_scenarios(split_specs("nominal", 1, seed=0, routes=[route]))
     sim = Simulator()

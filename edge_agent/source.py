@@ -63,7 +63,7 @@ class SimSource:
         # pass, as ``dtccl.fleet.passes``), skipping the nominal km between them
         self.hotspots: list[Any] = []
         if hotspots_only:
-            from dtccl.world.generator import ScenarioSpec, route_world
+            from dtccl.generation.generator import ScenarioSpec, route_world
 
             places = sorted(route_world(route)[1].places, key=lambda p: p.s)
             self.hotspots = [ScenarioSpec(route, p.kind, 0, place=p.name) for p in places]
@@ -80,7 +80,7 @@ class SimSource:
         from dtccl.clips.writer import write_clip
         from dtccl.fleet.route_plan import advance_cursor, end_s, next_spec
         from dtccl.fleet.supervised import drive_supervised
-        from dtccl.world.generator import generate_scenarios
+        from dtccl.generation.generator import generate_scenarios
 
         bus = self.bus
         seed = int(bus.rng.integers(2**31))

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from dtccl import DT
-from dtccl.world.map_types import (
+from dtccl.world.map.types import (
     LIGHT_GREEN,
     LIGHT_RED,
     LIGHT_YELLOW,
@@ -31,8 +31,8 @@ from dtccl.world.map_types import (
     TrafficLightGroup,
     TrafficLightLink,
 )
-from dtccl.world.route_types import RED_LIGHT, RouteReference
-from dtccl.world.scenario import (
+from dtccl.world.routes.types import RED_LIGHT, RouteReference
+from dtccl.world.scenes.types import (
     AGENT_PEDESTRIAN,
     AGENT_STATIC,
     AGENT_VEHICLE,
@@ -194,8 +194,8 @@ CORRIDOR_ROUTE = "corridor-main"
 
 @pytest.fixture(scope="session")
 def corridor_specs():
-    from dtccl.world.generator import split_specs
-    from dtccl.world.route_types import HOTSPOT_KINDS
+    from dtccl.generation.generator import split_specs
+    from dtccl.world.routes.types import HOTSPOT_KINDS
 
     specs = split_specs("nominal", 1, seed=7, routes=[CORRIDOR_ROUTE])
     for k, kind in enumerate(HOTSPOT_KINDS):
@@ -205,7 +205,7 @@ def corridor_specs():
 
 @pytest.fixture(scope="session")
 def corridor_scenarios(corridor_specs):
-    from dtccl.world.generator import generate_scenarios
+    from dtccl.generation.generator import generate_scenarios
 
     return generate_scenarios(corridor_specs)
 
@@ -219,7 +219,7 @@ def corridor_scenarios(corridor_specs):
 def tiny_dataset(tmp_path_factory):
     from learning_setup import TINY
 
-    from dtccl.planners.learned.dataset import build_dataset
+    from dtccl.imitation.dataset import build_dataset
 
     out = tmp_path_factory.mktemp("data") / "tiny"
     return out, build_dataset(out, TINY)

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from dtccl.planners.learned.dataset import DatasetConfig
+from dtccl.imitation.dataset import DatasetConfig
 from services.trainer.pretrain import PretrainConfig
 
 TINY = DatasetConfig(

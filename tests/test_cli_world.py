@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 
-from dtccl.world.serialization import load_scenario, save_scenario
+from dtccl.world.scenes.serialization import load_scenario, save_scenario
 from dtccl_cli import main
 
 

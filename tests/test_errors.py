@@ -43,8 +43,8 @@ def test_every_project_exception_derives_from_the_root() -> None:
 
 
 def test_the_root_keeps_the_builtin_bases_callers_catch() -> None:
-    from dtccl.planners.interface import FutureAccessError
-    from dtccl.world.serialization import FormatError
+    from dtccl.sim.planner_interface import FutureAccessError
+    from dtccl.world.scenes.serialization import FormatError
     from services.registry.errors import NotFoundError
     from services.store.objects import ObjectNotFoundError
 

@@ -18,7 +18,7 @@ from dtccl.render import (
     render_grid,
     render_scenario,
 )
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
 
 
 def pixels(path) -> np.ndarray:
@@ -89,7 +89,7 @@ def test_draw_map_fn_gets_the_window(tiny_map, tiny_scenario, tmp_path):
 
 
 def test_falls_back_when_render_map_is_missing(tiny_map, tiny_scenario, tmp_path, monkeypatch):
-    monkeypatch.setitem(sys.modules, "dtccl.world.render_map", None)  # import raises ImportError
+    monkeypatch.setitem(sys.modules, "dtccl.world.render", None)  # import raises ImportError
     assert render.map_drawer(None) is draw_map_simple
     out = render_scenario(tiny_map, tiny_scenario, tmp_path / "f.png", title="fallback")
     assert pixels(out).std() > 20

@@ -22,15 +22,15 @@ from dtccl import TRAJECTORY_STEPS
 from dtccl.clips.arrays import B1, F8, I8, ArrayDecodeError, decode_array, encode_array
 from dtccl.clips.record import CLIP_FORMAT_VERSION, ClipMetadata, ClipRecord
 from dtccl.errors import DtcclError
-from dtccl.world.route_types import RouteReference
-from dtccl.world.scenario import (
+from dtccl.world.routes.types import RouteReference
+from dtccl.world.scenes.serialization import LIGHT_NAMES
+from dtccl.world.scenes.types import (
     AGENT_KIND_NAMES,
     EGO_STATE_DIM,
     AgentBehavior,
     AgentTracks,
     Scenario,
 )
-from dtccl.world.serialization import LIGHT_NAMES
 
 _INT_FIELDS = frozenset(f.name for f in dataclasses.fields(ClipMetadata) if f.type in ("int", int))
 

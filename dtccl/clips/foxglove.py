@@ -34,8 +34,8 @@ from dtccl.geometry import FloatArray
 # The colours of the PNG pictures, so that a render and the Foxglove view read the same.
 from dtccl.render import AGENT_COLORS, BUS_COLOR, ROUTE_COLOR
 from dtccl.vehicle import BUS, VehicleParams, footprint_center
-from dtccl.world.map_types import RoadMap
-from dtccl.world.scenario import AGENT_BICYCLE, AGENT_PEDESTRIAN, AGENT_STATIC, AGENT_VEHICLE
+from dtccl.world.map.types import RoadMap
+from dtccl.world.scenes.types import AGENT_BICYCLE, AGENT_PEDESTRIAN, AGENT_STATIC, AGENT_VEHICLE
 
 MAP_MARGIN = 40.0  # m around the bus's path and the route window kept on /map
 BUS_HEIGHT = 3.2  # m

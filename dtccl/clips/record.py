@@ -19,7 +19,7 @@ import numpy as np
 
 from dtccl import TRAJECTORY_STEPS
 from dtccl.geometry import FloatArray
-from dtccl.world.scenario import Scenario
+from dtccl.world.scenes.types import Scenario
 
 CLIP_FORMAT_VERSION = "dtccl.clip/1"
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from dtccl.clips.record import STATUS_NAMES, ClipRecord, trigger_names
-from dtccl.world.map_types import RoadMap
+from dtccl.world.map.types import RoadMap
 
 HUMAN_PLAN_COLOR = "#f76707"
 
@@ -45,7 +45,7 @@ def render_clip(
     if not 0 <= f < record.num_frames:
         raise ValueError(f"frame {f} outside the clip's frames [0, {record.num_frames})")
     if road_map is None:
-        from dtccl.world.networks import load_network
+        from dtccl.world.catalogue.networks import load_network
 
         road_map = load_network(sc.network)  # UnknownNetworkError names the network
     planner = record.planner_plans[f]
@@ -53,7 +53,7 @@ def render_clip(
     ego_now = sc.ego_log[f]
 
     try:
-        from dtccl.world.render_map import draw_map as base_layer
+        from dtccl.world.render import draw_map as base_layer
     except ImportError:  # the same fallback render_scenario uses
         from dtccl.render import draw_map_simple as base_layer
 

@@ -17,7 +17,7 @@ from functools import cache
 from importlib import resources
 from typing import Any
 
-from dtccl.world.fast_schema import Unsupported, compile_schema
+from dtccl.world.scenes.fast_schema import Unsupported, compile_schema
 
 MESSAGE_ENCODING = "json"
 SCHEMA_ENCODING = "jsonschema"

@@ -56,7 +56,7 @@ from dtccl.clips.schemas import (
     schema_bytes,
     schema_error,
 )
-from dtccl.world.map_types import RoadMap
+from dtccl.world.map.types import RoadMap
 
 FRAMES_PER_CHUNK = 1
 # Only ``flush()`` closes chunks; the size limit is a backstop far above one frame (~25 kB).
@@ -75,7 +75,7 @@ def _json(doc: Any) -> bytes:
 
 
 def _default_map(record: ClipRecord) -> RoadMap | None:
-    from dtccl.world.networks import UnknownNetworkError, load_network
+    from dtccl.world.catalogue.networks import UnknownNetworkError, load_network
 
     try:
         return load_network(record.scenario.network)

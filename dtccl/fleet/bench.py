@@ -21,7 +21,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from dtccl.planners.interface import Planner
+from dtccl.sim.planner_interface import Planner
 
 PARTS = ("generate", "planner", "expert", "safety", "simulator")
 

@@ -27,10 +27,10 @@ from dtccl.fleet.route_plan import RouteCursor, advance_cursor, end_s, next_spec
 from dtccl.fleet.safety_driver import SafetyDriverConfig
 from dtccl.fleet.scene_source import InlineScenes, SceneSource
 from dtccl.fleet.supervised import SupervisedRun, drive_supervised
-from dtccl.planners.interface import Planner
-from dtccl.world.generator import ScenarioSpec
-from dtccl.world.route_types import NOMINAL
-from dtccl.world.scenario import Scenario
+from dtccl.generation.generator import ScenarioSpec
+from dtccl.sim.planner_interface import Planner
+from dtccl.world.routes.types import NOMINAL
+from dtccl.world.scenes.types import Scenario
 
 # 2026-01-01T00:00:00Z: a fixed epoch, so the same seed writes the same clips.
 DEFAULT_START_NS = 1_767_225_600 * 1_000_000_000
@@ -180,7 +180,7 @@ def _next_scene(bus: FakeBus) -> _Scene:
 
 def make_buses(config: FleetConfig) -> list[FakeBus]:
     """The fleet's buses: ids ``bus-000`` ..., routes round robin, one seed each."""
-    from dtccl.world.routes import list_routes
+    from dtccl.world.catalogue.routes import list_routes
 
     routes: Sequence[str] = config.routes or tuple(r.name for r in list_routes())
     seeds = np.random.SeedSequence(config.seed).spawn(config.buses)

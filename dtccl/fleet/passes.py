@@ -20,8 +20,8 @@ from dtccl.fleet.fleet import DEFAULT_START_NS
 from dtccl.fleet.mining import MiningRule, find_disengagements
 from dtccl.fleet.safety_driver import SafetyDriverConfig
 from dtccl.fleet.supervised import drive_supervised
-from dtccl.planners.interface import Planner
-from dtccl.world.generator import ScenarioSpec, generate_scenarios, split_specs
+from dtccl.generation.generator import ScenarioSpec, generate_scenarios, split_specs
+from dtccl.sim.planner_interface import Planner
 
 SCENE_NS = 20 * 1_000_000_000  # clock gap between passes: clip times never overlap
 

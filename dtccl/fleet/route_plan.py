@@ -15,10 +15,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from dtccl.generation.generator import GeneratorConfig, ScenarioSpec, route_world
 from dtccl.geometry import project_to_polyline
-from dtccl.world.generator import GeneratorConfig, ScenarioSpec, route_world
-from dtccl.world.route_types import NOMINAL
-from dtccl.world.scenario import Scenario
+from dtccl.world.routes.types import NOMINAL
+from dtccl.world.scenes.types import Scenario
 
 START_OFFSET = 10.0  # m after the route's first sample where a lap starts
 HOTSPOT_LOOKAHEAD = 150.0  # m: a place this close ahead is the next scene

@@ -49,11 +49,11 @@ from dtccl.clips.record import (
     TRIGGER_TTC,
 )
 from dtccl.geometry import FloatArray, box_corners, boxes_overlap
-from dtccl.planners.interface import PlannerInput
 from dtccl.planners.route_frame import RouteFrame
+from dtccl.sim.planner_interface import PlannerInput
 from dtccl.vehicle import footprint_corners
-from dtccl.world.map_types import LIGHT_RED
-from dtccl.world.scenario import AGENT_STATIC
+from dtccl.world.map.types import LIGHT_RED
+from dtccl.world.scenes.types import AGENT_STATIC
 
 
 @dataclass(frozen=True)

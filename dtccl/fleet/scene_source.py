@@ -19,8 +19,8 @@ from collections.abc import Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Protocol
 
-from dtccl.world.generator import ScenarioSpec, generate_scenarios
-from dtccl.world.scenario import Scenario
+from dtccl.generation.generator import ScenarioSpec, generate_scenarios
+from dtccl.world.scenes.types import Scenario
 
 
 def build(specs: Sequence[ScenarioSpec]) -> tuple[list[Scenario], float]:

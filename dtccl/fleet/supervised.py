@@ -25,10 +25,10 @@ from dtccl.fleet.safety_driver import (
     draw_discretionary,
 )
 from dtccl.geometry import FloatArray
-from dtccl.planners.interface import Planner, PlannerInput
 from dtccl.planners.route_frame import RouteFrame
+from dtccl.sim.planner_interface import Planner, PlannerInput
 from dtccl.sim.simulator import Simulator
-from dtccl.world.scenario import Scenario
+from dtccl.world.scenes.types import Scenario
 
 
 @dataclass(frozen=True)

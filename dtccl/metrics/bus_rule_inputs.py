@@ -11,7 +11,7 @@ import numpy as np
 
 from dtccl.geometry import FloatArray
 from dtccl.metrics.inputs import MetricInput
-from dtccl.world.scenario import EGO_V, Scenario
+from dtccl.world.scenes.types import EGO_V, Scenario
 
 RED_LIGHT_COMPLIANCE = "red_light_compliance"
 CROSSWALK_YIELDING = "crosswalk_yielding"

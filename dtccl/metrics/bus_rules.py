@@ -40,7 +40,7 @@ from dtccl.metrics.crosswalk_yielding import crosswalk_yielding
 from dtccl.metrics.inputs import MetricInput, MetricResult
 from dtccl.metrics.passenger_comfort import passenger_comfort
 from dtccl.metrics.red_light_compliance import red_light_compliance
-from dtccl.world.scenario import Scenario
+from dtccl.world.scenes.types import Scenario
 
 
 def bus_rules(

@@ -17,7 +17,7 @@ import numpy as np
 from dtccl.geometry import FloatArray
 from dtccl.metrics.bus_rule_inputs import BUS_STOP_SERVICE, BusRuleThresholds, RuleInput, front_s
 from dtccl.metrics.inputs import MetricInput, MetricResult
-from dtccl.world.scenario import EGO_V
+from dtccl.world.scenes.types import EGO_V
 
 
 def _stands_at(

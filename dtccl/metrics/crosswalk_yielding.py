@@ -15,7 +15,7 @@ import numpy as np
 
 from dtccl.metrics.bus_rule_inputs import CROSSWALK_YIELDING, BusRuleThresholds, RuleInput, front_s
 from dtccl.metrics.inputs import MetricInput, MetricResult
-from dtccl.world.scenario import AGENT_PEDESTRIAN
+from dtccl.world.scenes.types import AGENT_PEDESTRIAN
 
 
 def crosswalk_yielding(inp: MetricInput, rules: RuleInput, th: BusRuleThresholds) -> MetricResult:

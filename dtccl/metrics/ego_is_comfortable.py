@@ -34,7 +34,7 @@ from dtccl.metrics.common import savgol
 from dtccl.metrics.config import DEFAULT_THRESHOLDS, EGO_IS_COMFORTABLE, MetricThresholds
 from dtccl.metrics.inputs import MetricInput, MetricResult
 from dtccl.metrics.map_context import EgoMapContext
-from dtccl.world.scenario import EGO_V, EGO_YAW
+from dtccl.world.scenes.types import EGO_V, EGO_YAW
 
 MIN_FRAMES = 4
 

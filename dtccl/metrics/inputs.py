@@ -15,11 +15,11 @@ import numpy as np
 from dtccl import DT
 from dtccl.geometry import FloatArray
 from dtccl.vehicle import BUS, VehicleParams
-from dtccl.world.map_types import RoadMap
-from dtccl.world.scenario import AGENT_KIND_NAMES, EGO_STATE_DIM
+from dtccl.world.map.types import RoadMap
+from dtccl.world.scenes.types import AGENT_KIND_NAMES, EGO_STATE_DIM
 
 if TYPE_CHECKING:
-    from dtccl.world.scenario import Scenario
+    from dtccl.world.scenes.types import Scenario
 
 
 @dataclass(frozen=True)

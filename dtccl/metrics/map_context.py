@@ -23,7 +23,7 @@ import shapely
 from dtccl.geometry import FloatArray, polyline_lengths, wrap_angle
 from dtccl.metrics.inputs import MetricInput
 from dtccl.vehicle import footprint_center, footprint_corners
-from dtccl.world.map_types import RoadMap
+from dtccl.world.map.types import RoadMap
 
 # Footprint corner order (dtccl.vehicle.footprint_corners): FL, RL, RR, FR.
 FL, RL, RR, FR = range(4)

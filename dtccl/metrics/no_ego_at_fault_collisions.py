@@ -33,7 +33,7 @@ from dtccl.metrics.common import agent_corners_at, agent_xy_clean, rect_overlap,
 from dtccl.metrics.config import DEFAULT_THRESHOLDS, NO_EGO_AT_FAULT_COLLISIONS, MetricThresholds
 from dtccl.metrics.inputs import MetricInput, MetricResult
 from dtccl.metrics.map_context import EgoMapContext
-from dtccl.world.scenario import (
+from dtccl.world.scenes.types import (
     AGENT_BICYCLE,
     AGENT_KIND_NAMES,
     AGENT_PEDESTRIAN,

@@ -25,7 +25,7 @@ from dtccl.metrics.bus_rule_inputs import (
     speed,
 )
 from dtccl.metrics.inputs import MetricInput, MetricResult
-from dtccl.world.map_types import LIGHT_RED, LIGHT_YELLOW
+from dtccl.world.map.types import LIGHT_RED, LIGHT_YELLOW
 
 
 def red_light_compliance(inp: MetricInput, rules: RuleInput, th: BusRuleThresholds) -> MetricResult:

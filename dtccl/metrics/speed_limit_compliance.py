@@ -16,7 +16,7 @@ import numpy as np
 from dtccl.metrics.config import DEFAULT_THRESHOLDS, SPEED_LIMIT_COMPLIANCE, MetricThresholds
 from dtccl.metrics.inputs import MetricInput, MetricResult
 from dtccl.metrics.map_context import EgoMapContext
-from dtccl.world.scenario import EGO_V
+from dtccl.world.scenes.types import EGO_V
 
 
 def speed_limit_compliance(

@@ -32,7 +32,7 @@ from dtccl.metrics.config import (
 from dtccl.metrics.inputs import MetricInput, MetricResult
 from dtccl.metrics.map_context import EgoMapContext
 from dtccl.metrics.no_ego_at_fault_collisions import find_collisions
-from dtccl.world.scenario import AGENT_STATIC, EGO_V, EGO_YAW
+from dtccl.world.scenes.types import AGENT_STATIC, EGO_V, EGO_YAW
 
 
 def _pair_ttc(

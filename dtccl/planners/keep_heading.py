@@ -11,7 +11,7 @@ import numpy as np
 
 from dtccl import TRAJECTORY_STEPS
 from dtccl.geometry import FloatArray
-from dtccl.planners.interface import TRAJECTORY_TIMES, Planner, PlannerInput
+from dtccl.sim.planner_interface import TRAJECTORY_TIMES, Planner, PlannerInput
 
 
 class KeepHeadingPlanner(Planner):

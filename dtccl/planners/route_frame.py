@@ -21,7 +21,7 @@ from dtccl.geometry import FloatArray
 from dtccl.planners.compiled import kernels as _kernels
 
 if TYPE_CHECKING:
-    from dtccl.planners.interface import PlannerInput
+    from dtccl.sim.planner_interface import PlannerInput
 
 
 _EXTENSION_STEP = 5.0  # m between the synthetic samples that replace the padding

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from dtccl.geometry import FloatArray
-from dtccl.world.map_types import LIGHT_RED, LIGHT_YELLOW
-from dtccl.world.scenario import AGENT_BICYCLE, AGENT_VEHICLE, PATH_STEP
+from dtccl.world.map.types import LIGHT_RED, LIGHT_YELLOW
+from dtccl.world.scenes.types import AGENT_BICYCLE, AGENT_VEHICLE, PATH_STEP
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ import numpy as np
 
 from dtccl.geometry import FloatArray
 from dtccl.sim.errors import SimulationError
-from dtccl.world.map_types import LIGHT_UNKNOWN
-from dtccl.world.scenario import AGENT_STATIC, PATH_STEP, Scenario
+from dtccl.world.map.types import LIGHT_UNKNOWN
+from dtccl.world.scenes.types import AGENT_STATIC, PATH_STEP, Scenario
 
 
 @dataclass(frozen=True)

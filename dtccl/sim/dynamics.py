@@ -5,7 +5,7 @@ limits and calls the model's ``compute_update``; ``DynamicsModel.inverse`` check
 calls ``compute_inverse``, which infers the actions that reproduce it. ``rollout`` chains
 ``forward`` over an action sequence.
 
-State ``(B, 6)``, channels ``EGO_*`` (``dtccl.world.scenario``), rear-axle reference point:
+State ``(B, 6)``, channels ``EGO_*`` (``dtccl.world.scenes.types``), rear-axle reference point:
 
 - ``x, y`` (m), ``yaw`` (rad, wrapped to (-pi, pi]), ``v`` (m/s, along ``yaw``),
   ``a`` (m/s², the acceleration achieved over the last step), ``steer`` (rad, road wheel)
@@ -23,7 +23,7 @@ import numpy as np
 from dtccl.geometry import FloatArray, wrap_angle
 from dtccl.sim.errors import SimulationError
 from dtccl.vehicle import BUS, VehicleParams
-from dtccl.world.scenario import EGO_A, EGO_STATE_DIM, EGO_STEER, EGO_V, EGO_X, EGO_Y, EGO_YAW
+from dtccl.world.scenes.types import EGO_A, EGO_STATE_DIM, EGO_STEER, EGO_V, EGO_X, EGO_Y, EGO_YAW
 
 ACTION_ACCEL, ACTION_STEER_RATE = 0, 1
 ACTION_DIM = 2

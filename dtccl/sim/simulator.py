@@ -19,15 +19,15 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from dtccl.geometry import FloatArray
-from dtccl.planners.interface import Planner, PlannerInput
 from dtccl.sim.agents import IDMParams, Obstacles, idm_step, path_pose
 from dtccl.sim.batch import ScenarioBatch, batch_scenarios
 from dtccl.sim.dynamics import KinematicBicycle
 from dtccl.sim.errors import SimulationError
+from dtccl.sim.planner_interface import Planner, PlannerInput
 from dtccl.sim.tracker import LQRTracker
 from dtccl.vehicle import BUS, VehicleParams, footprint_center
-from dtccl.world.map_types import LIGHT_UNKNOWN
-from dtccl.world.scenario import AGENT_BICYCLE, AGENT_VEHICLE, PATH_STEP, Scenario
+from dtccl.world.map.types import LIGHT_UNKNOWN
+from dtccl.world.scenes.types import AGENT_BICYCLE, AGENT_VEHICLE, PATH_STEP, Scenario
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ from dtccl import DT, TRAJECTORY_STEPS
 from dtccl.geometry import FloatArray, wrap_angle
 from dtccl.sim.dynamics import DynamicsModel
 from dtccl.vehicle import BUS, VehicleParams
-from dtccl.world.scenario import EGO_A, EGO_STATE_DIM, EGO_STEER, EGO_V, EGO_YAW
+from dtccl.world.scenes.types import EGO_A, EGO_STATE_DIM, EGO_STEER, EGO_V, EGO_YAW
 
 
 @dataclass(frozen=True)

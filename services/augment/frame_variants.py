@@ -16,12 +16,12 @@ import numpy as np
 from dtccl.clips.record import ClipRecord
 from dtccl.geometry import FloatArray
 from dtccl.planners.expert import plan_expert
-from dtccl.planners.interface import PlannerInput
 from dtccl.planners.route_frame import RouteFrame
 from dtccl.sim.batch import ScenarioBatch
+from dtccl.sim.planner_interface import PlannerInput
 from dtccl.sim.simulator import Simulator
 from dtccl.vehicle import BUS
-from dtccl.world.scenario import Scenario
+from dtccl.world.scenes.types import Scenario
 from services.augment import negatives as neg
 from services.augment import positives as pos
 from services.augment.config import AugmentConfig

@@ -31,10 +31,10 @@ import numpy as np
 
 from dtccl.geometry import FloatArray, box_corners, boxes_overlap
 from dtccl.planners.expert import ExpertPlan
-from dtccl.planners.interface import PlannerInput
 from dtccl.planners.route_frame import RouteFrame
+from dtccl.sim.planner_interface import PlannerInput
 from dtccl.vehicle import footprint_center
-from dtccl.world.scenario import AGENT_BICYCLE, AGENT_PEDESTRIAN, AGENT_STATIC
+from dtccl.world.scenes.types import AGENT_BICYCLE, AGENT_PEDESTRIAN, AGENT_STATIC
 from services.augment.safety_check import AgentFutures
 
 

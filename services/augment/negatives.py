@@ -33,11 +33,11 @@ import numpy as np
 import numpy.typing as npt
 
 from dtccl.geometry import FloatArray
-from dtccl.planners.interface import PlannerInput
 from dtccl.planners.route_frame import RouteFrame
+from dtccl.sim.planner_interface import PlannerInput
 from dtccl.vehicle import VehicleParams
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED
-from dtccl.world.scenario import AGENT_VEHICLE, EGO_V, Scenario
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_RED
+from dtccl.world.scenes.types import AGENT_VEHICLE, EGO_V, Scenario
 from services.augment.scenes import append_agent, invert_light, perturb_ego, select_agents
 
 LEAD_INSERTION = "lead_insertion"

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dtccl.geometry import FloatArray
-from dtccl.world.scenario import Scenario
+from dtccl.world.scenes.types import Scenario
 from services.augment.scenes import perturb_ego, select_agents
 
 EGO_PERTURBATION = "ego_perturbation"

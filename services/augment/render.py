@@ -20,7 +20,7 @@ import numpy as np
 
 from dtccl.geometry import box_corners
 from dtccl.vehicle import BUS, footprint_corners
-from dtccl.world.map_types import RoadMap
+from dtccl.world.map.types import RoadMap
 from services.augment.negatives import INSERTED_ID
 from services.augment.triplets import Triplet, Variant
 
@@ -103,11 +103,11 @@ def render_triplet(
 
     anchor = triplet.anchor
     if road_map is None:
-        from dtccl.world.networks import load_network
+        from dtccl.world.catalogue.networks import load_network
 
         road_map = load_network(anchor.scenario.network)
     try:
-        from dtccl.world.render_map import draw_map as base_layer
+        from dtccl.world.render import draw_map as base_layer
     except ImportError:  # the fallback render_scenario uses
         from dtccl.render import draw_map_simple as base_layer
     titles = {

@@ -33,9 +33,9 @@ from dtccl.clips.record import STATUS_CRUISE, STATUS_OFF, TRIGGER_NAMES, ClipRec
 from dtccl.fleet.mining import MiningRule
 from dtccl.fleet.safety_driver import SafetyDriverConfig
 from dtccl.fleet.supervised import SafetyDriven
-from dtccl.planners.interface import Planner
+from dtccl.sim.planner_interface import Planner
 from dtccl.sim.simulator import Simulator
-from dtccl.world.scenario import EGO_V, EGO_X, EGO_Y, EGO_YAW, Scenario
+from dtccl.world.scenes.types import EGO_V, EGO_X, EGO_Y, EGO_YAW, Scenario
 
 KEPT, CASUAL, UNUSABLE = "kept", "casual", "unusable"
 # Failure reasons, in the order an operator reads them.
@@ -217,7 +217,7 @@ def _replay_group(
 ) -> list[list[RunOutcome]]:
     from dtccl.evaluation import metric_inputs
     from dtccl.metrics import evaluate_run
-    from dtccl.world.networks import load_network
+    from dtccl.world.catalogue.networks import load_network
 
     scenarios: list[Scenario] = []
     for j, record in enumerate(records):

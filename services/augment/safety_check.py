@@ -37,9 +37,9 @@ from scipy.signal import savgol_filter
 from dtccl import DT
 from dtccl.fleet.safety_driver import SafetyDriverConfig, clearance_violation
 from dtccl.geometry import FloatArray, box_corners, boxes_overlap, wrap_angle
-from dtccl.planners.interface import PlannerInput
 from dtccl.planners.route_frame import RouteFrame
 from dtccl.sim.batch import ScenarioBatch
+from dtccl.sim.planner_interface import PlannerInput
 from dtccl.vehicle import footprint_corners
 
 # Which checks failed: a bitmask per trajectory (like the clip's trigger bits).

@@ -22,7 +22,7 @@ import numpy as np
 from dtccl import DT, TRAJECTORY_STEPS
 from dtccl.geometry import FloatArray, wrap_angle
 from dtccl.vehicle import VehicleParams
-from dtccl.world.scenario import (
+from dtccl.world.scenes.types import (
     EGO_A,
     EGO_STATE_DIM,
     EGO_STEER,

@@ -62,7 +62,7 @@ from dtccl.planners.learned.batch_keys import (
     TARGET_TRAJECTORY,
 )
 from dtccl.planners.learned.config import FeatureConfig, ModelConfig
-from dtccl.world.scenario import Scenario
+from dtccl.world.scenes.types import Scenario
 
 _DEFAULT_LON_EDGES = ModelConfig().lon_bin_edges  # the shipped policy's mode bins
 
@@ -407,9 +407,9 @@ def _fsync(path: str | os.PathLike[str]) -> None:
 
 
 def save_variants(triplets: Sequence[Triplet], directory: str | os.PathLike[str]) -> list[Path]:
-    """Each variant as scenario JSON (``dtccl.world.serialization``):
+    """Each variant as scenario JSON (``dtccl.world.scenes.serialization``):
     ``<directory>/<clip>-f<frame>-<role>.json``; returns the paths."""
-    from dtccl.world.serialization import save_scenario
+    from dtccl.world.scenes.serialization import save_scenario
 
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)

@@ -53,7 +53,7 @@ def cached_heldout(
     entry ``key`` if complete, else ``build(folder)`` (writes the clips into ``folder`` and
     returns the document listing them under ``files``) into a new entry. The document says
     ``cached: true`` when it was reused."""
-    from dtccl.world.map_cache import cache_dir
+    from dtccl.world.map.cache import cache_dir
 
     root = (cache_root or cache_dir()) / "demo-heldout"
     entry = root / key

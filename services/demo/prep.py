@@ -26,9 +26,9 @@ from typing import Any
 def _passes(policy: Path, label: str, count: int, seed: int, kind: str, routes: list[str]):
     from dtccl.fleet.fleet import policy_version
     from dtccl.fleet.passes import drive_passes
+    from dtccl.generation.generator import split_specs
     from dtccl.planners.expert import ExpertPlanner
     from dtccl.planners.learned.planner import LearnedPlanner
-    from dtccl.world.generator import split_specs
 
     specs = split_specs(kind, count, seed, routes or None)
     return drive_passes(

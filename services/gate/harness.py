@@ -34,8 +34,8 @@ import numpy as np
 from dtccl.clips.record import ClipRecord
 from dtccl.evaluation import evaluate_planner
 from dtccl.metrics.score import ScenarioScore, aggregate
-from dtccl.planners.interface import Planner
-from dtccl.world.scenario import Scenario
+from dtccl.sim.planner_interface import Planner
+from dtccl.world.scenes.types import Scenario
 from services.gate.eval_cache import EvaluationCache, SplitKey
 from services.gate.rules import GateCheck, GateConfig, GateDecision, decide
 

@@ -24,8 +24,8 @@ from dtccl.fleet.safety_driver import (
     plan_progress,
 )
 from dtccl.geometry import FloatArray
-from dtccl.planners.interface import Planner, PlannerInput
 from dtccl.planners.route_frame import RouteFrame
+from dtccl.sim.planner_interface import Planner, PlannerInput
 
 
 class TakeoverWatch(Planner):

@@ -3,7 +3,7 @@
 Shared by the paper's table (``services.trainer.experiment``) and the continual loop
 (``services.trainer.rounds``); it runs the platform's own functions: hotspot passes under the
 safety driver (``dtccl.fleet.passes``), the replay filter (``services.trainer.round``),
-the scene generator (``dtccl.world.generator``) and the pretraining data builder.
+the scene generator (``dtccl.generation.generator``) and the pretraining data builder.
 
 ``prepare_experiment_data`` (deterministic in ``DataConfig.seed``; docs/EXPERIMENT_DATA.md):
 
@@ -45,7 +45,7 @@ from dtccl.atomic import write_json_atomic
 from dtccl.clips.record import ClipRecord
 from dtccl.errors import DtcclError
 from dtccl.fleet.passes import PassReport, drive_passes, pass_specs
-from dtccl.world.scenario import Scenario
+from dtccl.world.scenes.types import Scenario
 from services.gate.harness import DISENGAGEMENT, NOMINAL, EvalSets
 from services.trainer.naming import Log, quiet
 from services.trainer.round import FilterResult, filter_clips
@@ -100,7 +100,7 @@ class DataConfig:
                 raise ValueError(f"DataConfig.{f.name} must be >= {least}, got {value}")
         if self.test_generated_per_kind < 1 and self.max_test_passes_per_kind < 1:
             raise ValueError("DataConfig: the test split needs generated scenes or passes")
-        from dtccl.world.route_types import HOTSPOT_KINDS
+        from dtccl.world.routes.types import HOTSPOT_KINDS
 
         unknown = [k for k in self.kinds if k not in HOTSPOT_KINDS]
         if unknown:
@@ -133,9 +133,9 @@ def quick_data(seed: int = 0) -> DataConfig:
 def available_kinds(config: DataConfig) -> tuple[str, ...]:
     """The hotspot kinds the data uses: ``config.kinds``, or every kind with a place on the
     routes (in ``HOTSPOT_KINDS`` order)."""
-    from dtccl.world.generator import route_world
-    from dtccl.world.route_types import HOTSPOT_KINDS
-    from dtccl.world.routes import list_routes
+    from dtccl.generation.generator import route_world
+    from dtccl.world.catalogue.routes import list_routes
+    from dtccl.world.routes.types import HOTSPOT_KINDS
 
     names = list(config.routes) or [r.name for r in list_routes()]
     offered = {p.kind for n in names for p in route_world(n)[1].places}
@@ -206,8 +206,8 @@ def scene_infos(sets: EvalSets) -> tuple[SceneInfo, ...]:
 def build_replay_data(policy_dir: str | Path, out: Path, samples: int, seed: int, routes) -> Path:
     """Expert samples built like the pretraining data, with the policy's features and modes
     (resumes a partial build; an existing complete one is reused)."""
+    from dtccl.imitation.dataset import DatasetConfig, build_dataset
     from dtccl.planners.learned.checkpoint import load_checkpoint
-    from dtccl.planners.learned.dataset import DatasetConfig, build_dataset
 
     _, features, model, _ = load_checkpoint(policy_dir)
     config = DatasetConfig(
@@ -258,7 +258,7 @@ def collect_clips(
 
 def nominal_set(count: int, seed: int, routes: Sequence[str] | None = None) -> tuple:
     """``count`` generated nominal scenes: the forgetting set."""
-    from dtccl.world.generator import generate_scenarios, split_specs
+    from dtccl.generation.generator import generate_scenarios, split_specs
 
     return tuple(generate_scenarios(split_specs("nominal", count, seed, routes)))
 
@@ -319,7 +319,7 @@ def _run_task(task: _Task, policy_dir: str, config: DataConfig, work: str) -> An
         )  # fmt: skip
     if not task.count:
         return ()
-    from dtccl.world.generator import generate_scenarios, split_specs
+    from dtccl.generation.generator import generate_scenarios, split_specs
 
     return tuple(generate_scenarios(split_specs(task.kind, task.count, task.seed, routes)))
 
@@ -448,7 +448,7 @@ def _scene_name(i: int) -> str:
 def _save(work, key, clips, generated, nominal) -> dict[str, Any]:
     """The clips as MCAP, the scenes as JSON; the index that ``_load`` reads."""
     from dtccl.clips.writer import write_clip
-    from dtccl.world.serialization import save_scenario
+    from dtccl.world.scenes.serialization import save_scenario
 
     index: dict[str, Any] = {"clips": {}, "scenes": {}}
     for split, records in clips.items():
@@ -466,7 +466,7 @@ def _save(work, key, clips, generated, nominal) -> dict[str, Any]:
 
 def _load(work: Path, doc: dict[str, Any], key: dict[str, Any]) -> ExperimentData:
     from dtccl.clips import read_clip
-    from dtccl.world.serialization import load_scenario
+    from dtccl.world.scenes.serialization import load_scenario
 
     clips = {s: tuple(read_clip(work / "clips" / s / f"{i}.mcap") for i in ids)
              for s, ids in doc["clips"].items()}  # fmt: skip
@@ -493,7 +493,7 @@ def load_cached_data(work: Path, key: dict[str, Any]) -> ExperimentData | None:
     policy version), or None (none saved, another configuration, or a file is off: the data
     is built again). A ``data.json`` of an older layout raises ``DataLayoutError``."""
     from dtccl.clips import ClipError
-    from dtccl.world.serialization import FormatError
+    from dtccl.world.scenes.serialization import FormatError
 
     path = Path(work) / DATA_FILE
     if not path.exists():

@@ -189,9 +189,9 @@ def build_distill_data(policy_dir: str | Path, work: Path, samples: int, seed: i
     """π_0's own closed-loop states on nominal scenes (the policy drives, DAgger's recorder
     keeps the features): what ``L_stab`` distils on, so that the update keeps π_0's answers
     where π_0 itself goes, not only where the expert went."""
+    from dtccl.imitation.dagger import build_dagger_dataset
+    from dtccl.imitation.dataset import DatasetConfig
     from dtccl.planners.learned.checkpoint import load_checkpoint
-    from dtccl.planners.learned.dagger import build_dagger_dataset
-    from dtccl.planners.learned.dataset import DatasetConfig
 
     _, features, model, _ = load_checkpoint(policy_dir)
     out = work / "distill-data"

@@ -45,10 +45,11 @@ from torch import Tensor
 
 from dtccl.atomic import write_json_atomic
 from dtccl.errors import DtcclError
+from dtccl.imitation.dataset import DatasetError, LoadedDataset, union_datasets
 from dtccl.planners.learned import batch_keys as bk
 from dtccl.planners.learned.checkpoint import checkpoint_sha256, load_checkpoint, save_checkpoint
-from dtccl.planners.learned.dataset import DatasetError, LoadedDataset
 from dtccl.planners.learned.model import PlutoModel, grow_ego_query_residual
+from dtccl.planners.learned.optim import adamw, optimizer_step, warmup_cosine
 from dtccl.planners.learned.tensors import to_tensors
 from services.augment.triplets import ShardError, TripletBatch, read_shard
 from services.trainer.finetune_config import CONTRAST_ON as CONTRAST_ON
@@ -64,7 +65,6 @@ from services.trainer.step_loss import (
     step_loss,
     step_plan,
 )
-from services.trainer.training import adamw, optimizer_step, union_datasets, warmup_cosine
 
 CANDIDATE_DIR = "candidate"
 METRICS_FILE = "metrics.json"
@@ -194,8 +194,8 @@ def _warm_up_projection(
 ) -> list[dict[str, float]]:
     """Train the projection head ``g`` alone on ``L_CL`` (the rest frozen, eval mode): π_0's
     ``g`` was never trained, and a random head's gradient only adds noise at first."""
-    params = list(model.projection.parameters())
-    opt = torch.optim.AdamW(params, lr=1e-3, weight_decay=0.0)
+    # Unfused, as every measured fine-tuning run had it (the fused kernel differs in the last bits).
+    opt = adamw(model.projection, lr=1e-3, weight_decay=0.0, fused=False)
     history = []
     was_training = model.training
     model.eval()
@@ -206,9 +206,7 @@ def _warm_up_projection(
             with torch.no_grad():
                 bounds, _, encoding, modes = joint_forward(model, joint, None)
             l_cl, terms = contrastive_term(model, joint, bounds, encoding, modes, plan, config.tau)
-            opt.zero_grad(set_to_none=True)
-            l_cl.backward()
-            opt.step()
+            optimizer_step(model.projection, opt, l_cl, None)
             history.append(terms)
     finally:
         model.train(was_training)

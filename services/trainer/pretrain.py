@@ -31,14 +31,14 @@ import numpy as np
 import torch
 
 from dtccl.atomic import torch_save_atomic, write_json_atomic
+from dtccl.imitation.dataset import LoadedDataset, union_datasets
 from dtccl.planners.learned import batch_keys as bk
 from dtccl.planners.learned.checkpoint import load_checkpoint, save_checkpoint
 from dtccl.planners.learned.config import ConfigError, ModelConfig
-from dtccl.planners.learned.dataset import LoadedDataset
 from dtccl.planners.learned.model import PlutoModel
+from dtccl.planners.learned.optim import adamw, optimizer_step, warmup_cosine
 from dtccl.planners.learned.plots import plot_training_curves
 from dtccl.planners.learned.tensors import to_tensors
-from services.trainer.training import adamw, optimizer_step, union_datasets, warmup_cosine
 
 STATE_FILE = "train_state.pt"
 METRICS_FILE = "metrics.json"

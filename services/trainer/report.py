@@ -353,7 +353,7 @@ def case_studies(runs, data, out: Path, policy_dir, reactive: bool) -> dict[str,
     for kind in CASE_KINDS:
         scenes = [(sc, cid) for sc, cid in _with_ids(data.test) if sc.kind == kind]
         if not scenes:
-            from dtccl.world.generator import generate_scenarios, split_specs
+            from dtccl.generation.generator import generate_scenarios, split_specs
 
             sc = generate_scenarios(split_specs(kind, 1, 0))[0]
             scenes = [(sc, f"generated {kind} scene (the test set has none)")]
@@ -416,7 +416,7 @@ def watch(policy_dir, scene, reactive: bool = True) -> Watched:
     from dtccl.planners.expert import ExpertPlanner
     from dtccl.planners.learned.planner import LearnedPlanner
     from dtccl.sim.simulator import Simulator
-    from dtccl.world.networks import load_network
+    from dtccl.world.catalogue.networks import load_network
 
     config = SafetyDriverConfig(discretionary_per_km=0.0)
     watcher = SafetyDriven(
@@ -439,7 +439,7 @@ def draw_before_after(scene, runs: tuple[Watched, Watched], out_png: Path) -> Pa
     from PIL import Image
 
     from dtccl.render import render_scenario
-    from dtccl.world.networks import load_network
+    from dtccl.world.catalogue.networks import load_network
 
     road_map = load_network(scene.network)
     # Both at the moment the safety driver first reacted to "before" (where the two runs

@@ -84,9 +84,9 @@ def targeted_passes(
 
     from dtccl.fleet.fleet import policy_version
     from dtccl.fleet.passes import drive_passes
+    from dtccl.generation.generator import split_specs
     from dtccl.planners.expert import ExpertPlanner
     from dtccl.planners.learned.planner import LearnedPlanner
-    from dtccl.world.generator import split_specs
     from services.trainer.round import filter_clips
 
     if min_kept < 0 or max_passes < 0 or round_size < 1:

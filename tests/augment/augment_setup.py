@@ -10,8 +10,8 @@ from dtccl import TRAJECTORY_STEPS
 from dtccl.clips.record import STATUS_CRUISE, STATUS_OFF, ClipMetadata, ClipRecord
 from dtccl.planners.expert import ExpertPlanner
 from dtccl.sim.simulator import Simulator
-from dtccl.world.map_types import LIGHT_RED
-from dtccl.world.scenario import Scenario
+from dtccl.world.map.types import LIGHT_RED
+from dtccl.world.scenes.types import Scenario
 
 
 def clip_from_scenario(scenario: Scenario, start: int, takeover: int, clip_id: str) -> ClipRecord:

@@ -29,7 +29,7 @@ def fleet_clips(tmp_path_factory):
 @pytest.fixture(scope="session")
 def red_light_clip():
     """The bus slows to a red light; the driver takes over 3 s after the replay start."""
-    from dtccl.world.generator import generate_scenarios, split_specs
+    from dtccl.generation.generator import generate_scenarios, split_specs
 
     specs = split_specs("red_light", 3, seed=11, routes=["corridor-main"])
     scene = red_light_scene(generate_scenarios(specs), frame=60)

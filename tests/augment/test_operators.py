@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from dtccl import TRAJECTORY_STEPS
-from dtccl.planners.interface import TRAJECTORY_TIMES
+from dtccl.sim.planner_interface import TRAJECTORY_TIMES
 from dtccl.vehicle import BUS
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_RED
 from services.augment import negatives as neg
 from services.augment import positives as pos
 from services.augment.scenes import (

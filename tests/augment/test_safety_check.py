@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from dtccl import DT, TRAJECTORY_STEPS
-from dtccl.planners.interface import TRAJECTORY_TIMES
+from dtccl.sim.planner_interface import TRAJECTORY_TIMES
 from dtccl.sim.simulator import Simulator
 from dtccl.vehicle import BUS
-from dtccl.world.scenario import AGENT_VEHICLE, AgentTracks
+from dtccl.world.scenes.types import AGENT_VEHICLE, AgentTracks
 from services.augment.safety_check import (
     CHECK_ACCEL,
     CHECK_COLLISION,

@@ -16,7 +16,7 @@ from dtccl.planners.learned.batch_keys import FEATURE_KEYS, TARGET_KEYS, TARGET_
 from dtccl.planners.learned.features import FeatureBuilder, world_to_ego
 from dtccl.planners.route_frame import RouteFrame
 from dtccl.sim.simulator import Simulator
-from dtccl.world.map_types import LIGHT_RED
+from dtccl.world.map.types import LIGHT_RED
 from services.augment import negatives as neg
 from services.augment import positives as pos
 from services.augment.interaction import InteractionConfig, find_lead
@@ -220,7 +220,7 @@ def test_the_shard_round_trips_exactly_and_atomically(augmented, tmp_path) -> No
 
 
 def test_variant_scenes_save_and_render(augmented, tmp_path) -> None:
-    from dtccl.world.serialization import load_scenario
+    from dtccl.world.scenes.serialization import load_scenario
     from services.augment.render import render_triplet
     from services.augment.triplets import save_variants
 

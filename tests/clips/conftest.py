@@ -23,8 +23,8 @@ import pytest
 from dtccl import TRAJECTORY_STEPS, __version__
 from dtccl.clips.record import STATUS_OFF, TRIGGER_TTC, ClipMetadata, ClipRecord
 from dtccl.planners.expert import ExpertPlanner
-from dtccl.planners.interface import TRAJECTORY_TIMES, Planner, PlannerInput
-from dtccl.world.scenario import Scenario
+from dtccl.sim.planner_interface import TRAJECTORY_TIMES, Planner, PlannerInput
+from dtccl.world.scenes.types import Scenario
 
 TAKEOVER = 50
 START_NS = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z on the bus clock
@@ -102,7 +102,7 @@ def make_record(scenario: Scenario, *, takeover: int = TAKEOVER) -> ClipRecord:
 
 @pytest.fixture(scope="session")
 def clip_scenario() -> Scenario:
-    from dtccl.world.generator import GeneratorConfig, generate_scenarios, split_specs
+    from dtccl.generation.generator import GeneratorConfig, generate_scenarios, split_specs
 
     config = GeneratorConfig(horizon_steps=CLIP_FRAMES - 1 - 20)
     specs = split_specs("cut_in", 1, seed=3, routes=["corridor-main"], config=config)

@@ -44,7 +44,7 @@ def test_gate_reads_clip_files_of_the_held_out_folders(tmp_path):
 
 
 def test_hotspots_only_source_cycles_the_route_places():
-    from dtccl.world.generator import route_world
+    from dtccl.generation.generator import route_world
     from edge_agent.settings import EdgeSettings
     from edge_agent.source import SimSource
 

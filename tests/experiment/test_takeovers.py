@@ -6,7 +6,7 @@ import numpy as np
 
 from dtccl import TRAJECTORY_STEPS
 from dtccl.planners.expert import ExpertPlanner
-from dtccl.planners.interface import Planner, PlannerInput
+from dtccl.sim.planner_interface import Planner, PlannerInput
 from services.gate.harness import (
     DISENGAGEMENT,
     NOMINAL,

@@ -29,12 +29,12 @@ from dtccl.fleet.safety_driver import (
     assess,
     draw_discretionary,
 )
-from dtccl.planners.interface import TRAJECTORY_TIMES, PlannerInput
 from dtccl.planners.route_frame import RouteFrame
+from dtccl.sim.planner_interface import TRAJECTORY_TIMES, PlannerInput
 from dtccl.sim.simulator import Simulator
 from dtccl.vehicle import BUS
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
-from dtccl.world.scenario import AGENT_PEDESTRIAN, AGENT_VEHICLE
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
+from dtccl.world.scenes.types import AGENT_PEDESTRIAN, AGENT_VEHICLE
 
 CFG = SafetyDriverConfig()
 

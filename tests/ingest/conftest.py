@@ -15,7 +15,7 @@ def base_record():
     """The clip tests' clip: a cut-in on the corridor, 131 frames, from bus-07."""
     from clips.conftest import CLIP_FRAMES, make_record
 
-    from dtccl.world.generator import GeneratorConfig, generate_scenarios, split_specs
+    from dtccl.generation.generator import GeneratorConfig, generate_scenarios, split_specs
 
     config = GeneratorConfig(horizon_steps=CLIP_FRAMES - 1 - 20)
     specs = split_specs("cut_in", 1, seed=3, routes=["corridor-main"], config=config)

@@ -1,7 +1,7 @@
 """Hand-built scenes for the metric tests.
 
-The road: two eastbound lanes built directly with ``map_types``, 3.5 m wide, x = -100 .. 400:
-``L0`` centred on y = 0 (y in [-1.75, 1.75]) and ``L1`` centred on y = 3.5 (y in
+The road: two eastbound lanes built directly with ``dtccl.world.map.types``, 3.5 m wide,
+x = -100 .. 400: ``L0`` centred on y = 0 (y in [-1.75, 1.75]) and ``L1`` centred on y = 3.5 (y in
 [1.75, 5.25]); the drivable area is y in [-1.75, 5.25]. Speed limit 10 m/s.
 
 The ego is the 12 m bus (``BUS``): rear axle at (x, y); footprint x in [x - 3.4, x + 8.6],
@@ -14,8 +14,8 @@ import numpy as np
 
 from dtccl.metrics import MetricInput
 from dtccl.vehicle import BUS
-from dtccl.world.map_types import Junction, Lane, RoadMap
-from dtccl.world.scenario import AGENT_VEHICLE
+from dtccl.world.map.types import Junction, Lane, RoadMap
+from dtccl.world.scenes.types import AGENT_VEHICLE
 
 DT = 0.1
 WIDTH = 3.5

@@ -14,8 +14,8 @@ from dtccl.metrics.bus_rules import (
     aggregate_rules,
     bus_rules,
 )
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
-from dtccl.world.scenario import AGENT_PEDESTRIAN
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
+from dtccl.world.scenes.types import AGENT_PEDESTRIAN
 from tests.metrics.metric_scenes import DT, FRONT, agent, ego_states, make_input, two_lane_road
 
 T = 151
@@ -186,7 +186,7 @@ def test_a_generated_red_light_scene_the_expert_keeps_and_a_runner_breaks(corrid
     from dtccl.geometry import interpolate_polyline, project_to_polyline
     from dtccl.metrics.bus_rules import scenario_bus_rules
     from dtccl.metrics.inputs import MetricInput
-    from dtccl.world.networks import load_network
+    from dtccl.world.catalogue.networks import load_network
 
     sc = next(s for s in corridor_scenarios if s.kind == "red_light")
     road_map = load_network(sc.network)

@@ -25,8 +25,8 @@ from dtccl.metrics.time_to_collision_within_bound import (
     time_to_collision,
     time_to_collision_within_bound,
 )
-from dtccl.world.map_types import Junction, RoadMap
-from dtccl.world.scenario import AGENT_PEDESTRIAN, AGENT_STATIC
+from dtccl.world.map.types import Junction, RoadMap
+from dtccl.world.scenes.types import AGENT_PEDESTRIAN, AGENT_STATIC
 
 
 @pytest.fixture(scope="module")

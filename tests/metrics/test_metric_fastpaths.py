@@ -16,7 +16,7 @@ from dtccl.metrics.common import rect_overlap, relative_angle, savgol
 from dtccl.metrics.no_ego_at_fault_collisions import find_collisions
 from dtccl.metrics.time_to_collision_within_bound import time_to_collision
 from dtccl.vehicle import footprint_corners
-from dtccl.world.scenario import AGENT_STATIC, AGENT_VEHICLE
+from dtccl.world.scenes.types import AGENT_STATIC, AGENT_VEHICLE
 
 finite = st.floats(-20.0, 20.0, allow_nan=False)
 angle = st.floats(-np.pi, np.pi, allow_nan=False)

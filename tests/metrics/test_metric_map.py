@@ -24,7 +24,7 @@ from dtccl.metrics.drivable_area_compliance import drivable_area_compliance
 from dtccl.metrics.driving_direction_compliance import driving_direction_compliance
 from dtccl.metrics.map_context import INDEX_CACHE
 from dtccl.metrics.speed_limit_compliance import speed_limit_compliance
-from dtccl.world.map_types import Junction, RoadMap
+from dtccl.world.map.types import Junction, RoadMap
 
 
 @pytest.fixture(scope="module")

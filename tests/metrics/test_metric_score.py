@@ -22,7 +22,7 @@ from dtccl.metrics import (
     paper_row,
     to_percent,
 )
-from dtccl.world.scenario import AGENT_BICYCLE, AGENT_PEDESTRIAN, AGENT_STATIC, AGENT_VEHICLE
+from dtccl.world.scenes.types import AGENT_BICYCLE, AGENT_PEDESTRIAN, AGENT_STATIC, AGENT_VEHICLE
 
 
 def test_composite_score_known_value():

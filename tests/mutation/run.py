@@ -24,7 +24,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 OUT = ROOT / "out" / "mutation"
-PACKAGES = ("dtccl", "services", "edge_agent")
+PACKAGES = ("dtccl", "dtccl_cli", "services", "edge_agent")
 
 # The rule modules and the tests that judge them (only these run against their mutants).
 TARGETS: dict[str, tuple[str, ...]] = {

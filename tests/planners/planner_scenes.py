@@ -6,10 +6,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from dtccl.planners.interface import PlannerInput
+from dtccl.sim.planner_interface import PlannerInput
 from dtccl.vehicle import BUS
-from dtccl.world.map_types import LIGHT_UNKNOWN
-from dtccl.world.scenario import AGENT_VEHICLE
+from dtccl.world.map.types import LIGHT_UNKNOWN
+from dtccl.world.scenes.types import AGENT_VEHICLE
 
 HISTORY = 20
 

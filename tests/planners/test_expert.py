@@ -36,8 +36,8 @@ from dtccl.planners.idm import (
 )
 from dtccl.planners.route_frame import RouteFrame, cos_sin, uniform_interp, uniform_interp_many
 from dtccl.vehicle import BUS
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_UNKNOWN, LIGHT_YELLOW
-from dtccl.world.scenario import AGENT_PEDESTRIAN, AGENT_STATIC
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_RED, LIGHT_UNKNOWN, LIGHT_YELLOW
+from dtccl.world.scenes.types import AGENT_PEDESTRIAN, AGENT_STATIC
 
 FRONT = BUS.front_offset  # rear axle to front bumper
 

@@ -19,8 +19,8 @@ import dtccl.planners.compiled as compiled
 from dtccl.planners.expert import forward_min, plan_expert, travel
 from dtccl.planners.idm import IDMParams, IDMRollout, speed_envelope
 from dtccl.planners.route_frame import uniform_interp_many
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
-from dtccl.world.scenario import AGENT_PEDESTRIAN
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
+from dtccl.world.scenes.types import AGENT_PEDESTRIAN
 
 pytest.importorskip("numba")
 if os.environ.get("DTCCL_KERNELS") == "0":

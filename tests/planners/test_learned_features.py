@@ -47,8 +47,8 @@ from dtccl.planners.learned.features import (
 )
 from dtccl.planners.learned.map_polylines import build_map_polylines, map_polylines
 from dtccl.sim.simulator import Simulator
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_UNKNOWN
-from dtccl.world.scenario import AGENT_PEDESTRIAN, AGENT_STATIC, AGENT_VEHICLE
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_RED, LIGHT_UNKNOWN
+from dtccl.world.scenes.types import AGENT_PEDESTRIAN, AGENT_STATIC, AGENT_VEHICLE
 
 TINY_ROUTE = ("r0_0", "c0")
 DTYPES = {

@@ -17,9 +17,7 @@ import torch
 from learning_setup import TINY, TRAIN
 
 from dtccl.atomic import write_json_atomic
-from dtccl.planners.learned import batch_keys as bk
-from dtccl.planners.learned.checkpoint import CheckpointError, load_checkpoint
-from dtccl.planners.learned.dataset import (
+from dtccl.imitation.dataset import (
     MANIFEST,
     DatasetConfig,
     DatasetError,
@@ -28,9 +26,11 @@ from dtccl.planners.learned.dataset import (
     load_dataset,
     sample_frames,
 )
+from dtccl.planners.learned import batch_keys as bk
+from dtccl.planners.learned.checkpoint import CheckpointError, load_checkpoint
+from dtccl.planners.learned.optim import lr_factor
 from dtccl.planners.learned.planner import LearnedPlanner
 from services.trainer.pretrain import PretrainConfig, pretrain
-from services.trainer.training import lr_factor
 
 
 def test_sample_frames_leave_full_history_and_future():
@@ -200,8 +200,8 @@ def test_missing_policy_is_a_clear_error(tmp_path):
 
 
 def test_dagger_labels_the_policys_own_states_with_the_expert_plan(tiny_run, tmp_path):
+    from dtccl.imitation.dagger import build_dagger_dataset, dagger_frames
     from dtccl.planners.learned.checkpoint import checkpoint_sha256
-    from dtccl.planners.learned.dagger import build_dagger_dataset, dagger_frames
 
     policy = tiny_run[0] / "best"
     config = DatasetConfig(**{**TINY.to_dict(), "samples": 20, "frame_stride": 15})

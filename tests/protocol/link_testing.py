@@ -39,7 +39,7 @@ def base_record():
     )
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    from dtccl.world.generator import GeneratorConfig, generate_scenarios, split_specs
+    from dtccl.generation.generator import GeneratorConfig, generate_scenarios, split_specs
 
     config = GeneratorConfig(horizon_steps=module.CLIP_FRAMES - 1 - 20)
     specs = split_specs("cut_in", 1, seed=3, routes=["corridor-main"], config=config)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from dtccl.sim.agents import IDMParams, Obstacles, idm_accel, idm_step, path_pose
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED
-from dtccl.world.scenario import PATH_STEP
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_RED
+from dtccl.world.scenes.types import PATH_STEP
 
 P = IDMParams()
 LENGTH, WIDTH = 4.6, 1.9

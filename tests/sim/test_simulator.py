@@ -93,7 +93,7 @@ def test_step_after_the_last_frame_is_refused(sim, corridor_scenarios):
 
 
 def test_a_learned_planner_may_not_see_the_future(sim, corridor_scenarios):
-    from dtccl.planners.interface import Planner
+    from dtccl.sim.planner_interface import Planner
 
     class Peeker(Planner):
         name = "peeker"
@@ -108,7 +108,7 @@ def test_a_learned_planner_may_not_see_the_future(sim, corridor_scenarios):
 
 
 def test_the_interface_checks_outputs_and_keeps_a_bounded_record_of_calls(corridor_scenarios):
-    from dtccl.planners.interface import Planner, PlannerOutputError
+    from dtccl.sim.planner_interface import Planner, PlannerOutputError
 
     class Still(Planner):
         CALLS_TIMED = 3

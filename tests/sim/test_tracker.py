@@ -15,7 +15,7 @@ from dtccl.sim.tracker import (
     trajectory_reference,
 )
 from dtccl.vehicle import BUS
-from dtccl.world.scenario import EGO_A, EGO_STEER, EGO_V, EGO_X, EGO_Y, EGO_YAW
+from dtccl.world.scenes.types import EGO_A, EGO_STEER, EGO_V, EGO_X, EGO_Y, EGO_YAW
 
 DT = 0.1
 MODEL = KinematicBicycle(BUS)

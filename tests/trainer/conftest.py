@@ -17,7 +17,7 @@ def triplet_shard(tmp_path_factory):
     """(path, batch) of one shard: the triplets of a red-light takeover clip."""
     from augment_setup import clip_from_scenario, red_light_scene
 
-    from dtccl.world.generator import generate_scenarios, split_specs
+    from dtccl.generation.generator import generate_scenarios, split_specs
     from services.augment.pipeline import augment_clips
     from services.augment.triplets import write_shard
 

@@ -147,7 +147,7 @@ def test_selector_picks_the_checkpoint(policy_dir, triplet_shard, tiny_dataset, 
 
 def test_eval_mode_student_is_zero_at_step_zero(policy_dir, triplet_shard, tiny_dataset):
     """With the student in eval mode (as the teacher), L_stab of π_t against itself is 0."""
-    from dtccl.planners.learned.dataset import load_dataset
+    from dtccl.imitation.dataset import load_dataset
     from services.trainer.step_loss import stability_term
 
     model, *_ = load_checkpoint(policy_dir)

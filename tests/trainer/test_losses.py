@@ -64,7 +64,7 @@ def test_infonce_rejects_bad_shapes():
 
 
 def _replay_batch(tiny_dataset, n=6):
-    from dtccl.planners.learned.dataset import load_dataset
+    from dtccl.imitation.dataset import load_dataset
     from dtccl.planners.learned.tensors import to_tensors
 
     data = load_dataset(tiny_dataset[0], "train")

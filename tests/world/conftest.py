@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 
-from dtccl.world.map_types import RoadMap
+from dtccl.world.map.types import RoadMap
 
 REAL_NETWORKS = ("adlershof", "braunschweig", "ingolstadt")
 
@@ -18,7 +18,7 @@ REAL_NETWORKS = ("adlershof", "braunschweig", "ingolstadt")
 @pytest.fixture(scope="session")
 def networks() -> dict[str, RoadMap]:
     """Every registered network, with the route catalogue's overlays."""
-    from dtccl.world.networks import list_networks, load_network
+    from dtccl.world.catalogue.networks import list_networks, load_network
 
     return {name: load_network(name) for name in list_networks()}
 
@@ -26,6 +26,6 @@ def networks() -> dict[str, RoadMap]:
 @pytest.fixture(scope="session")
 def base_networks() -> dict[str, RoadMap]:
     """The real networks as imported (no overlays)."""
-    from dtccl.world.networks import load_base_network
+    from dtccl.world.catalogue.networks import load_base_network
 
     return {name: load_base_network(name) for name in REAL_NETWORKS}

@@ -10,17 +10,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-import dtccl.world.generator as generator
-import dtccl.world.templates as templates
-import dtccl.world.templates.route as template_route
+import dtccl.generation.generator as generator
+import dtccl.generation.templates as templates
+import dtccl.generation.templates.route as template_route
+from dtccl.generation.cue_check import check_cue, cue_summary
+from dtccl.generation.generator import GeneratorConfig, ScenarioSpec, generate_scenarios, split_plan
+from dtccl.generation.templates import CueUnavailable, SceneContext, cue_problem
 from dtccl.geometry import densify_polyline, polyline_lengths
 from dtccl.vehicle import BUS
-from dtccl.world.cue_check import check_cue, cue_summary
-from dtccl.world.generator import GeneratorConfig, ScenarioSpec, generate_scenarios, split_plan
-from dtccl.world.route_types import BusRoute, RoutePlace
-from dtccl.world.routes import build_route_reference, find_route_places, get_route, max_vertex_turn
-from dtccl.world.scenario import Scenario
-from dtccl.world.templates import CueUnavailable, SceneContext, cue_problem
+from dtccl.world.catalogue.routes import get_route
+from dtccl.world.routes.reference import build_route_reference, find_route_places, max_vertex_turn
+from dtccl.world.routes.types import BusRoute, RoutePlace
+from dtccl.world.scenes.types import Scenario
 
 COARSE = "coarse-corridor"
 
@@ -36,7 +37,7 @@ def test_densify_keeps_every_vertex_and_bounds_the_step():
 
 
 def _coarse_world():
-    from dtccl.world.networks import load_network
+    from dtccl.world.catalogue.networks import load_network
 
     fine = load_network("corridor")
     lanes = {}
@@ -194,7 +195,7 @@ def test_check_cue_notices_a_missing_or_unseen_cue_agent(coarse_scenes):
 
 
 def test_check_cue_reads_the_red_lights_yellow_from_the_light_states(coarse, coarse_scenes):
-    from dtccl.world.map_types import LIGHT_GREEN
+    from dtccl.world.map.types import LIGHT_GREEN
 
     sc = next(s for s in coarse_scenes if s.kind == "red_light")
     place = next(p for p in coarse[1].places if p.name == sc.place)
@@ -205,7 +206,7 @@ def test_check_cue_reads_the_red_lights_yellow_from_the_light_states(coarse, coa
 
 
 def test_no_shipped_place_is_skipped():
-    from dtccl.world.routes import list_routes
+    from dtccl.world.catalogue.routes import list_routes
 
     for route in list_routes():
         assert generator.skipped_places(route.name) == (), route.name

@@ -12,7 +12,7 @@ from dtccl.world.digest import content_digest, set_digest
 
 @pytest.fixture(scope="module")
 def scenes():
-    from dtccl.world.generator import generate_scenarios, split_specs
+    from dtccl.generation.generator import generate_scenarios, split_specs
 
     specs = split_specs("nominal", 2, 3, ["corridor-main"])
     return generate_scenarios(specs), generate_scenarios(specs)

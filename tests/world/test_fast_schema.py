@@ -11,8 +11,8 @@ import jsonschema
 import numpy as np
 import pytest
 
-from dtccl.world import serialization as ser
-from dtccl.world.fast_schema import Unsupported, compile_schema
+from dtccl.world.scenes import serialization as ser
+from dtccl.world.scenes.fast_schema import Unsupported, compile_schema
 
 VALUES = [
     None,

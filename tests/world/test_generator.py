@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dtccl.generation.generator import ScenarioSpec, generate_scenarios, split_specs
 from dtccl.geometry import box_corners, boxes_overlap
 from dtccl.vehicle import BUS, footprint_corners
-from dtccl.world.generator import ScenarioSpec, generate_scenarios, split_specs
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
-from dtccl.world.route_types import HOTSPOT_KINDS, NOMINAL, SCENARIO_KINDS
-from dtccl.world.scenario import AGENT_PEDESTRIAN
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
+from dtccl.world.routes.types import HOTSPOT_KINDS, NOMINAL, SCENARIO_KINDS
+from dtccl.world.scenes.types import AGENT_PEDESTRIAN
 
 
 def by_kind(scenarios):

@@ -8,16 +8,18 @@ import time
 import numpy as np
 import pytest
 
-from dtccl.world import map_cache, networks, sumo_import
-from dtccl.world.map_types import RoadMap
-from dtccl.world.networks import (
+from dtccl.world.catalogue import networks
+from dtccl.world.catalogue.networks import (
     OSM_ATTRIBUTION,
     UnknownNetworkError,
     list_networks,
     load_base_network,
     load_network,
 )
-from dtccl.world.routes import guardrail_overlays
+from dtccl.world.catalogue.routes import guardrail_overlays
+from dtccl.world.map import cache as map_cache
+from dtccl.world.map import sumo_import
+from dtccl.world.map.types import RoadMap
 
 
 @pytest.fixture

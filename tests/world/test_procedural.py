@@ -6,17 +6,16 @@ import numpy as np
 import pytest
 import shapely
 
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
-from dtccl.world.procedural import procedural_corridor
-from dtccl.world.route_types import HOTSPOT_KINDS
-from dtccl.world.routes import (
+from dtccl.world.catalogue.routes import get_route
+from dtccl.world.map.procedural import procedural_corridor
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW
+from dtccl.world.routes.geometry import check_route, route_length
+from dtccl.world.routes.reference import (
     build_route_reference,
     check_bus_feasible,
-    check_route,
     find_route_places,
-    get_route,
-    route_length,
 )
+from dtccl.world.routes.types import HOTSPOT_KINDS
 
 
 def _same_map(a, b) -> bool:

@@ -9,30 +9,27 @@ import numpy as np
 import pytest
 
 from dtccl.vehicle import BUS, footprint_corners
-from dtccl.world import map_cache, routes
-from dtccl.world.render_map import render_route
-from dtccl.world.route_survey import SPECS, survey
-from dtccl.world.route_types import HOTSPOT_KINDS, SLOW_LEAD_GUARDRAIL
-from dtccl.world.routes import (
+from dtccl.world.catalogue import references as route_references
+from dtccl.world.catalogue import routes as catalogue_routes
+from dtccl.world.catalogue.references import route_reference
+from dtccl.world.catalogue.routes import UnknownRouteError, get_route, list_routes
+from dtccl.world.catalogue.survey import SPECS, survey
+from dtccl.world.map import cache as map_cache
+from dtccl.world.render import render_route
+from dtccl.world.routes.geometry import RouteError, check_route, route_bus_stops, route_length
+from dtccl.world.routes.reference import (
     BUS_MIN_RADIUS,
     CLEARANCE_CAP,
     MIN_LANE_WIDTH,
     PLACE_AFTER,
     PLACE_BEFORE,
     BusFeasibilityError,
-    RouteError,
-    UnknownRouteError,
     build_route_reference,
     check_bus_feasible,
-    check_route,
-    get_route,
-    list_routes,
     path_radius,
-    route_bus_stops,
-    route_length,
     route_min_radius,
-    route_reference,
 )
+from dtccl.world.routes.types import HOTSPOT_KINDS, SLOW_LEAD_GUARDRAIL
 
 ROUTE_NAMES = [r.name for r in list_routes()]
 REAL = [r for r in list_routes() if r.network != "corridor"]
@@ -133,8 +130,8 @@ def test_guardrail_only_where_declared(references):
 def test_frozen_catalogue_matches_a_fresh_survey(networks, name):
     from dataclasses import replace
 
-    from dtccl.world.networks import load_base_network
-    from dtccl.world.route_survey import ANNOTATED_STOPS
+    from dtccl.world.catalogue.networks import load_base_network
+    from dtccl.world.catalogue.survey import ANNOTATED_STOPS
 
     spec = next(s for s in SPECS if s.name == name)
     base = load_base_network(spec.network)
@@ -171,7 +168,9 @@ def test_route_bends_wide_enough_on_wide_lanes(networks, references, name):
     assert pytest.approx(BUS.width + 2 * 0.3) == MIN_LANE_WIDTH
     f = check_bus_feasible(m, route, ref=ref)
     entry = next(
-        r for r in json.loads(routes.ROUTES_FILE.read_text())["routes"] if r["name"] == name
+        r
+        for r in json.loads(catalogue_routes.ROUTES_FILE.read_text())["routes"]
+        if r["name"] == name
     )
     assert entry["min_radius_m"] == pytest.approx(f.min_radius, abs=0.051)
     assert entry["max_sweep_excursion_m"] == pytest.approx(f.max_excursion, abs=0.006)
@@ -204,7 +203,7 @@ def test_infeasible_routes_are_rejected(networks, monkeypatch):
         check_bus_feasible(bs, narrow)
     assert isinstance(BusFeasibilityError("x"), RouteError)
     # the corridor's J1 with square corners: turning left, the front overhang sweeps the kerb
-    from dtccl.world import procedural
+    from dtccl.world.map import procedural
 
     monkeypatch.setattr(procedural, "J1_KERB_RADIUS", 0.0)
     with pytest.raises(BusFeasibilityError, match="swept footprint leaves the drivable area"):
@@ -221,11 +220,11 @@ def test_broken_route_is_rejected(networks):
 
 def test_reference_cache(tmp_path, monkeypatch, networks):
     monkeypatch.setenv(map_cache.CACHE_ENV, str(tmp_path))
-    monkeypatch.setattr(routes, "_REFERENCES", {})
+    monkeypatch.setattr(route_references, "_REFERENCES", {})
     ref = route_reference("corridor-main", step=1.0)
     (entry,) = (tmp_path / "refs").glob("corridor-corridor-main-*.pkl")
-    monkeypatch.setattr(routes, "_REFERENCES", {})
-    monkeypatch.setattr(routes, "build_route_reference", None)  # must come from the cache
+    monkeypatch.setattr(route_references, "_REFERENCES", {})
+    monkeypatch.setattr(route_references, "build_route_reference", None)  # must come from the cache
     again = route_reference("corridor-main", step=1.0)
     np.testing.assert_array_equal(again.xy, ref.xy)
     assert again.stop_light_lane == ref.stop_light_lane and entry.stat().st_size > 0
@@ -243,7 +242,7 @@ def test_render_route(tmp_path, networks):
 def test_draw_map_clips_to_bounds(networks):
     from matplotlib.figure import Figure
 
-    from dtccl.world.render_map import draw_map
+    from dtccl.world.render import draw_map
 
     m = networks["adlershof"]
     ax = Figure(figsize=(6, 6)).add_subplot()

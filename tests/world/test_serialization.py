@@ -11,10 +11,10 @@ import jsonschema
 import numpy as np
 import pytest
 
-from dtccl.world import serialization as ser
-from dtccl.world.route_types import SCENARIO_KINDS
-from dtccl.world.scenario import AGENT_KIND_NAMES, Scenario
-from dtccl.world.serialization import FormatError
+from dtccl.world.routes.types import SCENARIO_KINDS
+from dtccl.world.scenes import serialization as ser
+from dtccl.world.scenes.serialization import FormatError
+from dtccl.world.scenes.types import AGENT_KIND_NAMES, Scenario
 
 
 def assert_same(a, b, where: str = "scenario") -> None:

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import shapely
 
-from dtccl.world.networks import network_files
-from dtccl.world.sumo_import import NetworkImportError, import_sumo_network, read_bus_stops
+from dtccl.world.catalogue.networks import network_files
+from dtccl.world.map.sumo_import import NetworkImportError, import_sumo_network, read_bus_stops
 
 REAL_NETWORKS = ("adlershof", "braunschweig", "ingolstadt")
 

@@ -6,13 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dtccl.geometry import box_corners, boxes_overlap, project_to_polyline
-from dtccl.metrics.inputs import MetricInput
-from dtccl.metrics.score import evaluate_run
-from dtccl.vehicle import BUS, footprint_corners
-from dtccl.world.generator import generate_scenarios, route_world, split_specs
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW, TrafficLightGroup
-from dtccl.world.templates import (
+from dtccl.generation.generator import generate_scenarios, route_world, split_specs
+from dtccl.generation.templates import (
     CUT_IN_HEADWAY,
     DENSE_CROSSING_STOP_DECEL,
     RED_LIGHT_STOP_DECEL,
@@ -24,6 +19,11 @@ from dtccl.world.templates import (
     required_decel,
     speed_profile,
 )
+from dtccl.geometry import box_corners, boxes_overlap, project_to_polyline
+from dtccl.metrics.inputs import MetricInput
+from dtccl.metrics.score import evaluate_run
+from dtccl.vehicle import BUS, footprint_corners
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_RED, LIGHT_YELLOW, TrafficLightGroup
 
 CORRIDOR, RUDOWER, ADLERGESTELL = (
     "corridor-main",
@@ -276,7 +276,7 @@ def test_the_expert_solves_every_hotspot_of_the_batch(cue_scenarios):
 
 
 def test_every_scene_of_the_batch_holds_its_cue(cue_scenarios):
-    from dtccl.world.cue_check import check_cue
+    from dtccl.generation.cue_check import check_cue
 
     for sc in cue_scenarios:
         verdict = check_cue(sc, context(sc).place)

@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 from cli_setup import run_cli
 
-from dtccl.world.networks import sumo_game_dir
-from dtccl.world.user_world import WORLD_ENV
+from dtccl.world.catalogue.user_world import WORLD_ENV
+from dtccl.world.map.sumo_wheel import sumo_game_dir
 from dtccl_cli import EXIT_USER_ERROR
 
 TINY_OSM = """<?xml version="1.0" encoding="UTF-8"?>
@@ -179,8 +179,8 @@ def test_an_osm_extract_converts_reproducibly_with_its_bus_lines(tmp_path, capsy
 
 
 def test_the_shipped_routes_and_default_splits_do_not_move(grid_net, world, capsys, monkeypatch):
-    from dtccl.world.generator import split_specs
-    from dtccl.world.routes import ROUTES_FILE
+    from dtccl.generation.generator import split_specs
+    from dtccl.world.catalogue.routes import ROUTES_FILE
 
     def digests() -> tuple[str, ...]:
         return (
@@ -200,7 +200,7 @@ def test_the_shipped_routes_and_default_splits_do_not_move(grid_net, world, caps
     assert digests() == shipped  # no world selected: nothing changed
     monkeypatch.setenv(WORLD_ENV, str(world))
     assert {s.route for s in split_specs("nominal", 4, 0)} == {"g"}
-    from dtccl.world.routes import list_routes
+    from dtccl.world.catalogue.routes import list_routes
 
     names = [r.name for r in list_routes()]
     assert (

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
+from dtccl.generation.generator import generate_scenarios, split_specs
 from dtccl.geometry import interpolate_polyline, project_to_polyline
 from dtccl.metrics.bus_rules import scenario_bus_rules
 from dtccl.metrics.inputs import MetricInput
 from dtccl.render import render_scenario
-from dtccl.world.generator import generate_scenarios, split_specs
-from dtccl.world.map_types import LIGHT_YELLOW
-from dtccl.world.networks import load_network
+from dtccl.world.catalogue.networks import load_network
+from dtccl.world.map.types import LIGHT_YELLOW
 
 sc = generate_scenarios(split_specs("red_light", 1, seed=12, routes=["corridor-main"]))[0]
 h, ref = sc.history_steps, sc.reference

@@ -14,9 +14,9 @@ from dtccl import DT
 from dtccl.geometry import FloatArray, wrap_angle
 from dtccl.planners.expert.config import ExpertConfig
 from dtccl.planners.expert.helpers import travel
-from dtccl.planners.interface import PlannerInput
 from dtccl.planners.route_frame import RouteFrame, cos_sin
-from dtccl.world.scenario import AGENT_PEDESTRIAN, AGENT_STATIC
+from dtccl.sim.planner_interface import PlannerInput
+from dtccl.world.scenes.types import AGENT_PEDESTRIAN, AGENT_STATIC
 
 _FAR = 1e5  # m, where invalid agents are parked
 

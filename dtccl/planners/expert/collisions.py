@@ -16,10 +16,10 @@ from dtccl.planners.expert.agents import Agents
 from dtccl.planners.expert.config import ExpertConfig
 from dtccl.planners.expert.helpers import obb_overlap_parts, travel
 from dtccl.planners.expert.paths import Paths, offset_at
-from dtccl.planners.interface import PlannerInput
 from dtccl.planners.route_frame import RouteFrame, cos_sin, uniform_interp_many
+from dtccl.sim.planner_interface import PlannerInput
 from dtccl.vehicle import VehicleParams
-from dtccl.world.scenario import EGO_V
+from dtccl.world.scenes.types import EGO_V
 
 
 def collisions(

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from dtccl.geometry import FloatArray
-from dtccl.planners.interface import PlannerInput
 from dtccl.planners.route_frame import RouteFrame
+from dtccl.sim.planner_interface import PlannerInput
 
 _ROUTE_FIELDS = (
     "ref_xy",

@@ -8,7 +8,7 @@ import numpy as np
 
 from dtccl.geometry import FloatArray
 from dtccl.planners.compiled import kernels as _kernels
-from dtccl.world.map_types import LIGHT_RED, LIGHT_YELLOW
+from dtccl.world.map.types import LIGHT_RED, LIGHT_YELLOW
 
 
 def lateral_blend(

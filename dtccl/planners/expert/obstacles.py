@@ -24,10 +24,10 @@ from dtccl.planners.expert.config import ExpertConfig
 from dtccl.planners.expert.paths import Paths, offset_at
 from dtccl.planners.expert.stops import Stops, crosswalk_stops, light_stops, signal_priority
 from dtccl.planners.idm import fastest_arrival_times
-from dtccl.planners.interface import PlannerInput
 from dtccl.planners.route_frame import RouteFrame
+from dtccl.sim.planner_interface import PlannerInput
 from dtccl.vehicle import VehicleParams
-from dtccl.world.scenario import AGENT_PEDESTRIAN, EGO_V, EGO_YAW
+from dtccl.world.scenes.types import AGENT_PEDESTRIAN, EGO_V, EGO_YAW
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from dtccl.planners.expert.helpers import forward_min, lateral_blend
 from dtccl.planners.idm import speed_envelope
 from dtccl.planners.route_frame import RouteFrame, cos_sin
 from dtccl.vehicle import VehicleParams
-from dtccl.world.scenario import EGO_V, EGO_YAW
+from dtccl.world.scenes.types import EGO_V, EGO_YAW
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ from dtccl.planners.expert.obstacles import build_obstacles
 from dtccl.planners.expert.paths import build_paths
 from dtccl.planners.expert.proposals import chosen_profile, simulate_proposals
 from dtccl.planners.expert.score import choose, score_proposals
-from dtccl.planners.interface import Planner, PlannerInput
 from dtccl.planners.route_frame import uniform_interp_many
+from dtccl.sim.planner_interface import Planner, PlannerInput
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from dtccl.planners.expert.obstacles import Obstacles
 from dtccl.planners.expert.paths import Paths
 from dtccl.planners.idm import IDMProfile, IDMRollout, braking_profile
 from dtccl.vehicle import VehicleParams
-from dtccl.world.scenario import EGO_A, EGO_V
+from dtccl.world.scenes.types import EGO_A, EGO_V
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ from dtccl.planners.expert.agents import Agents
 from dtccl.planners.expert.collisions import collisions
 from dtccl.planners.expert.config import ExpertConfig
 from dtccl.planners.expert.paths import Paths
-from dtccl.planners.interface import PlannerInput
 from dtccl.planners.route_frame import RouteFrame, uniform_interp
+from dtccl.sim.planner_interface import PlannerInput
 from dtccl.vehicle import VehicleParams
 
 

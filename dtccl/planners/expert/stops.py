@@ -13,11 +13,11 @@ from dtccl.geometry import FloatArray
 from dtccl.planners.expert.agents import Agents
 from dtccl.planners.expert.config import ExpertConfig
 from dtccl.planners.expert.helpers import stop_decision
-from dtccl.planners.interface import PlannerInput
 from dtccl.planners.route_frame import RouteFrame
+from dtccl.sim.planner_interface import PlannerInput
 from dtccl.vehicle import VehicleParams
-from dtccl.world.map_types import LIGHT_GREEN, LIGHT_UNKNOWN, LIGHT_YELLOW
-from dtccl.world.scenario import AGENT_BICYCLE, AGENT_PEDESTRIAN
+from dtccl.world.map.types import LIGHT_GREEN, LIGHT_UNKNOWN, LIGHT_YELLOW
+from dtccl.world.scenes.types import AGENT_BICYCLE, AGENT_PEDESTRIAN
 
 
 @dataclass(frozen=True)

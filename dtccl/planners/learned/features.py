@@ -36,7 +36,6 @@ import numpy as np
 
 from dtccl import DT
 from dtccl.geometry import FloatArray, wrap_angle
-from dtccl.planners.interface import PlannerInput
 from dtccl.planners.learned.batch_keys import (
     AGENT_CHANNELS,
     AGENT_FEATURES,
@@ -60,9 +59,10 @@ from dtccl.planners.learned.batch_keys import (
 from dtccl.planners.learned.config import FeatureConfig
 from dtccl.planners.learned.map_polylines import MapPolylines, map_polylines
 from dtccl.planners.route_frame import RouteFrame
-from dtccl.world.map_build import map_memo
-from dtccl.world.map_types import LIGHT_RED, LIGHT_UNKNOWN, LIGHT_YELLOW, RoadMap
-from dtccl.world.scenario import EGO_A, EGO_STEER, EGO_V, EGO_X, EGO_Y, EGO_YAW
+from dtccl.sim.planner_interface import PlannerInput
+from dtccl.world.map.build import map_memo
+from dtccl.world.map.types import LIGHT_RED, LIGHT_UNKNOWN, LIGHT_YELLOW, RoadMap
+from dtccl.world.scenes.types import EGO_A, EGO_STEER, EGO_V, EGO_X, EGO_Y, EGO_YAW
 
 # The contract's REF_MASK window: a shifted line must keep the bus on the road this far ahead.
 REF_MASK_LOOKAHEAD = 40.0  # m
@@ -84,7 +84,7 @@ class FeatureBuilder:
     def road_map(self, network: str) -> RoadMap:
         if network in self.maps:
             return self.maps[network]
-        from dtccl.world.networks import load_network
+        from dtccl.world.catalogue.networks import load_network
 
         return load_network(network)
 
@@ -114,7 +114,7 @@ class FeatureBuilder:
 
 @cache
 def _catalogue_route_lanes(route: str) -> tuple[str, ...]:
-    from dtccl.world.routes import get_route
+    from dtccl.world.catalogue.routes import get_route
 
     return tuple(get_route(route).lane_ids)
 

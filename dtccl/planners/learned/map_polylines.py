@@ -41,8 +41,8 @@ from dtccl.planners.learned.batch_keys import (
     POLYLINE_LANE,
     POLYLINE_ROAD_EDGE,
 )
-from dtccl.world.map_build import dedupe_points, map_memo
-from dtccl.world.map_types import RoadMap
+from dtccl.world.map.build import dedupe_points, map_memo
+from dtccl.world.map.types import RoadMap
 
 
 @dataclass(frozen=True, eq=False)
@@ -175,7 +175,7 @@ def build_map_polylines(
         add(block, kind, float(lane.speed_limit), i)
 
     if road_map.crosswalks:
-        from dtccl.world.templates import crosswalk_axes  # memoised per map, shared
+        from dtccl.world.map.crosswalks import crosswalk_axes
 
         _, ends, half_width = crosswalk_axes(road_map)
         for (a, b), hw in zip(ends, half_width, strict=True):

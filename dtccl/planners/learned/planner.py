@@ -14,11 +14,11 @@ import torch
 
 from dtccl import TRAJECTORY_STEPS
 from dtccl.geometry import FloatArray
-from dtccl.planners.interface import Planner, PlannerInput
 from dtccl.planners.learned.checkpoint import load_checkpoint
 from dtccl.planners.learned.features import FeatureBuilder, transform_to_world
 from dtccl.planners.learned.model import PlutoModel
 from dtccl.planners.learned.tensors import to_tensors
+from dtccl.sim.planner_interface import Planner, PlannerInput
 
 BASE_POLICY = Path(__file__).parent / "data" / "base-policy"
 

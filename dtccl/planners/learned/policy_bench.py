@@ -26,8 +26,9 @@ from dtccl import DT
 from dtccl.planners.learned import batch_keys as bk
 from dtccl.planners.learned.config import FeatureConfig, ModelConfig
 from dtccl.planners.learned.model import PlutoModel
-from dtccl.world.map_types import LIGHT_UNKNOWN
-from dtccl.world.scenario import AGENT_PEDESTRIAN, AGENT_STATIC
+from dtccl.planners.learned.optim import adamw, optimizer_step
+from dtccl.world.map.types import LIGHT_UNKNOWN
+from dtccl.world.scenes.types import AGENT_PEDESTRIAN, AGENT_STATIC
 
 # Agent (length, width) in m per kind: vehicle, pedestrian, bicycle, static object.
 _AGENT_SIZE = ((4.6, 1.9), (0.6, 0.6), (1.8, 0.7), (4.5, 1.9))
@@ -249,13 +250,11 @@ def training_samples_per_second(
     work = copy.deepcopy(model).train()
     device = _device(work)
     batch = synthetic_batch(work.feature_config, work.model_config, batch_size, seed, device=device)
-    optimizer = _adamw(work)
+    optimizer = adamw(work, lr=1e-3, weight_decay=1e-4)
 
     def step() -> None:
-        optimizer.zero_grad(set_to_none=True)
         loss, _ = work(batch)
-        loss.backward()
-        optimizer.step()
+        optimizer_step(work, optimizer, loss, None)
 
     rng_devices = [device] if device.type == "cuda" else []
     with _threads(threads), torch.random.fork_rng(devices=rng_devices):  # global RNG kept
@@ -263,14 +262,6 @@ def training_samples_per_second(
             step()
         times = [_timed(step, device) for _ in range(steps)]
     return batch_size / float(np.median(times))
-
-
-def _adamw(model: nn.Module) -> torch.optim.Optimizer:
-    """AdamW with the fused kernel where this torch has it (CPU: torch ≥ 2.4), else foreach."""
-    try:
-        return torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4, fused=True)
-    except (RuntimeError, TypeError):
-        return torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4, foreach=True)
 
 
 @contextmanager

@@ -1,0 +1,3 @@
+"""Imitation data and its tools: the expert's dataset (``dataset``), DAgger rounds
+(``dagger``) and the learned planner's bench (``bench``). Above ``dtccl.generation``: each
+builds scenarios and drives them in the simulator."""
