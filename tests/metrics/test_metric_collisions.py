@@ -404,3 +404,57 @@ def test_ttc_catches_a_fast_crossing_car_that_is_gone_within_a_second(road):
     car = agent(2, 10.0, [-4.0, -2.5], yaw=np.pi / 2, speed=15.0)
     inp = make_input(ego, road, agents=[car])
     assert time_to_collision(inp, build_context(inp))[0] == pytest.approx(0.1)
+
+
+def test_the_collision_result_names_itself_and_reports_every_detail(road):
+    # The stopped-track rear-end of the first test: one at-fault vehicle collision at frame 7.
+    t = 12
+    inp = make_input(constant_speed(t, 5.0), road, agents=[agent(t, 14.1, 0.0, speed=0.0)])
+    ctx = build_context(inp)
+    res = no_ego_at_fault_collisions(inp, ctx)
+    assert (res.name, res.value, res.valid) == ("no_ego_at_fault_collisions", 0.0, True)
+    assert res.details == {
+        "at_fault_counts": {"vehicle": 1, "vru": 0, "object": 0},
+        "class_scores": {"vehicle": 0.0, "vru": 1.0, "object": 1.0},
+        "num_collisions": 1,
+        "num_at_fault": 1,
+        "at_fault_frames": [7],
+        "events": [
+            {"agent": 0, "frame": 7, "kind": "vehicle", "type": STOPPED_TRACK, "at_fault": True}
+        ],
+    }
+
+
+def test_the_collision_metric_uses_the_thresholds_it_is_given(road):
+    # The same rear-end with the car rolling at 0.4 m/s: a moving track the bus runs into
+    # under the default stopped_speed (0.05 m/s), a stopped one with stopped_speed 0.5.
+    from dataclasses import replace
+
+    from dtccl.metrics.config import DEFAULT_THRESHOLDS
+
+    t = 12
+    tt = np.arange(t)
+    car = agent(t, 14.1 + 0.04 * tt, 0.0, speed=0.4)
+    inp = make_input(constant_speed(t, 5.0), road, agents=[car])
+    ctx = build_context(inp)
+    default = no_ego_at_fault_collisions(inp, ctx)
+    loose = no_ego_at_fault_collisions(inp, ctx, replace(DEFAULT_THRESHOLDS, stopped_speed=0.5))
+    assert default.details["events"][0]["type"] != STOPPED_TRACK
+    assert loose.details["events"][0]["type"] == STOPPED_TRACK
+
+
+def test_a_speed_of_exactly_the_stopped_speed_counts_as_stopped(road):
+    from dtccl.metrics.config import DEFAULT_THRESHOLDS
+
+    stopped = DEFAULT_THRESHOLDS.stopped_speed  # "at or below": the bound itself is stopped
+    # The rear-end of the first test with the car recording exactly that speed.
+    t = 12
+    inp = make_input(constant_speed(t, 5.0), road, agents=[agent(t, 14.1, 0.0, speed=stopped)])
+    _, events, _ = _collisions(inp)
+    assert [(e.collision_type, e.at_fault) for e in events] == [(STOPPED_TRACK, True)]
+    # The bus hit from behind while it records exactly that speed: a stopped ego.
+    tt = np.arange(t)
+    ego = ego_states(np.zeros(t), 0.0, 0.0, stopped)
+    inp = make_input(ego, road, agents=[agent(t, -7.4 + 0.5 * tt, 0.0, speed=5.0)])
+    _, events, _ = _collisions(inp)
+    assert [(e.collision_type, e.at_fault) for e in events] == [(STOPPED_EGO, False)]

@@ -131,3 +131,68 @@ def test_comfort_too_short_is_invalid(road):
 def test_straight_constant_speed_is_comfortable(road):
     res = _run(road, np.full(151, 8.0), np.zeros(151))
     assert res.value == 1.0 and all(res.details["checks"].values())
+
+
+# --- what the result says, and the footprint centre's accelerations ------------------------
+
+
+def test_comfort_result_names_itself_and_reports_checks_and_extremes(road):
+    t = np.arange(41) * DT
+    inp = make_input(ego_states(5.0 * t, 0.0, 0.0, 5.0), road)
+    res = ego_is_comfortable(inp, build_context(inp))
+    assert (res.name, res.value, res.valid) == ("ego_is_comfortable", 1.0, True)
+    names = {
+        "min_lon_accel",
+        "max_lon_accel",
+        "lat_accel",
+        "jerk",
+        "lon_jerk",
+        "yaw_rate",
+        "yaw_accel",
+    }
+    assert set(res.details) == {"checks", "extremes"}
+    assert set(res.details["checks"]) == names and all(res.details["checks"].values())
+    assert set(res.details["extremes"]) == names
+    assert res.details["extremes"]["max_lon_accel"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_comfort_needs_four_frames(road):
+    three = make_input(ego_states(np.arange(3) * 0.5, 0.0, 0.0, 5.0), road)
+    res = ego_is_comfortable(three, build_context(three))
+    assert (res.name, res.value, res.valid) == ("ego_is_comfortable", 0.0, False)
+    assert res.details == {"reason": "fewer than 4 frames"}
+    four = make_input(ego_states(np.arange(4) * 0.5, 0.0, 0.0, 5.0), road)
+    assert ego_is_comfortable(four, build_context(four)).valid
+
+
+def test_the_accelerations_are_the_footprint_centres(road):
+    # Turning at a constant 0.3 rad/s at 5 m/s: at the centre, d = center_offset ahead of the
+    # rear axle, the longitudinal acceleration is -omega^2 d; yaw growing as 0.5 alpha t^2
+    # (alpha = 0.1 rad/s^2) adds alpha d sideways: lat = v alpha t + alpha d, 2.26 m/s^2 at
+    # t = 4 s (d = 2.6 m).
+    from dtccl.vehicle import BUS
+
+    d = BUS.center_offset
+    t = np.arange(41) * DT
+    steady = make_input(ego_states(5.0 * t, 0.0, 0.3 * t, 5.0), road)
+    lon = comfort_signals(steady)["lon_accel"]
+    np.testing.assert_allclose(lon, -(0.3**2) * d, atol=1e-9)
+    ramp = make_input(ego_states(5.0 * t, 0.0, 0.05 * t**2, 5.0), road)
+    lat = comfort_signals(ramp)["lat_accel"]
+    np.testing.assert_allclose(lat, 5.0 * 0.1 * t + 0.1 * d, atol=1e-9)
+    assert lat[-1] == pytest.approx(2.26, abs=1e-9)
+
+
+def test_comfort_filters_with_the_thresholds_it_is_given(road):
+    from dataclasses import replace
+
+    from dtccl.metrics.config import DEFAULT_THRESHOLDS
+
+    # A speed step: the filter window decides how sharp the acceleration peak is.
+    v = np.where(np.arange(41) < 20, 5.0, 6.0)
+    x = np.concatenate([[0.0], np.cumsum(v[:-1] * DT)])
+    inp = make_input(ego_states(x, 0.0, 0.0, v), road)
+    wide = replace(DEFAULT_THRESHOLDS, accel_window=16)
+    got = ego_is_comfortable(inp, build_context(inp), wide).details["extremes"]["max_lon_accel"]
+    assert got == pytest.approx(float(comfort_signals(inp, wide)["lon_accel"].max()))
+    assert got != pytest.approx(float(comfort_signals(inp)["lon_accel"].max()))

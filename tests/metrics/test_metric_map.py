@@ -165,3 +165,109 @@ def test_speed_limit_off_lane_frames_have_no_limit(road):
 def test_speed_limit_single_frame_is_invalid(road):
     inp = make_input(constant_speed(1, 11.0), road)
     assert not speed_limit_compliance(inp, build_context(inp)).valid
+
+
+# --- each result names itself and reports every detail (mutation testing: docs/TESTING.md)
+
+
+def test_drivable_area_result_names_itself_and_reports_every_detail(road):
+    # Right corners at y = -1.75 - outside: inside (-0.2, -0.2), then 0.1 (outside, within the
+    # 0.3 m tolerance), 0.31 and 0.5 (violations from frame 3 on), then inside again.
+    outside = np.array([-0.2, -0.2, 0.1, 0.31, 0.5, -0.2])
+    inp = make_input(ego_states(np.full(6, 50.0), -(1.75 - 1.275) - outside), road)
+    res = drivable_area_compliance(inp, build_context(inp))
+    assert (res.name, res.value, res.valid) == ("drivable_area_compliance", 0.0, True)
+    assert res.details == {
+        "max_corner_outside": pytest.approx(0.5, abs=1e-9),
+        "first_violation_frame": 3,
+        "frames_outside": 3,
+    }
+    inside = make_input(ego_states(np.full(3, 50.0)), road)
+    res = drivable_area_compliance(inside, build_context(inside))
+    assert (res.value, res.valid, res.details["first_violation_frame"]) == (1.0, True, None)
+    assert res.details["frames_outside"] == 0
+
+
+def test_driving_direction_result_names_itself_and_reports_every_detail(road):
+    # _reverse_run(4.0): 4 m backwards over the steps into frames 11..20, so the worst 1 s
+    # window (10 steps) ends at frame 20; the bus stays on L0 (lane index 0) throughout.
+    inp = make_input(_reverse_run(4.0), road)
+    res = driving_direction_compliance(inp, build_context(inp))
+    assert (res.name, res.value, res.valid) == ("driving_direction_compliance", 0.5, True)
+    assert res.details == {
+        "max_backward_progress": pytest.approx(4.0, abs=1e-9),
+        "window_steps": 10,
+        "worst_frame": 20,
+        "frames_off_lane": 0,
+    }
+    # Centre 10 m south of every lane for the last 5 of 20 frames: those count, and add no
+    # progress either way.
+    ego = constant_speed(20, 5.0)
+    ego[15:, 1] = -10.0
+    inp = make_input(ego, road)
+    res = driving_direction_compliance(inp, build_context(inp))
+    assert res.value == 1.0 and res.details["frames_off_lane"] == 5
+
+
+def test_speed_limit_result_names_itself_and_reports_every_detail(road):
+    # 12 m/s for frames 0..49 then 10 m/s on a 10 m/s lane: 50 frames 2 m/s over.
+    v = np.where(np.arange(101) < 50, 12.0, 10.0)
+    x = np.concatenate([[0.0], np.cumsum(v[:-1] * DT)])
+    inp = make_input(ego_states(x, 0.0, 0.0, v), road)
+    res = speed_limit_compliance(inp, build_context(inp))
+    assert (res.name, res.valid) == ("speed_limit_compliance", True)
+    assert res.details == {
+        "overspeed_integral": pytest.approx(10.0),
+        "max_overspeed": pytest.approx(2.0),
+        "frames_over_limit": 50,
+        "frames_without_limit": 0,
+    }
+    # 0.5 m/s over at every frame: frames_over_limit counts overspeed above 0, not above 1.
+    inp = make_input(constant_speed(11, 10.5), road)
+    assert speed_limit_compliance(inp, build_context(inp)).details["frames_over_limit"] == 11
+
+
+def test_speed_limit_of_one_frame_names_why_it_is_not_scored(road):
+    inp = make_input(constant_speed(1, 11.0), road)
+    res = speed_limit_compliance(inp, build_context(inp))
+    assert (res.name, res.value, res.valid) == ("speed_limit_compliance", 1.0, False)
+    assert res.details["reason"] == "T < 2" and res.details["frames_over_limit"] == 1
+    two = make_input(constant_speed(2, 11.0), road)  # duration 0.1 s: scored
+    res = speed_limit_compliance(two, build_context(two))
+    assert res.valid and "reason" not in res.details and res.value < 1.0
+
+
+def test_driving_direction_reads_the_configured_window_and_counts_no_forward_credit(road):
+    from dataclasses import replace
+
+    from dtccl.metrics.config import DEFAULT_THRESHOLDS
+
+    # _reverse_run(4.0) reverses 0.4 m per step: a one-step window (0.1 s) sees 0.4 m.
+    inp = make_input(_reverse_run(4.0), road)
+    one_step = replace(DEFAULT_THRESHOLDS, direction_window_s=0.1)
+    res = driving_direction_compliance(inp, build_context(inp), one_step)
+    assert res.details["window_steps"] == 1
+    assert res.details["max_backward_progress"] == pytest.approx(0.4, abs=1e-9)
+    # Driving forwards only: no backward progress at all (forward steps are not a debt).
+    fwd = make_input(constant_speed(30, 10.0), road)
+    assert (
+        driving_direction_compliance(fwd, build_context(fwd)).details["max_backward_progress"]
+        == 0.0
+    )
+
+
+def test_off_lane_frames_add_no_progress_inside_a_backward_window(road):
+    # Reversing 0.76 m per step into frames 11..20, the centre off every lane (y = -10) at
+    # frames 15 and 16: those two steps count 0, so the worst 1 s window holds 8 x 0.76 =
+    # 6.08 m backwards (>= 6 m: 0).
+    t = 30
+    x = np.full(t, 50.0)
+    x[11:21] = 50.0 - 0.76 * np.arange(1, 11)
+    x[21:] = x[20]
+    y = np.zeros(t)
+    y[15:17] = -10.0
+    inp = make_input(ego_states(x, y, 0.0, 0.0), road)
+    res = driving_direction_compliance(inp, build_context(inp))
+    assert res.details["frames_off_lane"] == 2
+    assert res.details["max_backward_progress"] == pytest.approx(8 * 0.76, abs=1e-9)
+    assert res.value == 0.0

@@ -87,3 +87,46 @@ def test_progress_ratio_formula():
     assert progress_ratio(-2.0, 100.0, 2.0) == 0.02
     assert progress_ratio(1.0, 1.0, 2.0) == 1.0
     assert progress_ratio(50.0, 100.0, 2.0) == 0.5
+
+
+def test_both_progress_results_name_themselves_and_carry_the_ratio(road):
+    prog, mk = _both(road, constant_speed(T, 5.0), constant_speed(T, 10.0))
+    assert (prog.name, prog.valid) == ("ego_progress_along_expert_route", True)
+    assert (mk.name, mk.value, mk.valid) == ("ego_is_making_progress", 1.0, True)
+    assert mk.details == {"progress_ratio": prog.value, **prog.details}
+    assert prog.value == pytest.approx(0.5)
+
+
+def test_making_progress_reads_the_thresholds_it_is_given(road):
+    from dataclasses import replace
+
+    from dtccl.metrics.config import DEFAULT_THRESHOLDS
+
+    # Ratio 0.5 (5 m/s behind a 10 m/s expert): enough by default (0.2), not with 0.6; and
+    # the ratio itself is the same under either.
+    inp = make_input(constant_speed(T, 5.0), road, expert=constant_speed(T, 10.0))
+    ctx = build_context(inp)
+    strict = replace(DEFAULT_THRESHOLDS, min_progress_ratio=0.6)
+    assert ego_is_making_progress(inp, ctx, strict).value == 0.0
+    assert ego_is_making_progress(inp, ctx).value == 1.0
+    # Exactly at the threshold still counts as making progress ("at least").
+    at = replace(
+        DEFAULT_THRESHOLDS, min_progress_ratio=ego_progress_along_expert_route(inp, ctx).value
+    )
+    assert ego_is_making_progress(inp, ctx, at).value == 1.0
+
+
+def test_making_progress_measures_the_ratio_with_its_own_floor(road):
+    from dataclasses import replace
+
+    from dtccl.metrics.config import DEFAULT_THRESHOLDS
+
+    # Ego 1 m, expert 4 m in 10 s: the ratio is max(1, 2) / max(4, 2) = 0.5 under the default
+    # 2 m floor, max(1, 10) / max(4, 10) = 1 under a 10 m one. With 0.6 needed, only the
+    # latter is progress: the floor must reach the ratio.
+    inp = make_input(constant_speed(T, 0.1), road, expert=constant_speed(T, 0.4))
+    ctx = build_context(inp)
+    th = replace(DEFAULT_THRESHOLDS, progress_floor=10.0, min_progress_ratio=0.6)
+    res = ego_is_making_progress(inp, ctx, th)
+    assert res.value == 1.0 and res.details["progress_ratio"] == 1.0
+    assert ego_is_making_progress(inp, ctx, replace(th, progress_floor=2.0)).value == 0.0

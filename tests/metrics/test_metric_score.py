@@ -201,3 +201,55 @@ def test_realistic_run_is_scored_and_timed():
     assert s.results["drivable_area_compliance"].value == 1.0
     assert s.results["driving_direction_compliance"].value == 1.0
     assert s.results["ego_progress_along_expert_route"].value == pytest.approx(10 / 10.5, abs=1e-3)
+
+
+def _result(name: str, value: float, valid: bool = True) -> MetricResult:
+    return MetricResult(name, value, valid, {"why": name})
+
+
+def test_a_score_document_has_every_metric_with_its_value_validity_and_details():
+    inp = make_input(constant_speed(30, 10.0), two_lane_road())
+    s = evaluate_run(inp)
+    doc = s.as_dict()
+    assert set(doc) == {SCORE, "valid", "metrics"} and doc["valid"] is True
+    assert doc[SCORE] == s.score
+    for name, r in s.results.items():
+        assert doc["metrics"][name] == {"value": r.value, "valid": r.valid, "details": r.details}
+
+
+def test_a_run_with_no_valid_weighted_metric_scores_zero_and_is_invalid():
+    results = {n: _result(n, 1.0, valid=False) for n in METRIC_NAMES}
+    s = combine(results)
+    assert (s.score, s.valid) == (0.0, False) and s.results == results
+    ok = combine({n: _result(n, 1.0) for n in METRIC_NAMES})
+    assert (ok.score, ok.valid) == (1.0, True)
+
+
+def test_evaluate_run_uses_the_thresholds_and_weights_it_is_given():
+    from dataclasses import replace
+
+    # 11 m/s on a 10 m/s lane: speed compliance 1 - 10.1 / 22.3 by default; with a 20 m/s
+    # allowance it is 1 - 10.1 / (20 * 10).
+    inp = make_input(constant_speed(101, 11.0), two_lane_road(), expert=constant_speed(101, 10.0))
+    loose = replace(DEFAULT, thresholds=MetricThresholds(max_overspeed=20.0))
+    s = evaluate_run(inp, config=loose)
+    assert s.results["speed_limit_compliance"].value == pytest.approx(1 - 10.1 / 200.0)
+    # Only the speed weight: the score is that metric's value.
+    only_speed = replace(DEFAULT, weights=(("speed_limit_compliance", 1.0),))
+    assert evaluate_run(inp, config=only_speed).score == pytest.approx(1 - 10.1 / 22.3)
+
+
+def test_aggregate_gives_none_for_a_metric_valid_nowhere_and_groups_by_label():
+    a = combine({n: _result(n, 1.0) for n in METRIC_NAMES})
+    b = combine({n: _result(n, 0.5, valid=(n != "speed_limit_compliance")) for n in METRIC_NAMES})
+    out = aggregate([a, b], groups=["x", "y"])
+    assert out["groups"]["y"]["mean"]["speed_limit_compliance"] is None
+    assert out["groups"]["x"]["mean"]["speed_limit_compliance"] == 1.0
+    assert (
+        out["mean"]["speed_limit_compliance"] == 1.0 and out["count"]["speed_limit_compliance"] == 1
+    )
+    assert to_percent({"a": None, "b": 0.123456}) == {"a": None, "b": 12.35}
+    assert to_percent({"b": 0.123456}, 3) == {"b": 12.346}
+    row = paper_row({SCORE: 0.123456})
+    assert list(row.values()).count(12.35) == 1
+    assert list(paper_row({SCORE: 0.123456}, 3).values()).count(12.346) == 1

@@ -48,6 +48,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
         "tests/protocol/test_release_bounds.py",
     ),
     "dtccl/protocol/manifest.py": (
+        "tests/protocol/test_manifest.py",
         "tests/protocol/test_release.py",
         "tests/protocol/test_release_bounds.py",
     ),
@@ -82,6 +83,10 @@ def scratch(module: str, tests: tuple[str, ...]) -> Path:
     d.mkdir(parents=True)
     for name in (*PACKAGES, "tests"):
         (d / name).symlink_to(ROOT / name, target_is_directory=True)
+    # Tests read the published schemas next to the code (docs/schemas); mutmut copies only
+    # the packages and tests into mutants/, so the schemas are copied too.
+    (d / "docs").mkdir()
+    (d / "docs" / "schemas").symlink_to(ROOT / "docs" / "schemas", target_is_directory=True)
     pytest_conf = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]
     conf = pytest_conf["ini_options"]
     lines = [
@@ -92,6 +97,7 @@ def scratch(module: str, tests: tuple[str, ...]) -> Path:
         "[tool.mutmut]",
         f"source_paths = {list(PACKAGES)!r}",
         f"only_mutate = [{module!r}]",
+        "also_copy = ['docs/schemas']",
         f"pytest_add_cli_args_test_selection = {list(tests)!r}",
         "pytest_add_cli_args = ['-p', 'no:cacheprovider', '-n', '0', '-q']",
         "use_git_change_detection = false",

@@ -29,6 +29,11 @@ def test_keys_are_built_and_parsed_back() -> None:
     assert keys.parse_fleet_key(k, "clips") == ("bus-007", "bus-007-b0001-s00004-f125")
     assert keys.parse_fleet_key(keys.ack_key("b", "c"), "acks") == ("b", "c")
     assert keys.parse_bus_key(keys.status_key("bus-1"), "status") == "bus-1"
+    assert keys.updates_key("bus-1") == "dtccl/fleet/bus-1/updates"
+    assert keys.alive_key("bus-1") == "dtccl/fleet/bus-1/alive"
+    assert keys.parse_bus_key(keys.alive_key("bus-1"), "alive") == "bus-1"
+    assert keys.announce_key("ebus-12m") == "dtccl/models/ebus-12m/announce"
+    assert keys.latest_key("ebus-12m") == "dtccl/models/ebus-12m/latest"
     a = keys.artifact_key("ebus-12m", "base-policy", "1.2.0", 3)
     assert a == "dtccl/models/ebus-12m/base-policy/1.2.0/artifact/3"
     assert keys.parse_artifact_key(a) == ("ebus-12m", "base-policy", "1.2.0", 3)
@@ -203,3 +208,114 @@ def test_the_protocol_package_does_not_import_torch() -> None:
         "assert 'torch' not in sys.modules, 'torch imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+# --- each refusal names what it refused (mutation testing: docs/TESTING.md) ------------------
+
+BAD = "a/b"  # an id that would widen a key
+
+
+@pytest.mark.parametrize(
+    ("build", "field"),
+    [
+        (lambda: keys.clip_key(BAD, "c"), "bus id"),
+        (lambda: keys.clip_key("b", BAD), "clip id"),
+        (lambda: keys.ack_key(BAD, "c"), "bus id"),
+        (lambda: keys.ack_key("b", BAD), "clip id"),
+        (lambda: keys.status_key(BAD), "bus id"),
+        (lambda: keys.updates_key(BAD), "bus id"),
+        (lambda: keys.alive_key(BAD), "bus id"),
+        (lambda: keys.acks_of(BAD), "bus id"),
+        (lambda: keys.announce_key(BAD), "vehicle class"),
+        (lambda: keys.latest_key(BAD), "vehicle class"),
+        (lambda: keys.artifacts_of(BAD), "vehicle class"),
+        (lambda: keys.artifact_key(BAD, "m", "1", 0), "vehicle class"),
+        (lambda: keys.artifact_key("c", BAD, "1", 0), "model"),
+        (lambda: keys.artifact_key("c", "m", BAD, 0), "version"),
+        (lambda: keys.parse_artifact_key("dtccl/models/$c/m/1/artifact/0"), "vehicle class"),
+        (lambda: keys.parse_artifact_key("dtccl/models/c/$m/1/artifact/0"), "model"),
+        (lambda: keys.parse_artifact_key("dtccl/models/c/m/$v/artifact/0"), "version"),
+        (lambda: keys.parse_fleet_key("dtccl/fleet/$b/clips/c", "clips"), "bus id"),
+        (lambda: keys.parse_fleet_key("dtccl/fleet/b/clips/$c", "clips"), "clips id"),
+        (lambda: keys.parse_bus_key("dtccl/fleet/$b/status", "status"), "bus id"),
+    ],
+)
+def test_a_bad_id_is_refused_by_the_name_of_its_field(build, field: str) -> None:
+    with pytest.raises(KeyExprError) as info:
+        build()
+    assert str(info.value).startswith(f"{field} "), str(info.value)
+
+
+@pytest.mark.parametrize("index", [True, False, -1, 1.0, "0"])
+def test_an_artifact_index_is_a_plain_integer_from_zero(index) -> None:
+    with pytest.raises(KeyExprError, match=f"got {index!r}"):
+        keys.artifact_key("c", "m", "1", index)
+    assert keys.artifact_key("c", "m", "1", 0).endswith("/artifact/0")
+
+
+@pytest.mark.parametrize(
+    ("chunk", "index"), [("0", 0), ("7", 7), ("10", 10), ("9" * 9, 999_999_999)]
+)
+def test_an_artifact_chunk_index_of_up_to_nine_digits_parses(chunk: str, index: int) -> None:
+    assert keys.parse_artifact_key(f"dtccl/models/c/m/1/artifact/{chunk}")[3] == index
+
+
+@pytest.mark.parametrize("chunk", ["00", "01", "1" * 10])
+def test_a_chunk_index_with_a_leading_zero_or_ten_digits_is_refused(chunk: str) -> None:
+    key = f"dtccl/models/c/m/1/artifact/{chunk}"
+    with pytest.raises(KeyExprError, match=f"chunk index '{chunk}' is not a decimal number"):
+        keys.parse_artifact_key(key)
+
+
+def test_a_key_of_another_shape_is_refused_naming_the_key_and_the_shape() -> None:
+    bad = "dtccl/models/c/m/1/manifest/0"
+    with pytest.raises(KeyExprError, match=r"'dtccl/models/c/m/1/manifest/0' is not dtccl/models/"):
+        keys.parse_artifact_key(bad)
+    with pytest.raises(
+        KeyExprError, match=r"key 'x/fleet/b/clips/c' is not dtccl/fleet/\{bus_id\}/clips/\{id\}"
+    ):
+        keys.parse_fleet_key("x/fleet/b/clips/c", "clips")
+    with pytest.raises(
+        KeyExprError, match=r"key 'dtccl/fleet/b' is not dtccl/fleet/\{bus_id\}/status"
+    ):
+        keys.parse_bus_key("dtccl/fleet/b", "status")
+
+
+@pytest.mark.parametrize(
+    "key",
+    [
+        "dtccl/fleet/b/status/x",  # one chunk too many
+        "x/fleet/b/status",  # another root, the right kind
+        "dtccl/x/b/status",
+        "dtccl/fleet/b/alive",  # the right root, another kind
+    ],
+)
+def test_a_bus_key_needs_its_root_its_length_and_its_kind(key: str) -> None:
+    with pytest.raises(KeyExprError):
+        keys.parse_bus_key(key, "status")
+
+
+@pytest.mark.parametrize(
+    "key",
+    ["x/fleet/b/clips/c", "dtccl/x/b/clips/c", "dtccl/fleet/b/acks/c", "dtccl/fleet/b/clips/c/d"],
+)
+def test_a_fleet_key_needs_its_root_its_length_and_its_kind(key: str) -> None:
+    with pytest.raises(KeyExprError):
+        keys.parse_fleet_key(key, "clips")
+
+
+@pytest.mark.parametrize(
+    ("pattern", "key", "matches"),
+    [
+        ("a/**/b", "a/b", True),  # ** is zero chunks too
+        ("a/**/b", "a/x/y/b", True),
+        ("a/**/b", "a/x/c", False),  # what follows ** must still match
+        ("a/**", "a", True),
+        ("a/b", "a", False),  # a pattern longer than the key
+        ("a/*", "a", False),
+        ("a", "a/b", False),  # a key longer than the pattern
+        ("*/b", "a/b", True),
+    ],
+)
+def test_key_matching_follows_zenoh_wildcards(pattern: str, key: str, matches: bool) -> None:
+    assert keys.key_matches(pattern, key) is matches
