@@ -135,7 +135,8 @@ class LogSource:
     each a stretch of recorded driving (a whole scene, or an event's clip). Each ``step``
     reads one file's frames and treats them as if just driven: the paper's rule mines the
     recorded status and ``cut_clip`` cuts one clip per event, id
-    ``<recorded clip id>-k<takeover frame>``. ``done`` after the last file."""
+    ``<recorded clip id>-k<takeover frame>``. ``done`` once the last file's clips are handed
+    back."""
 
     def __init__(self, folder: str | Path, bus_id: str) -> None:
         from dtccl.clips.errors import ClipError
@@ -162,6 +163,17 @@ class LogSource:
     def step(self, planner: Any, policy_version: str) -> list[Clip]:
         """``planner`` and ``policy_version`` are unused: the log was driven by the policy it
         names, and its clips say so."""
+        if self.done:
+            return []
+        try:
+            return self._replay(self._files[self._next])
+        finally:
+            # Done only once the last file's clips are handed back: whoever asks meanwhile
+            # (another thread, a status) must not see a finished log with clips still to come.
+            self._next += 1
+
+    def _replay(self, path: Path) -> list[Clip]:
+        """The clips of one recorded file (none when it cannot be read: it is skipped)."""
         import numpy as np
 
         from dtccl.clips.errors import ClipError
@@ -170,10 +182,6 @@ class LogSource:
         from dtccl.fleet.clip_window import FRAME_NS, cut_clip
         from dtccl.fleet.mining import count_takeovers, find_disengagements
 
-        if self.done:
-            return []
-        path = self._files[self._next]
-        self._next += 1
         try:
             record = read_clip(path)
         except ClipError as exc:

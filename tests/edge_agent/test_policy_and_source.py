@@ -112,3 +112,26 @@ def test_the_log_source_mines_recorded_frames_like_a_drive(tmp_path) -> None:
     rec = read_clip(second)
     assert rec.metadata.takeover_frame == 50 and rec.num_frames == 131 - 60
     assert rec.metadata.takeover_time_ns == r.metadata.start_time_ns + 110 * 100_000_000
+
+
+def test_the_log_is_done_only_once_its_last_clips_are_handed_back(tmp_path, monkeypatch) -> None:
+    """``done`` read while the last file's clips are being cut (as another thread could) is
+    still False: a finished log has no clip still to come."""
+    from link_testing import write_clips
+
+    import dtccl.clips.writer as writer
+    from edge_agent.source import LogSource
+
+    write_clips(tmp_path, "bus-001", 2)
+    source = LogSource(tmp_path, "bus-001")
+    seen: list[bool] = []
+    real = writer.write_clip
+
+    def spy(*args, **kwargs):  # the real writer, noting what done said while it ran
+        seen.append(source.done)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(writer, "write_clip", spy)
+    while not source.done:
+        assert source.step(None, "unused")
+    assert seen and not any(seen)
