@@ -587,3 +587,43 @@ def test_discretionary_takeovers_come_at_their_rate_per_km_with_lengths_in_their
     lo, hi = (cfg.frames(x) for x in cfg.discretionary_s)
     assert fired.min() == lo and fired.max() == hi  # both ends are drawn (uniform, inclusive)
     assert np.unique(fired).size > 10  # each takeover draws its own length
+
+
+def test_the_red_light_rule_answers_a_bool_per_bus(base) -> None:
+    from dtccl.fleet.safety_driver import red_light_violation
+
+    for light, want in ((LIGHT_GREEN, [False]), (LIGHT_RED, [True])):
+        inp = scene(base, x=120 - FRONT - 30, light=light)
+        got = red_light_violation(inp, straight_plan(inp, 8.0), CFG, RouteFrame.from_input(inp))
+        assert got.dtype == bool and got.tolist() == want
+
+
+def test_two_agents_met_at_once_are_each_judged_at_their_own_first_contact(base) -> None:
+    """A car standing ahead (the bus's fault) and a car running into the bus's side (not):
+    each is judged at its own first overlap and pose, so the pair still triggers; the side
+    car alone does not."""
+    from dtccl.fleet.safety_driver import predicted_collision
+
+    inp = scene(base, agent=(20 + FRONT + 5 + 2.3, 0.0, 0.0, 0.0))
+    side = (20 + 4.0, 4.0, -np.pi / 2, 6.0)
+    axy, ayaw, aspd = inp.agent_xy.copy(), inp.agent_yaw.copy(), inp.agent_speed.copy()
+    valid = inp.agent_valid.copy()
+    axy[0, 1], ayaw[0, 1], aspd[0, 1], valid[0, 1] = side[:2], side[2], side[3], True
+    h = inp.agent_history_xy.shape[2]
+    both = replace(
+        inp,
+        agent_xy=axy,
+        agent_yaw=ayaw,
+        agent_speed=aspd,
+        agent_valid=valid,
+        agent_history_xy=np.repeat(axy[:, :, None], h, 2),
+        agent_history_yaw=np.repeat(ayaw[:, :, None], h, 2),
+        agent_history_valid=np.repeat(valid[:, :, None], h, 2),
+    )
+    plan = straight_plan(both, 8.0)
+    assert predicted_collision(both, plan, CFG).tolist() == [True]
+    only_side = replace(both, agent_valid=np.array([[False, True, *valid[0, 2:]]]))
+    only_side = replace(
+        only_side, agent_history_valid=np.repeat(only_side.agent_valid[:, :, None], h, 2)
+    )
+    assert predicted_collision(only_side, plan, CFG).tolist() == [False]
