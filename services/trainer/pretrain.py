@@ -13,8 +13,9 @@ pass and a checkpoint::
 
 Deterministic under ``seed``: the shuffle of epoch ``e`` and its dropout draws are seeded by
 ``(seed, e)`` alone, so a run resumed after epoch ``e`` continues exactly as if it had never
-stopped. A NaN / inf loss aborts the run with ``FloatingPointError`` before anything is
-written, so the last good checkpoint is never replaced by a broken one.
+stopped. A NaN / inf loss aborts the run with ``FloatingPointError`` (raised by the model's
+loss, ``PlutoModel.imitation_loss``) before anything is written, so the last good checkpoint is
+never replaced by a broken one.
 """
 
 from __future__ import annotations
