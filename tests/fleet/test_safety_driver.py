@@ -60,7 +60,7 @@ def scene(
     x = 120 in state ``light``."""
     ego = np.array([[x, 0.0, 0.0, v, 0.0, 0.0]])
     hist = np.repeat(ego[:, None], base.ego_history.shape[1], 1)
-    a, h = base.agent_xy.shape[1], base.agent_history_xy.shape[2]
+    a = base.agent_xy.shape[1]
     valid = np.zeros((1, a), dtype=bool)
     axy, ayaw, aspd = np.zeros((1, a, 2)), np.zeros((1, a)), np.zeros((1, a))
     akind = base.agent_kind.copy()
@@ -68,20 +68,32 @@ def scene(
     if agent is not None:
         axy[0, 0], ayaw[0, 0], aspd[0, 0] = agent[:2], agent[2], agent[3]
         valid[0, 0], akind[0, 0], asize[0, 0] = True, kind, size
-    return replace(
+    placed = replace(
         base,
         ego=ego,
         ego_history=hist,
-        agent_xy=axy,
-        agent_yaw=ayaw,
-        agent_speed=aspd,
-        agent_valid=valid,
         agent_kind=akind,
         agent_size=asize,
-        agent_history_xy=np.repeat(axy[:, :, None], h, 2),
-        agent_history_yaw=np.repeat(ayaw[:, :, None], h, 2),
-        agent_history_valid=np.repeat(valid[:, :, None], h, 2),
         stop_state=np.full_like(base.stop_state, light),
+    )
+    return standing_agents(placed, axy, ayaw, aspd, valid)
+
+
+def standing_agents(
+    inp: PlannerInput, xy: np.ndarray, yaw: np.ndarray, speed: np.ndarray, valid: np.ndarray
+) -> PlannerInput:
+    """``inp`` with the agents now at ``xy``, ``yaw``, ``speed``, ``valid`` ``(1, A, ...)``,
+    there for their whole history."""
+    h = inp.agent_history_xy.shape[2]
+    return replace(
+        inp,
+        agent_xy=xy,
+        agent_yaw=yaw,
+        agent_speed=speed,
+        agent_valid=valid,
+        agent_history_xy=np.repeat(xy[:, :, None], h, 2),
+        agent_history_yaw=np.repeat(yaw[:, :, None], h, 2),
+        agent_history_valid=np.repeat(valid[:, :, None], h, 2),
     )
 
 
@@ -609,21 +621,10 @@ def test_two_agents_met_at_once_are_each_judged_at_their_own_first_contact(base)
     axy, ayaw, aspd = inp.agent_xy.copy(), inp.agent_yaw.copy(), inp.agent_speed.copy()
     valid = inp.agent_valid.copy()
     axy[0, 1], ayaw[0, 1], aspd[0, 1], valid[0, 1] = side[:2], side[2], side[3], True
-    h = inp.agent_history_xy.shape[2]
-    both = replace(
-        inp,
-        agent_xy=axy,
-        agent_yaw=ayaw,
-        agent_speed=aspd,
-        agent_valid=valid,
-        agent_history_xy=np.repeat(axy[:, :, None], h, 2),
-        agent_history_yaw=np.repeat(ayaw[:, :, None], h, 2),
-        agent_history_valid=np.repeat(valid[:, :, None], h, 2),
-    )
+    both = standing_agents(inp, axy, ayaw, aspd, valid)
     plan = straight_plan(both, 8.0)
     assert predicted_collision(both, plan, CFG).tolist() == [True]
-    only_side = replace(both, agent_valid=np.array([[False, True, *valid[0, 2:]]]))
-    only_side = replace(
-        only_side, agent_history_valid=np.repeat(only_side.agent_valid[:, :, None], h, 2)
-    )
+    side_valid = valid.copy()
+    side_valid[0, 0] = False
+    only_side = standing_agents(inp, axy, ayaw, aspd, side_valid)
     assert predicted_collision(only_side, plan, CFG).tolist() == [False]
