@@ -1,13 +1,26 @@
-"""Fleet test helpers: the keep-heading planner (it fails for real reasons) and a corridor
-fleet drive that writes real clips."""
+"""Fleet test helpers: the keep-heading planner (it fails for real reasons), a planner that
+stands still (the stall rule's), and a corridor fleet drive that writes real clips."""
 
 from __future__ import annotations
 
 from dataclasses import replace
 
+import numpy as np
+
+from dtccl import TRAJECTORY_STEPS
 from dtccl.planners.keep_heading import KeepHeadingPlanner
+from dtccl.sim.planner_interface import Planner, PlannerInput
 
 CORRIDOR = "corridor-main"
+
+
+class StandStillPlanner(Planner):
+    """Plans to stay where the bus is: it stalls wherever a human would drive on."""
+
+    name = "stand-still"
+
+    def compute_planner_trajectories(self, inputs: PlannerInput):
+        return np.repeat(inputs.ego[:, None, :3], TRAJECTORY_STEPS, axis=1)
 
 
 def drive(out_dir, *, planner=None, seed=3, km=0.25, buses=2, safety=None):
@@ -27,4 +40,4 @@ def drive(out_dir, *, planner=None, seed=3, km=0.25, buses=2, safety=None):
     )
 
 
-__all__ = ["CORRIDOR", "KeepHeadingPlanner", "drive"]
+__all__ = ["CORRIDOR", "KeepHeadingPlanner", "StandStillPlanner", "drive"]

@@ -13,7 +13,8 @@ A run fails when, over the replay, the bus collides at fault or leaves the driva
 (``ttc``, ``red_light``, ``clearance``, ``stall``: the same rules that take over on the bus).
 A clip is **kept** when at least ``keep_fraction`` of its runs fail (the planner fails
 consistently), **casual** otherwise, **unusable** when it cannot be replayed (no valid
-pre-takeover window, an unknown network, non-finite states): then the reason says why.
+pre-takeover window, an unknown network, non-finite states) or its replay raised (every clip
+replayed in that batch): then the reason says why.
 The verdict keeps the failure reasons with their counts: what an operator wants to see.
 
 Pure apart from the planner's own computation; never raises for a bad clip.
@@ -187,7 +188,7 @@ def replay_verdicts(
     verdicts: list[ReplayVerdict | None] = [None] * len(records)
     groups: dict[tuple[int, int], list[int]] = {}
     for i, record in enumerate(records):
-        why = check_replayable(record, config.mining)
+        why = check_replayable(record, config.mining) or _network_problem(record)
         if why is not None:
             verdicts[i] = unusable(record, why)
             continue
@@ -203,8 +204,20 @@ def replay_verdicts(
                 verdicts[i] = unusable(records[i], f"replay failed: {type(exc).__name__}: {exc}")
             continue
         for i, runs in zip(members, outcomes, strict=True):
-            verdicts[i] = _verdict(records[i], runs, config)
+            verdicts[i] = verdict_of(records[i], runs, config)
     return [v for v in verdicts if v is not None]
+
+
+def _network_problem(record: ClipRecord) -> str | None:
+    """Why the clip's network cannot be loaded (None when it can). Checked per clip before
+    the batching, so that one clip of an unknown network does not fail its whole group."""
+    from dtccl.world.catalogue.networks import UnknownNetworkError, load_network
+
+    try:
+        load_network(record.scenario.network)
+    except UnknownNetworkError as exc:
+        return str(exc)  # "unknown network 'x'; valid names: ..."
+    return None
 
 
 def _replay_group(
@@ -249,7 +262,9 @@ def _replay_group(
     return out
 
 
-def _verdict(record: ClipRecord, runs: list[RunOutcome], config: ReplayConfig) -> ReplayVerdict:
+def verdict_of(record: ClipRecord, runs: list[RunOutcome], config: ReplayConfig) -> ReplayVerdict:
+    """The clip's verdict from its runs: kept when at least ``config.failures_to_keep``
+    failed, with the reasons most frequent first (ties in ``REASONS`` order)."""
     failures = sum(o.failed for o in runs)
     counts = Counter(reason for o in runs for reason in o.reasons)
     reasons = tuple(sorted(counts.items(), key=lambda kv: (-kv[1], REASONS.index(kv[0]))))
@@ -286,4 +301,5 @@ __all__ = [
     "check_replayable",
     "perturbed_scenarios",
     "replay_verdicts",
+    "verdict_of",
 ]

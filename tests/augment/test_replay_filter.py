@@ -112,10 +112,7 @@ def test_unusable_clips_get_a_reason_not_an_exception(failure_clips) -> None:
     )
     assert [v.verdict for v in verdicts] == [UNUSABLE, UNUSABLE]
     assert "pre-takeover window" in verdicts[0].detail
-    assert (
-        verdicts[1].detail.startswith("unusable: replay failed")
-        and "no-such-network" in verdicts[1].detail
-    )
+    assert verdicts[1].detail.startswith("unusable: unknown network 'no-such-network'")
     assert np.all(clip.status[clip.scenario.history_steps : k] == STATUS_CRUISE)
 
 

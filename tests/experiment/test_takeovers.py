@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from fleet_setup import StandStillPlanner
 
-from dtccl import TRAJECTORY_STEPS
 from dtccl.planners.expert import ExpertPlanner
 from dtccl.sim.planner_interface import Planner, PlannerInput
 from services.gate.harness import (
@@ -15,15 +15,6 @@ from services.gate.harness import (
     run_split,
 )
 from services.gate.takeovers import TakeoverWatch
-
-
-class StandStill(Planner):
-    """Plans to stay where the bus is: the safety driver's stall rule must fire."""
-
-    name = "stand-still"
-
-    def compute_planner_trajectories(self, inputs: PlannerInput):
-        return np.repeat(inputs.ego[:, None, :3], TRAJECTORY_STEPS, axis=1)
 
 
 def test_per_scene_outcomes_line_up_with_the_split(tiny_policy, held_out):
@@ -46,7 +37,7 @@ def test_the_watch_changes_no_score_and_counts_a_bus_that_will_not_move(held_out
     plain = [s.score for s in run_split(ExpertPlanner(), scenes)]
     expert = evaluate_split(ExpertPlanner(), scenes)
     assert list(expert.scores) == plain  # the watch never touches the plans
-    still = evaluate_split(StandStill(), scenes)
+    still = evaluate_split(StandStillPlanner(), scenes)
     # It stops and stands while the expert would go: the stall rule fires (3 s standing),
     # the driver takes the wheel in every scene, which the expert never needs as often.
     assert all(t >= 1 for t in still.takeovers)
@@ -56,7 +47,7 @@ def test_the_watch_changes_no_score_and_counts_a_bus_that_will_not_move(held_out
 def test_the_watch_refuses_a_planner_that_sees_the_future():
     import pytest
 
-    class Oracle(StandStill):
+    class Oracle(StandStillPlanner):
         may_see_future = True
 
     with pytest.raises(ValueError, match="sees the future"):
@@ -67,8 +58,8 @@ def test_the_cache_keeps_the_per_scene_outcomes(held_out):
     from services.gate.eval_cache import EvaluationCache
 
     cache = EvaluationCache(4)
-    first = evaluate_policy(StandStill(), held_out, cache=cache, policy_key="still")
-    again = evaluate_policy(StandStill(), held_out, cache=cache, policy_key="still")
+    first = evaluate_policy(StandStillPlanner(), held_out, cache=cache, policy_key="still")
+    again = evaluate_policy(StandStillPlanner(), held_out, cache=cache, policy_key="still")
     assert again.cached == (DISENGAGEMENT, NOMINAL)
     assert again.takeovers == first.takeovers and again.at_fault == first.at_fault
     assert again.as_dict() == first.as_dict()

@@ -57,7 +57,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "dtccl/protocol/keyring.py": ("tests/protocol/test_keyring.py",),
     "services/trainer/stats.py": ("tests/trainer/test_stats_columns.py",),
     "services/trainer/losses.py": ("tests/trainer/test_losses.py",),
-    "services/augment/replay_filter.py": ("tests/augment/test_replay_filter.py",),
+    "services/augment/replay_filter.py": ("tests/augment/test_replay_rules.py",),
 }
 
 
