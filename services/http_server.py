@@ -13,6 +13,7 @@ closed. The body has its own deadline where it is read (``POST /clips``: ``body_
 from __future__ import annotations
 
 import asyncio
+import ipaddress
 from typing import Any
 
 from uvicorn.protocols.http.h11_impl import H11Protocol
@@ -76,11 +77,39 @@ def server_options(head_timeout_s: float = HEAD_TIMEOUT_S) -> dict[str, Any]:
     }
 
 
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a bind address or a peer's) is this machine only."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def bind_access(app: Any, host: str) -> None:
+    """An app whose settings left its read access open (``app.state.access.open_reads``
+    None) gets open reads only when it binds a loopback ``host``: on any other address
+    reads need a viewer token (``services.registry.access``)."""
+    access = getattr(getattr(app, "state", None), "access", None)
+    if access is not None and access.open_reads is None:
+        access.open_reads = is_loopback(host)
+
+
 def serve(app: Any, host: str, port: int, **options: Any) -> None:
-    """``uvicorn.run`` with ``server_options()`` (``options`` override them)."""
+    """``uvicorn.run`` with ``server_options()`` (``options`` override them), after
+    ``bind_access``."""
     import uvicorn
 
+    bind_access(app, host)
     uvicorn.run(app, host=host, port=port, **{**server_options(), **options})
 
 
-__all__ = ["HEAD_TIMEOUT_S", "HeadDeadlineProtocol", "serve", "server_options"]
+__all__ = [
+    "HEAD_TIMEOUT_S",
+    "HeadDeadlineProtocol",
+    "bind_access",
+    "is_loopback",
+    "serve",
+    "server_options",
+]

@@ -23,6 +23,8 @@ ADMIN_URL = os.environ.get(
 )
 BACKENDS = ("sqlite", "postgresql")
 TABLES = (
+    "audit_log",
+    "api_tokens",
     "promotion_log",
     "aliases",
     "model_version_clips",

@@ -29,6 +29,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,7 @@ BUSES = ("bus-01", "bus-02", "bus-03")
 CLOUD_ROLES = ("router", "ingest", "gate")
 SECRETS = ("DTCCL_POSTGRES_PASSWORD", "DTCCL_REDIS_PASSWORD")
 PORTS = {7447: "the Zenoh router", 8100: "the dashboard"}
+GATE = "http://127.0.0.1:8100"
 CONTAINER_UID = 10001  # the images' `dtccl` user: it must read the mounted keys
 # One image per Dockerfile; the other services reuse them (compose.local.yml).
 BUILD_SERVICES = ("redis", "db", "migrate", "bus-01")
@@ -81,6 +83,7 @@ class Round:
         self.engine = Engine(self.run_dir)
         self.env: dict[str, str] = {}
         self.compose_bin = _compose_binary()
+        self.viewer = ""  # the round's viewer token, made once the registry is migrated
 
     # -- plumbing --------------------------------------------------------------------------
     def say(self, msg: str) -> None:
@@ -101,6 +104,17 @@ class Round:
         if check and r.returncode != 0:
             raise Stop(f"docker compose {' '.join(args[:3])} failed: {last_line(r.stderr)}")
         return r
+
+    def get(self, path: str) -> bytes:
+        """``GATE + path`` with the round's viewer token."""
+        request = urllib.request.Request(
+            GATE + path, headers={"Authorization": f"Bearer {self.viewer}"}
+        )
+        with urllib.request.urlopen(request, timeout=10) as r:
+            return bytes(r.read())
+
+    def get_json(self, path: str) -> Any:
+        return json.loads(self.get(path))
 
     def sql(self, query: str) -> str:
         r = self.compose(
@@ -193,7 +207,12 @@ class Round:
         for bus in BUSES:
             self.compose("run", "--rm", "--no-deps", "migrate",
                          "python", "-m", "services.registry", "register-bus", bus)  # fmt: skip
-        self.mark("migrated, base policy v1 champion, buses registered")
+        # The gate binds 0.0.0.0 in its container: its reads need a viewer token.
+        made = self.compose("run", "--rm", "--no-deps", "migrate", "python", "-m",
+                            "services.registry", "token", "create", "compose-round",
+                            "--role", "viewer")  # fmt: skip
+        self.viewer = made.stdout.strip().splitlines()[-1]
+        self.mark("migrated, base policy v1 champion, buses registered, a viewer token")
         prep = self.compose(
             "run", "--rm", "--no-deps", "-T", "bootstrap", "sh", "-c",
             "cat > /tmp/prep.json && python -m services.demo.prep /tmp/prep.json",
@@ -222,17 +241,17 @@ class Round:
         self.mark("router SIGKILLed and started again")
         self.wait("the gate's decision", lambda: self.counts().get("gate_decisions", 0) >= 1)
         self.mark("gate decided")
-        models = _get_json("http://127.0.0.1:8100/models")
+        models = self.get_json("/models")
         champion = _champion(models)
         self.checks["champion"] = champion
         if champion in (None, 1):
             raise Stop(f"the gate decided but no new champion: /promotions "
-                       f"{_get_json('http://127.0.0.1:8100/promotions')}")  # fmt: skip
+                       f"{self.get_json('/promotions')}")  # fmt: skip
 
         def every_bus_runs_it():
             # The fleet goes on recording and the loop on training: a bus may already run a
             # later promotion than the one seen here, never an older one.
-            fleet = _get_json("http://127.0.0.1:8100/fleet")
+            fleet = self.get_json("/fleet")
             self.checks["fleet"] = fleet
             running = {b["id"]: _version_number(b["running_version"]) for b in fleet}
             return all((running.get(b) or 0) >= champion for b in BUSES)
@@ -252,7 +271,7 @@ class Round:
     def clip_tallies(self) -> dict[str, tuple[int, int, int, int]]:
         """Per bus, from its last status on /fleet: (recorded, acknowledged, in its spool,
         dropped)."""
-        fleet = {b["id"]: b for b in _get_json("http://127.0.0.1:8100/fleet")}
+        fleet = {b["id"]: b for b in self.get_json("/fleet")}
         keys = ("events", "clips_acked", "spool_depth", "clips_dropped")
         return {b: tuple(fleet[b][k] or 0 for k in keys) for b in BUSES}  # type: ignore[misc]
 
@@ -288,7 +307,14 @@ class Round:
         task = self.checks["killed_task"]
         if (task, "succeeded") not in {(t, w) for _, t, w in TASK_LINE.findall(worker_log)}:
             raise Stop(f"task {task}, killed with its worker, never ran to the end")
-        page = urllib.request.urlopen("http://127.0.0.1:8100/", timeout=10).read().decode()
+        page = self.get("/").decode()
+        try:  # the published port is reachable from outside this host: reads need a token
+            urllib.request.urlopen(GATE + "/models", timeout=10)
+            self.checks["reads_refused_without_a_token"] = False
+        except urllib.error.HTTPError as e:
+            self.checks["reads_refused_without_a_token"] = e.code == 401
+        if not self.checks["reads_refused_without_a_token"]:
+            raise Stop("the gate's published port answers reads without a token")
         self.checks["dashboard_names_every_bus"] = all(b in page for b in BUSES)
         if not self.checks["dashboard_names_every_bus"]:
             raise Stop("the dashboard page does not name every bus")
@@ -369,11 +395,6 @@ def _compose_binary() -> Path | None:
         return None
     path = Path(compose.__file__).parent / "docker-compose"
     return path if path.is_file() else None
-
-
-def _get_json(url: str) -> Any:
-    with urllib.request.urlopen(url, timeout=10) as r:
-        return json.loads(r.read())
 
 
 def _last_json(text: str) -> Any:

@@ -23,6 +23,7 @@ from services.fleet.monitor import FleetMonitor
 from services.gate.config import GateAppSettings
 from services.gate.deps import GateState
 from services.gate.routes import router
+from services.registry.access import Access, FailureThrottle
 from services.registry.errors import SchemaMissingError
 from services.registry.repository import Registry
 from services.registry.routes import registry_router
@@ -61,7 +62,11 @@ def create_app(
         description="Model versions with lineage and gate figures, promotions, the fleet.",
     )
     app.state.gate = GateState(settings, registry, monitor)
-    app.state.registry = registry  # the registry's read-only routes read it
+    app.state.registry = registry  # the registry's routes read it
+    app.state.access = Access(
+        FailureThrottle(settings.auth_max_failures, settings.auth_window_s),
+        open_reads=settings.open_reads(),
+    )
     for error in (OperationalError, ProgrammingError, SchemaMissingError):
         app.add_exception_handler(error, _registry_unavailable)
     app.include_router(router)  # first: its /fleet wins over the registry's

@@ -205,4 +205,22 @@ def embed_plot(html: str, png: bytes) -> str:
     return html.replace(target, f'<img id=plot src="{uri}"', 1)
 
 
-__all__ = ["PLOT_URL", "REFRESH_S", "embed_plot", "render_page"]
+def render_login(error: str = "") -> str:
+    """The login form: a viewer (or operator) token, posted to ``/login``; ``error``: why
+    the last one was refused (escaped)."""
+    why = f"<p class=bad>{escape(error)}</p>" if error else ""
+    return f"""<!doctype html>
+<html lang=en><head><meta charset=utf-8><title>DTCCL gate: sign in</title>
+<meta name=viewport content="width=device-width, initial-scale=1"><style>{_CSS}</style></head>
+<body>
+<h1>DTCCL gate dashboard</h1>
+<p class=muted>Reading this service needs a viewer token
+(<code>python -m services.registry token create NAME --role viewer</code>).</p>{why}
+<form method=post action="/login">
+<label>Token <input name=token type=password autocomplete=current-password size=48 required>
+</label> <button type=submit>Sign in</button></form>
+</body></html>
+"""
+
+
+__all__ = ["PLOT_URL", "REFRESH_S", "embed_plot", "render_login", "render_page"]

@@ -17,8 +17,9 @@ from fastapi import FastAPI
 from services.ingest.config import IngestSettings
 from services.ingest.deps import Services
 from services.ingest.intake import Enqueue, EnqueueRecorder
-from services.ingest.limits import FailureThrottle, IntakeLimiter, shared_limiter
+from services.ingest.limits import IntakeLimiter, shared_limiter
 from services.ingest.routes import clips, health
+from services.registry.access import Access, FailureThrottle
 from services.registry.migrate import upgrade_database
 from services.registry.repository import Registry
 from services.registry.routes import registry_router
@@ -49,14 +50,16 @@ def create_app(
         version="1",
         description="Disengagement clips from the fleet: intake, listing, verdicts.",
     )
+    throttle = FailureThrottle(settings.auth_max_failures, settings.auth_window_s)
     app.state.services = Services(
         settings,
         registry,
         store or FilesystemObjectStore(settings.resolved_store_dir()),
         enqueue if enqueue is not None else EnqueueRecorder(),
         limiter or shared_limiter(settings.intake_slots),
-        FailureThrottle(settings.auth_max_failures, settings.auth_window_s),
+        throttle,  # bus tokens and REST tokens fail into one count per client
     )
+    app.state.access = Access(throttle, open_reads=settings.open_reads())
     app.state.registry = registry  # for the registry's read-only routes
     app.include_router(clips)
     app.include_router(registry_router)

@@ -20,9 +20,8 @@ class IngestSettings(RegistrySettings):
     absolute bound of a clip's decompression budget), ``DTCCL_INTAKE_SLOTS`` (clips taken in
     at once per process, REST and bridge together), ``DTCCL_RETRY_AFTER_S`` (what a 503 asks
     a bus to wait), ``DTCCL_BODY_TIMEOUT_S`` (a clip's body must arrive within it: 408).
-    ``DTCCL_AUTH_MAX_FAILURES`` failed authentications per client within
-    ``DTCCL_AUTH_WINDOW_S`` seconds, then 429 until the oldest is that old.
-    Plus ``DTCCL_DATA_DIR`` / ``DTCCL_DATABASE_URL`` from ``RegistrySettings``."""
+    Plus ``DTCCL_DATA_DIR`` / ``DTCCL_DATABASE_URL`` and the access settings
+    (``DTCCL_READ_TOKEN_REQUIRED``, ``DTCCL_AUTH_*``) from ``RegistrySettings``."""
 
     store_dir: Path | None = None
     max_clip_bytes: int = Field(default=DEFAULT_MAX_CLIP_BYTES, ge=1024, le=1 << 30)
@@ -30,8 +29,6 @@ class IngestSettings(RegistrySettings):
     intake_slots: int = Field(default=DEFAULT_INTAKE_SLOTS, ge=1, le=64)
     retry_after_s: int = Field(default=5, ge=1, le=3600)
     body_timeout_s: float = Field(default=60.0, gt=0, le=3600)
-    auth_max_failures: int = Field(default=10, ge=1, le=10_000)
-    auth_window_s: float = Field(default=60.0, gt=0, le=86_400)
     migrate_on_start: bool = True
 
     def resolved_store_dir(self) -> Path:

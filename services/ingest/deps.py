@@ -10,7 +10,8 @@ from fastapi import Depends, Header, HTTPException, Request
 
 from services.ingest.config import IngestSettings
 from services.ingest.intake import Enqueue
-from services.ingest.limits import FailureThrottle, IntakeLimiter
+from services.ingest.limits import IntakeLimiter
+from services.registry.access import FailureThrottle, refuse_if_throttled
 from services.registry.errors import AuthError
 from services.registry.records import BusEntry
 from services.registry.repository import Registry
@@ -45,14 +46,7 @@ def authenticated_bus(
 ) -> BusEntry:
     """The bus a request comes from: its ``X-Bus-Id`` with the bearer token the registry
     holds (401 / 403 otherwise); 429 for a client that failed too often of late."""
-    client = request.client.host if request.client else "?"
-    wait = services.throttle.retry_after(client)
-    if wait is not None:
-        raise HTTPException(
-            429,
-            f"too many failed authentications from this client; try again in {wait} s",
-            headers={"Retry-After": str(wait)},
-        )
+    client = refuse_if_throttled(services.throttle, request)
     scheme, _, token = (authorization or "").partition(" ")
     if scheme.lower() != "bearer" or not token.strip():
         services.throttle.failed(client)

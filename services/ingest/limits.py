@@ -11,11 +11,8 @@ does), and give up after ``wait`` seconds without an ack, so the bus resends lat
 
 from __future__ import annotations
 
-import math
 import threading
-import time
-from collections import OrderedDict, deque
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 
 from dtccl.errors import DtcclError
@@ -64,54 +61,8 @@ def shared_limiter(slots: int = DEFAULT_INTAKE_SLOTS) -> IntakeLimiter:
         return _shared.setdefault(slots, IntakeLimiter(slots))
 
 
-class FailureThrottle:
-    """Failed authentications per client (its address): after ``max_failures`` within
-    ``window_s`` seconds the client is refused (HTTP 429) until the oldest of them is
-    ``window_s`` old, before any token is checked, so guessing costs time, not just CPU
-    (issue 18: 200 bad tokens took 1.4 s). At most ``max_clients`` clients are remembered
-    (the least recently failing are forgotten first), so the table cannot grow without end."""
-
-    def __init__(
-        self,
-        max_failures: int = 10,
-        window_s: float = 60.0,
-        *,
-        max_clients: int = 10_000,
-        clock: Callable[[], float] = time.monotonic,
-    ) -> None:
-        self.max_failures, self.window_s, self.max_clients = max_failures, window_s, max_clients
-        self._clock = clock
-        self._failures: OrderedDict[str, deque[float]] = OrderedDict()
-        self._lock = threading.Lock()
-
-    def retry_after(self, client: str) -> int | None:
-        """Whole seconds ``client`` must wait, or ``None`` if it may try now."""
-        now = self._clock()
-        with self._lock:
-            times = self._failures.get(client)
-            if times is None:
-                return None
-            while times and times[0] <= now - self.window_s:
-                times.popleft()
-            if not times:
-                del self._failures[client]
-                return None
-            if len(times) < self.max_failures:
-                return None
-            return max(1, math.ceil(times[0] + self.window_s - now))
-
-    def failed(self, client: str) -> None:
-        with self._lock:
-            times = self._failures.pop(client, None) or deque(maxlen=self.max_failures)
-            times.append(self._clock())
-            self._failures[client] = times  # most recent last
-            while len(self._failures) > self.max_clients:
-                self._failures.popitem(last=False)
-
-
 __all__ = [
     "DEFAULT_INTAKE_SLOTS",
-    "FailureThrottle",
     "IntakeBusy",
     "IntakeLimiter",
     "shared_limiter",

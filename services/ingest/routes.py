@@ -7,7 +7,7 @@ import asyncio
 from typing import Annotated, Any
 from urllib.parse import quote
 
-from fastapi import APIRouter, HTTPException, Path, Query, Request
+from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
@@ -29,11 +29,12 @@ from services.ingest.schemas import (
     HealthOut,
     IntakeOut,
     ReadyOut,
-    ValidationErrorOut,
 )
+from services.registry.access import require_viewer
 from services.registry.errors import NotFoundError
 from services.registry.records import BusEntry
 from services.registry.repository import MAX_PAGE, PENDING
+from services.registry.schemas import ValidationErrorOut
 
 STATUS_OF_KIND = {
     TOO_LARGE: 413,
@@ -142,7 +143,12 @@ async def _take_in(request: Request, services: ServicesDep, bus: BusEntry) -> An
     )
 
 
-@clips.get("/clips", response_model=ClipPage, responses=_UNPROCESSABLE)
+@clips.get(
+    "/clips",
+    response_model=ClipPage,
+    responses={**_errors(401, 403, 429), **_UNPROCESSABLE},
+    dependencies=[Depends(require_viewer)],
+)
 def list_clips(
     services: ServicesDep,
     bus_id: Annotated[str | None, Query(max_length=128)] = None,
@@ -163,7 +169,12 @@ def list_clips(
     )
 
 
-@clips.get("/clips/{clip_id}", response_model=ClipOut, responses={**_errors(404), **_UNPROCESSABLE})
+@clips.get(
+    "/clips/{clip_id}",
+    response_model=ClipOut,
+    responses={**_errors(401, 403, 404, 429), **_UNPROCESSABLE},
+    dependencies=[Depends(require_viewer)],
+)
 def get_clip(services: ServicesDep, clip_id: Annotated[str, Path(max_length=200)]) -> ClipOut:
     """One clip with its replay verdict and reasons (``verdict`` null until judged)."""
     try:

@@ -61,21 +61,6 @@ class ErrorOut(BaseModel):
     detail: str
 
 
-class ValidationIssue(BaseModel):
-    """One entry of FastAPI's validation error list."""
-
-    loc: list[str | int]
-    msg: str
-    type: str
-
-
-class ValidationErrorOut(BaseModel):
-    """A 422: ``detail`` is a sentence when the clip is refused (``invalid clip (...)``), a
-    list of ``ValidationIssue`` when a header or parameter is malformed."""
-
-    detail: str | list[ValidationIssue]
-
-
 class HealthOut(BaseModel):
     status: Literal["ok"]
 

@@ -19,6 +19,7 @@ from services.registry._common import (
     version_entry,
     version_row,
 )
+from services.registry.access_tokens import audit_row
 from services.registry.errors import NotFoundError
 from services.registry.models import (
     Alias,
@@ -82,6 +83,48 @@ class AliasOps(RegistryBase):
                     self._move_alias(s, model_name, CANDIDATE, None, actor, reason, decision)
                 )
             return tuple(m for m in moves if m is not None)
+
+    def operator_set_alias(
+        self, model_name: str, alias: str, version: int, *, operator: str, reason: str
+    ) -> PromotionEntry | None:
+        """``set_alias`` by a person over REST: the move (actor ``operator:<name>``) and its
+        audit row in one transaction; None when the alias points there already."""
+        with self._tx() as s:
+            moved = self._move_alias(
+                s, model_name, alias, version, f"operator:{operator}", reason, None
+            )
+            detail = {"version": version, "reason": reason, "moved": moved is not None}
+            audit_row(s, operator, "alias.set", f"{model_name}/{alias}", detail)
+            return moved
+
+    def operator_roll_back(
+        self, model_name: str, alias: str, *, operator: str, reason: str
+    ) -> PromotionEntry:
+        """Undo the alias's last move (back to the version it pointed at before), logged
+        and audited in one transaction; ``NotFoundError`` if it has no earlier version."""
+        with self._tx() as s:
+            last = None
+            if not absent(model_name, alias):
+                last = s.scalars(
+                    select(PromotionLog)
+                    .where(PromotionLog.model_name == model_name, PromotionLog.alias == alias)
+                    .order_by(PromotionLog.id.desc())
+                    .limit(1)
+                ).first()
+            before = None
+            if last is not None and last.from_version_id is not None:
+                before = s.get(ModelVersion, last.from_version_id)
+            if before is None:
+                raise NotFoundError(
+                    f"model {model_name!r} alias {alias!r}: nothing to roll back to"
+                )
+            moved = self._move_alias(
+                s, model_name, alias, before.version, f"operator:{operator}", reason, None
+            )
+            assert moved is not None  # the last move went away from ``before``
+            detail = {"from": moved.from_version, "to": moved.to_version, "reason": reason}
+            audit_row(s, operator, "alias.rollback", f"{model_name}/{alias}", detail)
+            return moved
 
     def _move_alias(
         self,

@@ -7,6 +7,10 @@ Lineage: a ``ModelVersion`` points to its parent version and the clips it learne
 its source clips. ``Alias`` rows are mutable
 pointers (``champion``, ``candidate``); every move of one appends a ``PromotionLog`` row,
 which is never updated or deleted (database triggers refuse it).
+
+Access: ``ApiToken`` rows are the REST tokens of people and tools (``viewer`` reads,
+``operator`` also moves aliases), stored as sha256 like the buses' tokens; ``AuditEntry``
+rows, append-only like the promotion log, say who did what with them.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ NAMING = {
 SHA256_LEN = 64
 VERDICTS = ("kept", "casual", "unusable")
 RUN_STATUSES = ("running", "succeeded", "failed")
+ROLES = ("viewer", "operator")  # each role may do what the ones before it may
 
 
 def utcnow() -> datetime:
@@ -217,10 +222,44 @@ class PromotionLog(Base):
     decision: Mapped[dict[str, Any]]  # e.g. GateDecision.as_dict(); {} when none
 
 
+class ApiToken(Base):
+    """A REST token (shown once, stored as its sha256). A rotated token keeps its row until
+    ``expires_at`` (the overlap); a revoked one has ``revoked_at`` and never works again."""
+
+    __tablename__ = "api_tokens"
+    __table_args__ = (CheckConstraint("role IN ('viewer', 'operator')", name="role_value"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(100), index=True)
+    role: Mapped[str] = mapped_column(String(20))
+    token_sha256: Mapped[str] = mapped_column(String(SHA256_LEN), unique=True)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    expires_at: Mapped[datetime | None] = mapped_column()
+    revoked_at: Mapped[datetime | None] = mapped_column()
+    last_used_at: Mapped[datetime | None] = mapped_column()
+
+
+class AuditEntry(Base):
+    """Append-only: who (a token's name, or ``cli``) did what (``token.create``,
+    ``alias.set``, ...) to what, and the details."""
+
+    __tablename__ = "audit_log"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    at: Mapped[datetime] = mapped_column(default=utcnow, index=True)
+    actor: Mapped[str] = mapped_column(String(100))
+    action: Mapped[str] = mapped_column(String(50))
+    target: Mapped[str] = mapped_column(String(200))
+    detail: Mapped[dict[str, Any]]
+
+
 __all__ = [
+    "ROLES",
     "RUN_STATUSES",
     "VERDICTS",
     "Alias",
+    "ApiToken",
+    "AuditEntry",
     "AugmentedSet",
     "Base",
     "Bus",

@@ -28,6 +28,35 @@ class BusEntry:
 
 
 @dataclass(frozen=True)
+class ApiTokenEntry:
+    """A REST token as listed (never its secret): ``role`` is ``viewer`` or ``operator``;
+    ``expires_at`` None: no end; ``revoked_at`` set: stopped for good."""
+
+    id: int
+    name: str
+    role: str
+    created_at: datetime
+    expires_at: datetime | None
+    revoked_at: datetime | None
+    last_used_at: datetime | None
+
+    def active_at(self, now: datetime) -> bool:
+        return self.revoked_at is None and (self.expires_at is None or now < self.expires_at)
+
+
+@dataclass(frozen=True)
+class AuditRecord:
+    """One audit log row: ``actor`` (a token's name, ``cli``) did ``action`` to ``target``."""
+
+    id: int
+    at: datetime
+    actor: str
+    action: str
+    target: str
+    detail: dict[str, Any]
+
+
+@dataclass(frozen=True)
 class VerdictEntry:
     verdict: str  # kept / casual / unusable
     reasons: dict[str, int]  # failure reason -> runs that showed it

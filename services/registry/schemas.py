@@ -1,12 +1,12 @@
-"""What the registry's read-only routes answer: versions with lineage, models with aliases,
-promotions, buses, errors."""
+"""What the registry's routes take and answer: versions with lineage, models with aliases,
+promotions, buses, alias moves by an operator, the audit log, errors."""
 
 from __future__ import annotations
 
 from datetime import datetime
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 
 class _Out(BaseModel):
@@ -64,6 +64,47 @@ class PromotionPage(BaseModel):
     offset: int
 
 
+class AliasMoveIn(BaseModel):
+    """``PUT /models/{name}/aliases/{alias}``: the version to point at and why (logged)."""
+
+    model_config = ConfigDict(extra="forbid")
+    version: int = Field(ge=1, le=2**31 - 1)
+    reason: str = Field(min_length=1, max_length=500)
+
+
+class RollBackIn(BaseModel):
+    """``POST /models/{name}/aliases/{alias}/rollback``: why (logged)."""
+
+    model_config = ConfigDict(extra="forbid")
+    reason: str = Field(min_length=1, max_length=500)
+
+
+class AliasMoveOut(BaseModel):
+    """The alias after the request, and the promotion-log row it made (None: it pointed
+    there already, nothing was logged)."""
+
+    model_name: str
+    alias: str
+    version: int
+    promotion: PromotionOut | None
+
+
+class AuditOut(_Out):
+    id: int
+    at: datetime
+    actor: str
+    action: str
+    target: str
+    detail: dict[str, Any]
+
+
+class AuditPage(BaseModel):
+    items: list[AuditOut]
+    total: int
+    limit: int
+    offset: int
+
+
 class BusOut(_Out):
     id: str
     description: str
@@ -71,6 +112,22 @@ class BusOut(_Out):
     created_at: datetime
     running_version: str | None
     last_seen_at: datetime | None
+
+
+class ValidationIssue(BaseModel):
+    """One entry of FastAPI's validation error list."""
+
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class ValidationErrorOut(BaseModel):
+    """A 422: ``detail`` is a sentence when the service refuses a value (ingest: ``invalid
+    clip (...)``; an alias move: no such alias name), a list of ``ValidationIssue`` when a
+    header, parameter or body is malformed (FastAPI's own)."""
+
+    detail: str | list[ValidationIssue]
 
 
 class ErrorOut(BaseModel):

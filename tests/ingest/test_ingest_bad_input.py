@@ -302,7 +302,7 @@ def test_a_budget_sized_bomb_is_refused_and_its_refusal_holds_no_buffers(sqlite_
 def test_failed_authentications_are_rate_limited_per_client(sqlite_api, clip_bytes):
     """After 10 failures in the window the client gets 429 + Retry-After, before its token is
     checked (even a right one); once the oldest failure is a window old it may try again."""
-    from services.ingest.limits import FailureThrottle
+    from services.registry.access import FailureThrottle
 
     now = [1000.0]
     sqlite_api.app.state.services.throttle = FailureThrottle(10, 60.0, clock=lambda: now[0])
@@ -320,7 +320,7 @@ def test_failed_authentications_are_rate_limited_per_client(sqlite_api, clip_byt
 
 
 def test_the_throttle_forgets_the_least_recent_clients_first():
-    from services.ingest.limits import FailureThrottle
+    from services.registry.access import FailureThrottle
 
     t = FailureThrottle(1, 60.0, max_clients=2, clock=lambda: 0.0)
     for client in ("a", "b", "c"):

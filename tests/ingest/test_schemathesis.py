@@ -16,7 +16,7 @@ EXAMPLES = {"sqlite": 25, "postgresql": 10}  # per operation (PostgreSQL: the sa
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_no_server_errors_and_answers_conform(backend, postgres_db, tmp_path):
-    from services.ingest.limits import FailureThrottle
+    from services.registry.access import FailureThrottle
 
     api = make_api(database_url(backend, postgres_db, tmp_path), tmp_path, max_clip_bytes=65536)
     # generated requests fail authentication by the hundred: keep them reaching the routes
