@@ -41,8 +41,9 @@ async function refreshFleet() {
       const on = b.online === null ? "<span class=muted>?</span>"
         : (b.online ? "<span class=ok>online</span>" : "<span class=muted>offline</span>");
       const cells = [b.id, b.running_version || "–", fmt(b.km, 2), fmt(b.takeovers),
-                     fmt(b.spool_depth)].map(v => { const t = document.createElement("td");
-                       t.textContent = v; return t.outerHTML; });
+                     fmt(b.spool_depth), fmt(b.updates)].map(v => {
+                       const t = document.createElement("td"); t.textContent = v;
+                       if (v === "stale") t.className = "bad"; return t.outerHTML; });
       return "<tr id='bus-" + b.id + "'><td>" + on + "</td>" + cells.join("") + "</tr>";
     });
     document.querySelector("#fleet tbody").innerHTML = rows.join("");
@@ -74,12 +75,14 @@ def _fleet(buses: list[BusView]) -> str:
             on = "<span class=ok>online</span>" if b.online else "<span class=muted>offline</span>"
         cells = [b.id, b.running_version or "–", _fmt(b.km, 2), b.takeovers, b.spool_depth]
         tds = "".join(f"<td>{escape('–' if c is None else str(c))}</td>" for c in cells)
-        return f"<tr id='bus-{escape(b.id)}'><td>{on}</td>{tds}</tr>"
+        updates = escape(b.updates or "–")
+        klass = " class=bad" if b.updates == "stale" else ""
+        return f"<tr id='bus-{escape(b.id)}'><td>{on}</td>{tds}<td{klass}>{updates}</td></tr>"
 
     return (
         "<table id=fleet><thead><tr><th>state</th><th>bus</th><th>running</th><th>km</th>"
-        "<th>takeovers</th><th>spooled clips</th></tr></thead><tbody>"
-        + _rows(map(row, buses), 6, "no bus registered")
+        "<th>takeovers</th><th>spooled clips</th><th>updates</th></tr></thead><tbody>"
+        + _rows(map(row, buses), 7, "no bus registered")
         + "</tbody></table>"
     )
 

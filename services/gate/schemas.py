@@ -24,6 +24,9 @@ class BusViewOut(BaseModel):
     clips_dropped: int | None  # ... that its full spool had to drop
     spool_depth: int | None
     route: str | None
+    # The bus's update channel (``BusStatus.updates``): fresh, stale (no valid signed
+    # "latest" within its lifetime: frozen or cut off) or unknown (never had one).
+    updates: str | None
 
 
 class VersionTallyOut(BaseModel):

@@ -130,6 +130,7 @@ class BusView:
     clips_dropped: int | None = None  # ... that its full spool had to drop
     spool_depth: int | None = None
     route: str | None = None
+    updates: str | None = None  # fresh / stale / unknown: its last status's update channel
 
 
 # What a bus's row shows of its last BusStatus (None each, before its first).
@@ -141,6 +142,7 @@ _STATUS_FIELDS = (
     "clips_dropped",
     "spool_depth",
     "route",
+    "updates",
 )
 
 

@@ -60,6 +60,23 @@ def test_fleet_has_liveliness_statuses_and_unregistered_buses(client) -> None:
     assert schema["items"]["$ref"].endswith("/BusViewOut")
 
 
+def test_a_bus_whose_update_channel_went_stale_is_shown_so(world, tmp_path) -> None:
+    from gate_service_setup import status
+
+    world.monitor.observe(status("bus-08", 25.0, 1, "2", 5).model_copy(update={"updates": "stale"}))
+    app = create_app(GateAppSettings(data_dir=tmp_path), registry=world.registry,
+                     monitor=world.monitor)  # fmt: skip
+    with TestClient(app) as c:
+        fleet = {b["id"]: b for b in c.get("/fleet").json()}
+        assert fleet["bus-08"]["updates"] == "stale"
+        assert fleet["bus-07"]["updates"] == "unknown"  # a status that never had one
+        assert fleet["bus-09"]["updates"] is None  # no status yet
+        html = c.get("/").text
+    assert "<th>updates</th>" in html
+    row = html.split("id='bus-bus-08'")[1].split("</tr>")[0]
+    assert row.endswith("<td class=bad>stale</td>")
+
+
 def test_fleet_versions_tally_km_and_disengagements(client) -> None:
     got = {t["version"]: t for t in client.get("/fleet/versions").json()}
     assert got["planner@1"] == {"version": "planner@1", "buses": 0, "km": 10.0,

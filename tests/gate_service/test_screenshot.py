@@ -85,7 +85,7 @@ def test_the_dashboard_drives_in_headless_chromium(served, world, tmp_path) -> N
         world.monitor.observe(status("bus-08", 612.5, 12, "2", 200))
         b.wait_for(f"{row}.textContent.includes('612.50')", timeout_s=REFRESH_S + 30)
         cells = b.evaluate(f"[...{row}.cells].map(c => c.textContent)")
-        assert cells == ["offline", "bus-08", "planner@2", "612.50", "12", "1"]
+        assert cells == ["offline", "bus-08", "planner@2", "612.50", "12", "1", "unknown"]
         assert b.evaluate("document.querySelector('#plot').src") != plot  # redrawn too
         assert b.evaluate("window.__before_reload === undefined")  # the same document
 
