@@ -117,8 +117,19 @@ class ModelStore:
         self._discard(bad)
         return previous
 
+    def discard_unpacked(self, path: Path) -> None:
+        """Delete an unpacked release that will never be installed (staged, then refused):
+        only under ``releases/``, never the current or previous one."""
+        kept = {self.state.current.path} | (
+            {self.state.previous.path} if self.state.previous is not None else set()
+        )
+        if str(path) not in kept:
+            self._discard_path(Path(path))
+
     def _discard(self, model: InstalledModel) -> None:
-        p = Path(model.path)
+        self._discard_path(Path(model.path))
+
+    def _discard_path(self, p: Path) -> None:
         if p.is_relative_to(self.root / "releases"):  # never the shipped base policy
             shutil.rmtree(p, ignore_errors=True)
 

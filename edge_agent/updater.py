@@ -228,6 +228,7 @@ class Updater:
                 self.staged = None
         if staged is not None:  # signed by a key this list revokes: never swapped in
             m = staged.manifest
+            self.store.discard_unpacked(staged.path)  # its unpacked files go too
             self._refused[(staged.signature, m.release_counter)] = Reason.UNKNOWN_KEY
             detail = f"signed by key {staged.key_id}, revoked by key list {kl.version}"
             self._report(m, "rejected", Reason.UNKNOWN_KEY, detail)

@@ -134,10 +134,14 @@ def test_a_staged_release_of_a_revoked_key_is_never_swapped_in(tmp_path) -> None
     pub.publish(*release)
     u.process()
     assert u.staged is not None
+    unpacked = u.staged.path
+    assert unpacked.is_dir() and any(unpacked.iterdir())
     pub.key_list = key_list(2, 1)  # key 0 revoked before the bus reached a safe point
     pub.publish(*release)
     u.process()
     assert u.staged is None and u.swap(_loads) is None
+    assert not unpacked.exists()  # the refused release's files do not stay on the bus
+    assert Path(u.store.state.current.path).exists()  # the one it drives stays
     assert _outcomes(u) == [("rejected", "unknown_key", "1.1")]
     assert "revoked by key list 2" in u.reports[-1].detail
     assert u.store.state.current.release.version == "0"
