@@ -9,8 +9,10 @@ tallies. Buses online come from the liveliness tokens ``dtccl/fleet/{bus}/alive`
 demand: a token disappears by itself when its bus's session dies, so there is no state here
 to go stale).
 
-Kilometres and takeovers per version are tallied from successive statuses of a bus: the
-difference between two statuses goes to the version the later one names (a bus swaps models
+Kilometres, takeovers and disengagement events (the paper's: a takeover after >= 3 s of
+cruise, held >= 2 s, one clip each; ``BusStatus.events``) per version are tallied from
+successive statuses of a bus: the difference between two statuses goes to the version the
+later one names (a bus swaps models
 only between scenes, so at most one status period is misattributed). A bus whose counters go
 down has restarted: its new counters count from zero. The tally lives in memory since the
 monitor started (docs/DASHBOARD.md); clips per version are in the registry for good.
@@ -42,12 +44,14 @@ def running_version(status: BusStatus) -> str:
 class VersionTally:
     version: str  # ``<model>@<version>``
     km: float = 0.0
-    takeovers: int = 0
+    takeovers: int = 0  # every cruise -> off
     buses: int = 0  # buses whose latest status names this version
+    events: int = 0  # the paper's disengagements (one clip each)
 
     @property
     def per_100km(self) -> float | None:
-        return None if self.km <= 0 else 100.0 * self.takeovers / self.km
+        """Disengagements (events) per 100 km."""
+        return None if self.km <= 0 else 100.0 * self.events / self.km
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,7 @@ class TallyPoint:
     version: str
     km: float
     takeovers: int
+    events: int = 0
 
 
 class FleetMonitor:
@@ -136,20 +141,29 @@ class FleetMonitor:
                 return  # a late, reordered status: the newer one counted already
             # A bus first seen brings its whole run so far (it may predate the monitor); one
             # whose counters went down restarted and counts from zero.
-            if before is None or status.km < before.km or status.takeovers < before.takeovers:
-                d_km, d_takeovers = status.km, status.takeovers
+            restarted = before is None or (
+                status.km < before.km
+                or status.takeovers < before.takeovers
+                or status.events < before.events
+            )
+            if restarted or before is None:
+                d_km, d_takeovers, d_events = status.km, status.takeovers, status.events
             else:
-                d_km, d_takeovers = status.km - before.km, status.takeovers - before.takeovers
+                d_km = status.km - before.km
+                d_takeovers = status.takeovers - before.takeovers
+                d_events = status.events - before.events
             self.latest[status.bus_id] = status
             tally = self.tallies.setdefault(version, VersionTally(version))
             tally.km += d_km
             tally.takeovers += d_takeovers
+            tally.events += d_events
             for t in self.tallies.values():
                 t.buses = sum(1 for s in self.latest.values() if running_version(s) == t.version)
             now = time.time()
             if now - self._last_point.get(version, 0.0) >= self.history_every_s:
                 self._last_point[version] = now
-                self.history.append(TallyPoint(now, version, tally.km, tally.takeovers))
+                point = TallyPoint(now, version, tally.km, tally.takeovers, tally.events)
+                self.history.append(point)
                 del self.history[: max(0, len(self.history) - self.max_points)]
 
     def online(self, *, timeout_s: float = 1.0) -> set[str]:
@@ -166,7 +180,7 @@ class FleetMonitor:
         """Copies of the latest statuses, the tallies (by version) and the history."""
         with self._lock:
             tallies = [
-                VersionTally(t.version, t.km, t.takeovers, t.buses)
+                VersionTally(t.version, t.km, t.takeovers, t.buses, t.events)
                 for t in sorted(self.tallies.values(), key=lambda t: t.version)
             ]
             return dict(self.latest), tallies, list(self.history)

@@ -88,10 +88,10 @@ def _fleet(buses: list[BusView]) -> str:
 
 
 def _tallies(tallies: list[VersionTally]) -> str:
-    # The monitor tallies takeovers (every cruise -> off), not the paper's events (a takeover
-    # after >= 3 s of cruise, held >= 2 s): the page calls them what they are.
+    # Disengagements are the paper's events (a takeover after >= 3 s of cruise, held >= 2 s,
+    # one clip each; the statuses' ``events``); every takeover (cruise -> off) is shown beside.
     def row(t: VersionTally) -> str:
-        r = per_100km(t.takeovers, t.km)
+        r = per_100km(t.events, t.km)
         if r.per_100km is None or r.low is None or r.high is None:
             rate = "<span class=muted>– (no km yet)</span>"
         else:
@@ -101,17 +101,19 @@ def _tallies(tallies: list[VersionTally]) -> str:
         return (
             f"<tr><td>{escape(t.version)}</td><td class=num>{t.buses}</td>"
             f"<td class=num>{t.km:.2f}</td><td class=num>{t.takeovers}</td>"
-            f"<td class=num>{rate}</td></tr>"
+            f"<td class=num>{t.events}</td><td class=num>{rate}</td></tr>"
         )
 
     return (
         "<table id=per-version><thead><tr><th>version</th><th>buses</th><th>km</th>"
-        "<th>takeovers</th><th>takeovers per 100 km (95 % interval)</th></tr></thead><tbody>"
-        + _rows(map(row, tallies), 5, "no bus status received yet")
+        "<th>takeovers</th><th>disengagements</th>"
+        "<th>disengagements per 100 km (95 % interval)</th></tr></thead><tbody>"
+        + _rows(map(row, tallies), 6, "no bus status received yet")
         + "</tbody></table>"
         + f"<div class=muted>Poisson 95 % intervals; a figure over less than {MEANINGFUL_KM:g} km"
-        " is not yet meaningful. Takeovers, not the paper's disengagement events (those are"
-        " counted per clip: a takeover after &ge; 3 s of cruise, held &ge; 2 s).</div>"
+        " is not yet meaningful. Disengagements are the paper's events (a takeover after"
+        " &ge; 3 s of cruise, held &ge; 2 s: one clip each); takeovers count every switch to"
+        " the driver.</div>"
     )
 
 
@@ -188,7 +190,7 @@ JSON: <a href="/models">/models</a>, <a href="/promotions">/promotions</a>,
 <section><h2>Fleet{live}</h2>{_fleet(buses)}
 <h2>Per version</h2>{_tallies(tallies)}</section>
 <section><h2>Takeovers per 100 km</h2>
-<img id=plot src="{PLOT_URL}" alt="takeovers per 100 km over time" width=800 height=320>
+<img id=plot src="{PLOT_URL}" alt="disengagements per 100 km over time" width=800 height=320>
 </section></div>
 <h2>Model versions</h2>{_versions(versions)}
 <h2>Promotion history</h2>{_promotions(promotions)}

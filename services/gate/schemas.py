@@ -35,5 +35,6 @@ class VersionTallyOut(BaseModel):
     version: str
     buses: int
     km: float
-    takeovers: int
+    takeovers: int  # every cruise -> off
+    events: int  # the paper's disengagements (one clip each)
     per_100km: float | None

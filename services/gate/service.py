@@ -5,7 +5,7 @@ here (``services.gate.app`` is the thin FastAPI adapter), so tests and the CLI c
   (the checks of its gate decision in the promotion log: candidate vs incumbent, the bound)
 - ``promotion_rows``: the append-only promotion log, newest first
 - ``fleet_buses`` / ``fleet_versions``: buses (registry) with online (Zenoh liveliness) and
-  their last status; kilometres and takeovers per version (``FleetMonitor``)
+  their last status; kilometres, takeovers and disengagements per version (``FleetMonitor``)
 - ``disengagement_plot``: a PNG of disengagements per 100 km over time, one line per
   version (matplotlib, rendered on the server: the page needs no JavaScript library)
 """
@@ -207,7 +207,7 @@ def disengagement_plot(history: list[TallyPoint], *, width_in: float = 8, height
     for p in history:
         if p.km > 0:
             when = datetime.fromtimestamp(p.time_s, UTC)
-            series.setdefault(p.version, []).append((when, 100.0 * p.takeovers / p.km))
+            series.setdefault(p.version, []).append((when, 100.0 * p.events / p.km))
     for version, points in sorted(series.items()):
         xs, ys = zip(*points, strict=True)
         ax.plot(xs, ys, marker="o", markersize=3, label=version)
@@ -217,9 +217,9 @@ def disengagement_plot(history: list[TallyPoint], *, width_in: float = 8, height
     else:
         ax.text(0.5, 0.5, "no bus status received yet", ha="center", va="center",
                 transform=ax.transAxes, color="#666")  # fmt: skip
-    ax.set_ylabel("takeovers / 100 km")
+    ax.set_ylabel("disengagements / 100 km")
     ax.set_title(
-        "Takeovers per 100 km by model version (cumulative; few km: not yet meaningful)",
+        "Disengagements per 100 km by model version (cumulative; few km: not yet meaningful)",
         fontsize=10,
     )
     ax.grid(alpha=0.3)

@@ -42,16 +42,19 @@ def _page(tallies) -> str:
 
 
 def test_the_page_gives_km_interval_and_the_meaningful_mark() -> None:
-    html = _page([VersionTally("planner@2", 0.15, 3, 1), VersionTally("planner@1", 60.0, 30, 3)])
+    # (version, km, takeovers, buses, events): the rate is of the paper's events.
+    html = _page([VersionTally("planner@2", 0.15, 5, 1, 3),
+                  VersionTally("planner@1", 60.0, 45, 3, 30)])  # fmt: skip
     rows = [r.split("</tr>")[0] for r in html.split("<tr>")]
     short = next(r for r in rows if "planner@2" in r)
     long = next(r for r in rows if "planner@1" in r)
     assert "2,000.0" in short and "not yet meaningful" in short and "0.15" in short
     assert "50.0" in long and "not yet meaningful" not in long
+    assert "<td class=num>45</td><td class=num>30</td>" in long  # takeovers, then events
     lo, hi = (100 / 60 * x for x in poisson_interval(30))
     assert f"({lo:,.1f}–{hi:,.1f})" in long
-    assert "takeovers per 100 km (95 % interval)" in html
-    assert "<th>disengagements</th>" not in html  # takeovers are not the paper's events
+    assert "<th>takeovers</th><th>disengagements</th>" in html
+    assert "disengagements per 100 km (95 % interval)" in html
 
 
 def test_a_saved_page_embeds_its_plot() -> None:

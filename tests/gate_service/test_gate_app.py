@@ -80,7 +80,7 @@ def test_a_bus_whose_update_channel_went_stale_is_shown_so(world, tmp_path) -> N
 def test_fleet_versions_tally_km_and_disengagements(client) -> None:
     got = {t["version"]: t for t in client.get("/fleet/versions").json()}
     assert got["planner@1"] == {"version": "planner@1", "buses": 0, "km": 10.0,
-                                "takeovers": 2, "per_100km": 20.0}  # fmt: skip
+                                "takeovers": 2, "events": 2, "per_100km": 20.0}  # fmt: skip
     # bus-07's 20 km / 1 takeover since its switch, bus-08's and bus-42's whole runs
     assert (got["planner@2"]["km"], got["planner@2"]["takeovers"]) == (45.0, 2)
     assert got["planner@2"]["buses"] == 3

@@ -33,7 +33,8 @@ def _history(world) -> None:
         version = "planner@1" if hour < 12 else "planner@2"
         km[version] += 3 * 18.0
         tk[version] += 3 if version == "planner@1" else (1 if hour % 3 == 0 else 0)
-        points.append(TallyPoint(start + hour * 3600, version, km[version], tk[version]))
+        points.append(TallyPoint(start + hour * 3600, version, km[version], tk[version],
+                                 tk[version]))  # fmt: skip
     m.history[:] = points
     for i, bus in enumerate(("bus-07", "bus-08")):
         m.observe(status(bus, 400.0 + i * 37, 9 + i, "2", 100 + i))

@@ -321,13 +321,17 @@ def test_tallies_survive_a_bus_restart_and_ignore_reordered_statuses(cloud) -> N
     monitor = FleetMonitor(MemoryHub().link())
     base = dict(
         bus_id="bus-08", route="r", uptime_s=1.0, policy_version="p", model="planner",
-        model_version="1", release_counter=0, events=0, spool_depth=0, spool_bytes=0,
+        model_version="1", release_counter=0, spool_depth=0, spool_bytes=0,
         clips_acked=0, clips_dropped=0, malformed=0,
     )  # fmt: skip
-    for t, km, k in ((1, 4.0, 1), (3, 6.0, 2), (2, 5.0, 1), (4, 1.0, 0), (5, 3.0, 1)):
-        monitor.observe(BusStatus(**base, time_ns=t, km=km, takeovers=k))
+    # (time, km, takeovers, events): 3 takeovers of which 2 events before the restart at t=4
+    # (counters back down), then 1 takeover and 1 event; t=2 arrives late and is ignored.
+    for t, km, k, e in ((1, 4.0, 1, 1), (3, 6.0, 3, 2), (2, 5.0, 2, 1), (4, 1.0, 0, 0),
+                        (5, 3.0, 1, 1)):  # fmt: skip
+        monitor.observe(BusStatus(**base, time_ns=t, km=km, takeovers=k, events=e))
     (tally,) = monitor.snapshot()[1]
-    assert (tally.km, tally.takeovers, tally.buses) == (9.0, 3, 1)  # 6 before, 3 after
+    assert (tally.km, tally.takeovers, tally.events, tally.buses) == (9.0, 4, 3, 1)
+    # Disengagements per 100 km are the paper's events, not every takeover.
     assert tally.per_100km == pytest.approx(100 * 3 / 9)
 
 
