@@ -141,12 +141,12 @@ class FleetMonitor:
                 return  # a late, reordered status: the newer one counted already
             # A bus first seen brings its whole run so far (it may predate the monitor); one
             # whose counters went down restarted and counts from zero.
-            restarted = before is None or (
-                status.km < before.km
+            if (
+                before is None
+                or status.km < before.km
                 or status.takeovers < before.takeovers
                 or status.events < before.events
-            )
-            if restarted or before is None:
+            ):
                 d_km, d_takeovers, d_events = status.km, status.takeovers, status.events
             else:
                 d_km = status.km - before.km

@@ -182,7 +182,6 @@ def require_operator(
     return authenticate(request, _token(authorization, dtccl_token), "operator")
 
 
-ViewerDep = Annotated[Caller, Depends(require_viewer)]
 OperatorDep = Annotated[Caller, Depends(require_operator)]
 
 
@@ -193,7 +192,6 @@ __all__ = [
     "Caller",
     "FailureThrottle",
     "OperatorDep",
-    "ViewerDep",
     "authenticate",
     "refuse_if_throttled",
     "require_operator",

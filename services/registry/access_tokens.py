@@ -74,10 +74,14 @@ def audit_row(s: Session, actor: str, action: str, target: str, detail: Mapping[
 
 
 def _live(s: Session, name: str, now: datetime) -> list[ApiToken]:
+    """The rows of ``name`` that still work at ``now`` (``ApiTokenEntry.active_at``); none
+    for a name that cannot be stored (a NUL: PostgreSQL would refuse the query)."""
+    if absent(name):
+        return []
     rows = s.scalars(
         select(ApiToken).where(ApiToken.name == name, ApiToken.revoked_at.is_(None))
     ).all()
-    return [r for r in rows if r.expires_at is None or now < aware(r.expires_at)]  # type: ignore[operator]
+    return [r for r in rows if _entry(r).active_at(now)]
 
 
 class TokenOps(RegistryBase):
@@ -116,7 +120,7 @@ class TokenOps(RegistryBase):
         now = utcnow()
         with self._tx() as s:
             old = _live(s, name, now)
-            if absent(name) or not old:
+            if not old:
                 raise NotFoundError(f"no live token named {name!r}")
             current = max(old, key=lambda r: r.created_at)
             stop = now + timedelta(seconds=overlap_s)
@@ -137,7 +141,7 @@ class TokenOps(RegistryBase):
         (``NotFoundError`` if none was)."""
         now = utcnow()
         with self._tx() as s:
-            rows = [] if absent(name) else _live(s, name, now)
+            rows = _live(s, name, now)
             if not rows:
                 raise NotFoundError(f"no live token named {name!r}")
             for row in rows:
@@ -170,13 +174,6 @@ class TokenOps(RegistryBase):
                 )
             row.last_used_at = now
             return _entry(row)
-
-    def record_audit(
-        self, actor: str, action: str, target: str, detail: Mapping[str, Any] | None = None
-    ) -> None:
-        """Append one audit row (the REST routes' operator actions)."""
-        with self._tx() as s:
-            audit_row(s, actor, action, target, detail or {})
 
     def audit_log(self, *, limit: int = 50, offset: int = 0) -> Page[AuditRecord]:
         """The audit log, newest first."""

@@ -61,6 +61,11 @@ def test_rotation_stops_the_old_secret_now_or_after_the_overlap(registry) -> Non
     assert [r.expires_at is None for r in rows] == [False, False, True]
     with pytest.raises(NotFoundError, match="no live token named 'nobody'"):
         registry.rotate_api_token("nobody", actor="ops")
+    for name in ("a\x00b",):  # PostgreSQL text cannot hold NUL: not found, not a DB error
+        with pytest.raises(NotFoundError):
+            registry.rotate_api_token(name, actor="ops")
+        with pytest.raises(NotFoundError):
+            registry.revoke_api_token(name, actor="ops")
 
 
 def test_revocation_stops_every_secret_of_a_name_for_good(registry) -> None:
